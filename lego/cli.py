@@ -1,0 +1,71 @@
+"""`python -m lego SUBCOMMAND ...`: the one command-line entry.
+
+Each subcommand lives in its own module, which provides `register(subparsers)`; modules keep
+their heavy imports (torch, ...) inside the handler so that `--help` stays fast. Errors derived
+from `lego.errors.LegoError` become one line on stderr and the exit status they carry
+(2: usage, 1: bad data); argparse's own usage errors exit with 2 as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from lego.errors import LegoError
+
+COMMAND_MODULES = (
+    "lego.commands.info",
+    "lego.data.cli",
+    "lego.commands.train",
+    "lego.commands.evaluate",
+    "lego.commands.predict",
+    "lego.commands.sweep",
+)
+
+
+def add_config_args(parser: argparse.ArgumentParser, *, preset_required: bool = True) -> None:
+    """--preset NAME and repeatable --set key=value: the override mechanism every command shares."""
+    from lego.config import PRESETS
+
+    parser.add_argument("--preset", required=preset_required, metavar="NAME",
+                        help=f"configuration preset: {', '.join(PRESETS)}")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config field (repeatable), e.g. --set n_queries=6")
+
+
+def config_from_args(args: argparse.Namespace):
+    from lego.config import resolve
+
+    return resolve(args.preset, args.overrides)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m lego", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as err:  # a command whose module is not written yet
+            if err.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except LegoError as err:
+        print(f"python -m lego {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print(f"python -m lego {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,24 @@
+"""`python -m lego info`: the resolved config and parameter counts of a preset, as one JSON object."""
+
+from __future__ import annotations
+
+import json
+
+
+def register(sub) -> None:
+    from lego.cli import add_config_args
+
+    p = sub.add_parser("info", help="print a preset's resolved config and parameter counts as JSON")
+    add_config_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from lego.cli import config_from_args
+    from lego.model import build_model, count_parameters
+
+    cfg = config_from_args(args)
+    total, trainable = count_parameters(build_model(cfg))
+    print(json.dumps({"preset": args.preset, "params_total": total, "params_trainable": trainable,
+                      "config": cfg.to_dict()}, indent=2))
+    return 0

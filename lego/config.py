@@ -1,0 +1,268 @@
+"""Configuration: one flat dataclass, named presets, and `key=value` overrides.
+
+Every ablation switch of the paper is a field here (`n_queries`, `scheme`, `share_layers`,
+`train_views`, ...); nothing is a copied module. The config is saved in every checkpoint and run
+folder, so a model can always be rebuilt from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+from typing import Any, Iterable
+
+from lego.errors import ConfigError, UsageError
+
+SCHEMES = ("lego", "naive", "naive_nar", "naive_full")
+VARIANTS = ("m", "s")
+BACKBONES = ("vgg16", "cnn")
+
+
+@dataclass
+class LegoConfig:
+    # ---------------------------------------------------------------- what is built
+    variant: str = "m"  # "m": one token per view (LegoFormer-M); "s": patches of one view are the tokens (LegoFormer-S)
+    scheme: str = "lego"  # decoding scheme (§3.2): lego | naive | naive_nar | naive_full
+
+    # ---------------------------------------------------------------- backbone (§3.1 "Backbone and Embedding")
+    backbone: str = "vgg16"  # "vgg16": ImageNet VGG16 features[:18] (paper); "cnn": a small CNN trained from scratch (CPU presets)
+    pretrained_backbone: bool = False  # load torchvision's ImageNet VGG16 weights (downloads once; off in tests, on for real training)
+    freeze_backbone: bool = True  # the paper freezes VGG16; only the conv blocks after it train (ignored for "cnn", which always trains)
+    image_size: int = 224  # input side in pixels (the paper resizes the 128px crop to 224)
+    cnn_width: int = 32  # "cnn" backbone: channels of the first stage, doubled at every further stage
+    cnn_stages: int = 3  # "cnn" backbone: stages of conv-BN-ReLU + stride 2; feature map side = image_size / 2**cnn_stages
+    m_channels: int = 64  # -M: channels of the last conv block; the flattened map (8x8x64 in the paper) becomes one token
+    s_channels: int = 48  # -S: channels of the 1x1 conv block (28x28x48 in the paper)
+    s_patch: int = 4  # -S: side of the square feature patch that becomes one token (7x7 = 49 tokens in the paper)
+    s_patch_projection: bool = True  # -S: project each patch with a Linear (paper); False feeds the raw values (public code)
+
+    # ---------------------------------------------------------------- transformer (pre-norm, §3.1)
+    d_model: int = 768  # token width
+    n_heads: int = 8  # attention heads; must divide d_model
+    d_ff: int = 4096  # feed-forward width
+    dropout: float = 0.1
+    n_enc_layers: int = 8
+    n_dec_layers: int = 8
+    pre_norm: bool = True  # pre-norm residual blocks (paper) or post-norm (original Transformer)
+    share_layers: bool = False  # ALBERT-style sharing: one encoder and one decoder layer, each applied n times (Supp. "Reducing model dimensionality")
+
+    # ---------------------------------------------------------------- decoder queries (§3.1 "Decoding")
+    n_queries: int = 12  # learned queries = rank-1 parts (scheme "lego"); the naive schemes fix their own count
+    query_init: str = "normal"  # "normal": N(0, 1) (paper); "uniform": U[0, 1) (public code)
+    decoder_mask: str = "no_self"  # "no_self": a query may not attend to itself (paper); "none": no mask (public -S code)
+
+    # ---------------------------------------------------------------- output
+    n_vox: int = 32  # side of the occupancy grid
+    vox_patch: int = 4  # naive schemes: side of the 3D patch one decoder output predicts (8^3 = 512 patches of 4^3)
+    clip_output: bool = True  # P = min(1, sum of parts): clipping acts as boolean OR (§3.1)
+    threshold: float = 0.3  # occupancy threshold tau at test time (§4.1)
+
+    # ---------------------------------------------------------------- training (§4.1)
+    seed: int = 0
+    lr: float = 0.01  # Adagrad learning rate
+    warmup_steps: int = 10_000  # linear warm-up, then constant (no decay)
+    batch_size: int = 128
+    max_steps: int = 80_000  # 80K for -M, 160K for -S in the paper; -1 = no step limit
+    max_epochs: int = -1  # -1 = no epoch limit
+    train_views: int = 8  # views per training sample (-M); 0 = a count drawn per batch from [train_views_low, train_views_high)
+    train_views_low: int = 1
+    train_views_high: int = 10  # exclusive, as in the paper's [1, 10)
+    val_views: int = 4  # views per validation sample (-S always uses 1)
+    val_every_steps: int = 1000  # validate every this many training steps
+    log_every_steps: int = 50
+    num_workers: int = 2  # DataLoader workers
+    augment: bool = True  # the paper's train-time image pipeline (crop, colour jitter, noise, flip, RGB permutation)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, source: str = "config") -> "LegoConfig":
+        """Build from a saved dict; unknown keys are an error naming the key and the source."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown config field(s) {', '.join(unknown)}")
+        cfg = cls(**data)
+        cfg.validate()
+        return cfg
+
+    # ---------------------------------------------------------------- derived sizes
+    @property
+    def feature_side(self) -> int:
+        """Side of the backbone feature map (28 for VGG16 at 224px)."""
+        if self.backbone == "vgg16":
+            return self.image_size // 8  # three 2x2 max-pools before conv4_1
+        return self.image_size // 2**self.cnn_stages
+
+    @property
+    def m_feature_side(self) -> int:
+        """-M: side of the map that is flattened into one token (8 in the paper)."""
+        if self.backbone == "vgg16":
+            return (self.feature_side - 4) // 3  # two valid 3x3 convs, then MaxPool(kernel 3): 28 -> 26 -> 24 -> 8
+        return self.feature_side
+
+    @property
+    def n_patches_3d(self) -> int:
+        """Naive schemes: number of 3D patches in the grid (8^3 = 512)."""
+        return (self.n_vox // self.vox_patch) ** 3
+
+    @property
+    def n_decoder_queries(self) -> int:
+        """How many outputs the decoder produces for the configured scheme."""
+        return {"lego": self.n_queries, "naive": self.n_patches_3d, "naive_nar": self.n_patches_3d, "naive_full": 1}[
+            self.scheme
+        ]
+
+    def validate(self) -> "LegoConfig":
+        """Raise ConfigError naming the first field whose value cannot work."""
+
+        def bad(name: str, expected: str) -> ConfigError:
+            return ConfigError(f"config field {name}={getattr(self, name)!r}: expected {expected}")
+
+        if self.variant not in VARIANTS:
+            raise bad("variant", f"one of {', '.join(VARIANTS)}")
+        if self.scheme not in SCHEMES:
+            raise bad("scheme", f"one of {', '.join(SCHEMES)}")
+        if self.backbone not in BACKBONES:
+            raise bad("backbone", f"one of {', '.join(BACKBONES)}")
+        if self.query_init not in ("normal", "uniform"):
+            raise bad("query_init", "normal or uniform")
+        if self.decoder_mask not in ("no_self", "none"):
+            raise bad("decoder_mask", "no_self or none")
+        for name in ("d_model", "n_heads", "d_ff", "n_enc_layers", "n_dec_layers", "n_queries", "n_vox", "vox_patch",
+                     "image_size", "m_channels", "s_channels", "s_patch", "cnn_width", "batch_size", "val_views"):
+            if getattr(self, name) < 1:
+                raise bad(name, "a positive integer")
+        if self.cnn_stages < 1:
+            raise bad("cnn_stages", "a positive integer")
+        if self.d_model % self.n_heads:
+            raise bad("d_model", f"a multiple of n_heads={self.n_heads}")
+        if self.d_model % 4:
+            raise bad("d_model", "a multiple of 4 (the 2D sin-cos positional encoding splits it in four)")
+        if self.n_vox % self.vox_patch:
+            raise bad("n_vox", f"a grid divisible into patches of vox_patch={self.vox_patch}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise bad("dropout", "a value in [0, 1)")
+        if not 0.0 < self.threshold < 1.0:
+            raise bad("threshold", "a value in (0, 1)")
+        if self.lr <= 0:
+            raise bad("lr", "a positive learning rate")
+        if self.warmup_steps < 0:
+            raise bad("warmup_steps", "0 or more")
+        if self.backbone == "cnn" and self.image_size % 2**self.cnn_stages:
+            raise bad("image_size", f"a multiple of 2**cnn_stages={2 ** self.cnn_stages}")
+        if self.backbone == "vgg16" and self.image_size % 8:
+            raise bad("image_size", "a multiple of 8 for VGG16")
+        if self.backbone == "vgg16" and self.variant == "m" and self.m_feature_side < 1:
+            raise bad("image_size", "at least 48 pixels for the -M conv blocks after VGG16")
+        if self.variant == "s":
+            if self.feature_side % self.s_patch:
+                raise bad("s_patch", f"a divisor of the feature map side {self.feature_side}")
+            if not self.s_patch_projection and self.s_patch**2 * self.s_channels != self.d_model:
+                raise bad("s_patch_projection",
+                          f"True, or s_patch^2*s_channels == d_model ({self.s_patch ** 2 * self.s_channels} != {self.d_model})")
+        if self.train_views < 0:
+            raise bad("train_views", "0 (drawn per batch) or a positive view count")
+        if self.train_views == 0 and not 1 <= self.train_views_low < self.train_views_high:
+            raise bad("train_views_high", f"greater than train_views_low={self.train_views_low} >= 1")
+        return self
+
+
+# -------------------------------------------------------------------- presets
+def _paper_m() -> LegoConfig:
+    """LegoFormer-M as published: VGG16 + 3 conv blocks, 8+8 layers of width 768, 12 queries."""
+    return LegoConfig()
+
+
+def _paper_s() -> LegoConfig:
+    """LegoFormer-S as published: 49 patch tokens with a 2D sin-cos encoding, single view, 160K steps."""
+    return LegoConfig(variant="s", train_views=1, val_views=1, max_steps=160_000)
+
+
+def _tiny() -> LegoConfig:
+    """For tests and nbval: seconds on a laptop CPU. Not meant to learn much."""
+    return LegoConfig(
+        backbone="cnn", image_size=32, cnn_width=8, cnn_stages=2, m_channels=8, s_channels=8, s_patch=2,
+        d_model=32, n_heads=4, d_ff=64, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
+        lr=0.01, warmup_steps=10, batch_size=8, max_steps=20, train_views=4, val_views=4,
+        val_every_steps=10, log_every_steps=5, num_workers=0,
+    )
+
+
+def _small() -> LegoConfig:
+    """For the sweeps on a 2-core CPU: the whole `make tables` job in about 45 minutes."""
+    return LegoConfig(
+        backbone="cnn", image_size=64, cnn_width=16, cnn_stages=3, m_channels=16, s_channels=16, s_patch=2,
+        d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
+        lr=0.01, warmup_steps=100, batch_size=32, max_steps=1500, train_views=4, val_views=4,
+        val_every_steps=500, log_every_steps=25, num_workers=0,
+    )
+
+
+PRESETS = {
+    "paper-m": _paper_m,
+    "paper-s": _paper_s,
+    "tiny": _tiny,
+    "tiny-s": lambda: dataclasses.replace(_tiny(), variant="s", train_views=1, val_views=1),
+    "small": _small,
+    "small-s": lambda: dataclasses.replace(_small(), variant="s", train_views=1, val_views=1),
+}
+
+
+def get_preset(name: str) -> LegoConfig:
+    if name not in PRESETS:
+        raise UsageError(f"unknown preset {name!r}: expected one of {', '.join(PRESETS)}")
+    return PRESETS[name]().validate()
+
+
+def parse_value(text: str) -> Any:
+    """Parse an override value as bool, int, float or (failing those) str."""
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def apply_overrides(cfg: LegoConfig, items: Iterable[str] | dict[str, Any]) -> LegoConfig:
+    """Return a copy of `cfg` with `key=value` overrides applied and validated.
+
+    Keys are field names; a value must parse to the field's type (an int is accepted for a float).
+    Anything else is a one-line UsageError naming the key or value.
+    """
+    types = {f.name: f.type for f in fields(LegoConfig)}
+    pairs: list[tuple[str, Any]] = []
+    if isinstance(items, dict):
+        pairs = list(items.items())
+    else:
+        for item in items:
+            if "=" not in item:
+                raise UsageError(f"--set {item!r}: expected key=value")
+            key, _, raw = item.partition("=")
+            pairs.append((key.strip(), parse_value(raw)))
+    changes: dict[str, Any] = {}
+    for key, value in pairs:
+        if key not in types:
+            raise UsageError(f"--set {key}: unknown config field (see `python -m lego info --preset tiny`)")
+        expected = types[key]
+        if expected == "float" and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        actual = type(value).__name__
+        if actual != expected:
+            raise UsageError(f"--set {key}={value!r}: expected a value of type {expected}, got {actual}")
+        changes[key] = value
+    return dataclasses.replace(cfg, **changes).validate()
+
+
+def resolve(preset: str, overrides: Iterable[str] | dict[str, Any] = ()) -> LegoConfig:
+    """The one way every command builds its config: a preset, then `--set` overrides."""
+    return apply_overrides(get_preset(preset), overrides)

@@ -1,0 +1,25 @@
+"""`python -m lego data synth | check | silhouette-check`."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("data", help="make, check and inspect datasets in the 3D-R2N2 layout")
+    dsub = p.add_subparsers(dest="data_command", required=True, metavar="DATA_COMMAND")
+
+    s = dsub.add_parser("synth", help="generate a synthetic ShapeNet-like dataset in the exact 3D-R2N2 format")
+    s.add_argument("--out", required=True, help="dataset root to create")
+    s.add_argument("--preset", default="tiny", help="dataset size preset (tiny, small, ...)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    s.add_argument("--objects-per-category", type=int, default=None, help="override the preset's count")
+    s.set_defaults(func=lambda a: __import__("lego.data.synth", fromlist=["run"]).run(a))
+
+    c = dsub.add_parser("check", help="scan a dataset and report every problem (exit 1 if any)")
+    c.add_argument("root")
+    c.set_defaults(func=lambda a: __import__("lego.data.check", fromlist=["run"]).run(a))
+
+    sc = dsub.add_parser("silhouette-check",
+                         help="IoU of each object's projected voxels against its renderings' alpha masks")
+    sc.add_argument("root")
+    sc.set_defaults(func=lambda a: __import__("lego.data.silhouette", fromlist=["run"]).run(a))

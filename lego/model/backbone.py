@@ -1,0 +1,115 @@
+"""Image -> tokens: the CNN backbone and the embedding of §3.1 ("Backbone and Embedding").
+
+The stem is ImageNet VGG16 `features[:18]` (through conv4_1: 512 x 28 x 28 for a 224 x 224
+input), frozen, or a small trainable CNN for the CPU presets. After it:
+  -M: conv blocks, flatten, one Linear -> one token per view;
+  -S: a 1x1 conv block, square patches, a Linear per patch (+ 2D sin-cos encoding) -> tokens.
+Every conv block is conv + BatchNorm + ReLU.
+"""
+
+from __future__ import annotations
+
+import torch
+from einops import rearrange
+from torch import nn
+
+from lego.config import LegoConfig
+from lego.model.positional import sincos_2d
+
+
+def conv_block(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int = 0) -> list[nn.Module]:
+    return [nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=padding), nn.BatchNorm2d(c_out), nn.ReLU()]
+
+
+def init_conv_weights(module: nn.Module) -> None:
+    """Pix2Vox/LegoFormer initialisation of the trained conv blocks: Kaiming-normal convs, BN = identity."""
+    if isinstance(module, nn.Conv2d):
+        nn.init.kaiming_normal_(module.weight)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.BatchNorm2d):
+        nn.init.ones_(module.weight)
+        nn.init.zeros_(module.bias)
+
+
+def vgg16_stem(pretrained: bool) -> nn.Sequential:
+    """VGG16 features[:18]: conv1_1 ... conv4_1, (3, H, W) -> (512, H/8, W/8).
+
+    pretrained=True downloads torchvision's ImageNet weights (once, into the torch hub cache);
+    pretrained=False builds the same architecture with random weights, e.g. for tests.
+    """
+    import torchvision
+
+    weights = torchvision.models.VGG16_Weights.IMAGENET1K_V1 if pretrained else None
+    return torchvision.models.vgg16(weights=weights).features[:18]
+
+
+def cnn_stem(width: int, stages: int) -> tuple[nn.Sequential, int]:
+    """A small CNN for CPU presets: `stages` x (3x3 stride-2 conv block, 3x3 conv block).
+
+    (3, H, W) -> (width * 2**(stages-1), H / 2**stages, W / 2**stages).
+    """
+    layers: list[nn.Module] = []
+    c_in = 3
+    for s in range(stages):
+        c_out = width * 2**s
+        layers += conv_block(c_in, c_out, 3, stride=2, padding=1) + conv_block(c_out, c_out, 3, padding=1)
+        c_in = c_out
+    return nn.Sequential(*layers), c_in
+
+
+class ViewEmbedding(nn.Module):
+    """Images (b, v, 3, H, W) -> tokens (b, v, t, d): t = 1 for -M, t = patches per view for -S."""
+
+    def __init__(self, cfg: LegoConfig):
+        super().__init__()
+        self.variant = cfg.variant
+        if cfg.backbone == "vgg16":
+            self.stem = vgg16_stem(cfg.pretrained_backbone)
+            c_stem = 512
+            self.stem_frozen = cfg.freeze_backbone
+            if self.stem_frozen:
+                self.stem.requires_grad_(False)
+        else:
+            self.stem, c_stem = cnn_stem(cfg.cnn_width, cfg.cnn_stages)
+            self.stem.apply(init_conv_weights)
+            self.stem_frozen = False
+
+        if cfg.variant == "m":
+            if cfg.backbone == "vgg16":  # the paper's c = 3 blocks: 28 -> 26 -> 24 -pool(3)-> 8 -> 8
+                neck = conv_block(c_stem, 512, 3) + conv_block(512, 512, 3) + [nn.MaxPool2d(kernel_size=3)]
+                neck += conv_block(512, cfg.m_channels, 1)
+            else:
+                neck = conv_block(c_stem, cfg.m_channels, 1)
+            self.neck = nn.Sequential(*neck)
+            self.proj = nn.Linear(cfg.m_channels * cfg.m_feature_side**2, cfg.d_model)
+        else:  # "s": c = 1 block, then p x p patches of the feature map
+            self.neck = nn.Sequential(*conv_block(c_stem, cfg.s_channels, 1))
+            self.patch = cfg.s_patch
+            patch_dim = cfg.s_patch**2 * cfg.s_channels
+            self.proj = nn.Linear(patch_dim, cfg.d_model) if cfg.s_patch_projection else nn.Identity()
+            side = cfg.feature_side // cfg.s_patch
+            self.register_buffer("pos_2d", sincos_2d(side, side, cfg.d_model), persistent=False)  # (t, d)
+        self.neck.apply(init_conv_weights)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.stem_frozen:
+            self.stem.eval()  # a frozen backbone never updates its statistics
+        return self
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        b = images.shape[0]
+        x = rearrange(images, "b v c h w -> (b v) c h w")
+        if self.stem_frozen:
+            with torch.no_grad():
+                x = self.stem(x)
+        else:
+            x = self.stem(x)  # (b v, c, h', w')
+        x = self.neck(x)
+        if self.variant == "m":
+            tokens = self.proj(x.flatten(1))[:, None]  # (b v, 1, d)
+        else:
+            patches = rearrange(x, "n c (h p1) (w p2) -> n (h w) (p1 p2 c)", p1=self.patch, p2=self.patch)
+            tokens = self.proj(patches) + self.pos_2d  # (b v, t, d)
+        return rearrange(tokens, "(b v) t d -> b v t d", b=b)

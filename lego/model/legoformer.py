@@ -1,0 +1,64 @@
+"""LegoFormer: views -> tokens -> transformer encoder -> decoder queries -> occupancy grid (§3, Fig. 2)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from lego.config import LegoConfig
+from lego.model.backbone import ViewEmbedding
+from lego.model.schemes import build_scheme
+from lego.model.transformer import Decoder, Encoder
+
+
+class LegoFormer(nn.Module):
+    """LegoFormer-M (`variant="m"`) or -S (`variant="s"`) with any decoding scheme.
+
+    forward(images (b, v, 3, H, W), target=None, return_attention=False) returns a dict:
+      "volume":    (b, n, n, n) occupancy probabilities in [0, 1]
+      "factors":   {"z", "y", "x": (b, q, n)} the rank-1 parts (scheme "lego" only);
+                   part q is z[:, q] (x) y[:, q] (x) x[:, q]
+      "patches":   (b, (n/4)^3, 4^3) the predicted 3D patches (naive schemes only)
+      "attention": only if return_attention: {"encoder": [(b, h, t, t)] per layer,
+                   "decoder_self": [(b, h, q, q)], "decoder_cross": [(b, h, q, t)]}
+    `target` (b, n, n, n) is used only by scheme "naive", for teacher forcing.
+    -M has no positional encoding, so its output does not depend on the order of the views.
+    """
+
+    def __init__(self, cfg: LegoConfig):
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        self.embedding = ViewEmbedding(cfg)
+        args = (cfg.d_model, cfg.n_heads, cfg.d_ff, cfg.dropout)
+        self.encoder = Encoder(*args, cfg.n_enc_layers, cfg.share_layers, cfg.pre_norm)
+        self.decoder = Decoder(*args, cfg.n_dec_layers, cfg.share_layers, cfg.pre_norm)
+        self.scheme = build_scheme(cfg)
+
+    def embed_views(self, images: torch.Tensor) -> torch.Tensor:
+        """(b, v, 3, H, W) -> (b, v, t, d). Views are embedded independently, so tokens of a subset of
+        views can be taken from the tokens of all views (evaluation at many view counts)."""
+        if images.ndim != 5:
+            raise ValueError(f"images: expected shape (b, v, 3, H, W), got {tuple(images.shape)}")
+        return self.embedding(images)
+
+    def decode(self, tokens: torch.Tensor, target: torch.Tensor | None = None, return_attention: bool = False) -> dict:
+        """tokens (b, v, t, d) from `embed_views` (or a subset of its views) -> the output dict."""
+        memory, w_enc = self.encoder(tokens.flatten(1, 2), need_weights=return_attention)  # (b, v t, d)
+        out, w_self, w_cross = self.scheme.run(self.decoder, memory, target, return_attention)
+        if return_attention:
+            out["attention"] = {"encoder": w_enc, "decoder_self": w_self, "decoder_cross": w_cross}
+        return out
+
+    def forward(self, images: torch.Tensor, target: torch.Tensor | None = None, return_attention: bool = False):
+        return self.decode(self.embed_views(images), target, return_attention)
+
+
+def count_parameters(model: nn.Module) -> tuple[int, int]:
+    """(total, trainable); a shared layer is counted once (`parameters()` de-duplicates)."""
+    params = list(model.parameters())
+    return sum(p.numel() for p in params), sum(p.numel() for p in params if p.requires_grad)
+
+
+def build_model(cfg: LegoConfig) -> LegoFormer:
+    return LegoFormer(cfg)
