@@ -19,7 +19,7 @@ venv: $(STAMP)
 # Unit tests, notebook tests (nbval on the tiny configuration) and papermill smoke runs.
 test: $(STAMP)
 	bash scripts/ensure-chromium.sh || true
-	$(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q
 
 # Everything, slow checks included.
 test-all: $(STAMP)

@@ -74,6 +74,13 @@ class LegoConfig:
     num_workers: int = 2  # DataLoader workers
     augment: bool = True  # the paper's train-time image pipeline (crop, colour jitter, noise, flip, RGB permutation)
 
+    # ---------------------------------------------------------------- hardware (issue 4: passed to Lightning's Trainer)
+    accelerator: str = "auto"  # "auto" | "cpu" | "gpu" | ...: Lightning's accelerator
+    devices: str = "auto"  # "auto", a count ("4") or a list ("0,1"): devices per node
+    num_nodes: int = 1  # machines; more than 1 needs strategy "ddp" and a launcher (torchrun, SLURM)
+    strategy: str = "auto"  # "auto" for one device; "ddp" for several GPUs or nodes
+    precision: str = "32-true"  # Lightning precision, e.g. "32-true" (paper), "bf16-mixed" (faster on recent GPUs)
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -233,33 +240,42 @@ def parse_value(text: str) -> Any:
     return text
 
 
+def _coerce(key: str, value: Any, expected: str) -> Any:
+    """Check (and where unambiguous convert) one override value against its field's type."""
+    if isinstance(value, str) and expected != "str":
+        value = parse_value(value)
+    elif expected == "str" and not isinstance(value, str):
+        value = str(value).lower() if isinstance(value, bool) else str(value)  # e.g. devices=4 -> "4"
+    if expected == "float" and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    actual = type(value).__name__
+    if actual != expected:
+        raise UsageError(f"--set {key}={value!r}: expected a value of type {expected}, got {actual}")
+    return value
+
+
 def apply_overrides(cfg: LegoConfig, items: Iterable[str] | dict[str, Any]) -> LegoConfig:
     """Return a copy of `cfg` with `key=value` overrides applied and validated.
 
-    Keys are field names; a value must parse to the field's type (an int is accepted for a float).
-    Anything else is a one-line UsageError naming the key or value.
+    Keys are field names; a value is parsed by its field's type (bool: true/false; int; float,
+    which also takes an int; str: the text as given). Anything else is a one-line UsageError
+    naming the key or value; a value the model cannot use is a ConfigError naming the field.
     """
     types = {f.name: f.type for f in fields(LegoConfig)}
-    pairs: list[tuple[str, Any]] = []
     if isinstance(items, dict):
         pairs = list(items.items())
     else:
+        pairs = []
         for item in items:
             if "=" not in item:
                 raise UsageError(f"--set {item!r}: expected key=value")
             key, _, raw = item.partition("=")
-            pairs.append((key.strip(), parse_value(raw)))
+            pairs.append((key.strip(), raw.strip()))
     changes: dict[str, Any] = {}
     for key, value in pairs:
         if key not in types:
             raise UsageError(f"--set {key}: unknown config field (see `python -m lego info --preset tiny`)")
-        expected = types[key]
-        if expected == "float" and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        actual = type(value).__name__
-        if actual != expected:
-            raise UsageError(f"--set {key}={value!r}: expected a value of type {expected}, got {actual}")
-        changes[key] = value
+        changes[key] = _coerce(key, value, types[key])
     return dataclasses.replace(cfg, **changes).validate()
 
 

@@ -1,0 +1,32 @@
+# Conda environment for `lego` (Python 3.11). The dependencies are exactly those of pyproject.toml
+# (the one source of truth; tests/test_environment.py checks that the two agree).
+#   conda env create -f environment.yml && conda activate lego
+name: lego
+channels:
+  - conda-forge
+dependencies:
+  - python=3.11
+  - pip
+  - pip:
+      - "torch>=2.3"
+      - "torchvision>=0.18"
+      - "pytorch-lightning>=2.2"
+      - "numpy>=1.24"
+      - "scipy>=1.10"
+      - "pillow>=10.0"
+      - "einops>=0.7"
+      - "tqdm>=4.66"
+      - "PyMCubes>=0.1.4"
+      - "trimesh>=4.0"
+      - "matplotlib>=3.7"
+      - "pandas>=2.0"
+      - "meshcat>=0.3.2"
+      - "papermill>=2.5"
+      - "nbformat>=5.9"
+      - "ipykernel>=6.25"
+      - "ipywidgets>=8.0"
+      - "jupyterlab>=4.0"
+      - "pytest>=8.0"
+      - "nbval>=0.11"
+      - "pyyaml>=6.0"
+      - "-e .[dev]"
