@@ -1,0 +1,286 @@
+"""Matplotlib figures, each one call from a notebook returning the Figure.
+
+Voxel renders draw the exposed faces (`voxel_faces`) as one shaded Poly3DCollection: a 32^3
+object takes a fraction of a second, unlike `Axes3D.voxels`. Attention figures take the model's
+output["attention"] dict (lists per layer of (b, heads, q, t) / (b, heads, q, q) tensors).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+from lego.viz.meshes import GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, to_world, voxel_faces
+from lego.viz.parts import aggregate, n_parts, part_grids, part_labels
+
+# Flat shading: a light from above, front-left in the display frame (Z up), plus ambient.
+_LIGHT = np.array([0.45, 0.25, 0.86]) / np.linalg.norm([0.45, 0.25, 0.86])
+_AMBIENT = 0.45
+
+
+def _np(x) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().float().cpu().numpy()
+    return np.asarray(x)
+
+
+def _grid(nrows: int, ncols: int, size: float, projection=None) -> tuple[Figure, list]:
+    fig = plt.figure(figsize=(size * ncols, size * nrows))
+    axes = [fig.add_subplot(nrows, ncols, i + 1, projection=projection) for i in range(nrows * ncols)]
+    return fig, axes
+
+
+def denormalize(images) -> np.ndarray:
+    """Normalised images (..., 3, H, W) (mean 0.5, std 0.5) -> (..., H, W, 3) in [0, 1]."""
+    x = _np(images)
+    return np.clip(np.moveaxis(x, -3, -1) * 0.5 + 0.5, 0.0, 1.0)
+
+
+def plot_views(images, index: int = 0, ncols: int | None = None, size: float = 2.0, titles=None) -> Figure:
+    """The input views of one sample in a grid. images: (b, v, 3, H, W) (sample `index`) or (v, 3, H, W)."""
+    x = _np(images)
+    if x.ndim == 5:
+        x = x[index]
+    if x.ndim != 4 or x.shape[1] != 3:
+        raise ValueError(f"images of shape {tuple(x.shape)}: expected (b, v, 3, H, W) or (v, 3, H, W)")
+    v = x.shape[0]
+    ncols = ncols or min(v, 6)
+    nrows = math.ceil(v / ncols)
+    fig, axes = _grid(nrows, ncols, size)
+    rgb = denormalize(x)  # (v, H, W, 3)
+    for i, ax in enumerate(axes):
+        ax.axis("off")
+        if i < v:
+            ax.imshow(rgb[i])
+            ax.set_title(titles[i] if titles else f"view {i + 1}", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+# ------------------------------------------------------------------------------------------ voxels
+def draw_voxels_mpl(ax, volume=None, color=PRED_COLOR, labels=None, threshold: float = 0.5, elev: float = 20.0,
+                    azim: float = 35.0, up_axis: int = UP_AXIS, title: str | None = None, zoom: float = 1.25, frame=None) -> None:
+    """Render one grid into a 3D Axes: exposed faces, flat-shaded; `labels` (n, n, n) colours by part.
+
+    frame: (lo (3,), hi (3,)) display-frame box to fit (see `world_bounds`); default the object's own box.
+    """
+    ax.set_axis_off()
+    if title:
+        ax.set_title(title, fontsize=9)
+    occ = occupancy(volume, threshold) if labels is None else np.asarray(labels) >= 0
+    n = occ.shape[0]
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_box_aspect((1, 1, 1), zoom=zoom)
+    if not occ.any():
+        ax.set_xlim(-0.5, 0.5), ax.set_ylim(-0.5, 0.5), ax.set_zlim(0, 1)
+        ax.text2D(0.5, 0.5, "empty", transform=ax.transAxes, ha="center", color="0.5")
+        return
+    mesh = voxel_faces(occ)
+    quads = to_world(mesh.quads(), n, up_axis)  # (F, 4, 3)
+    lo, hi = (quads.reshape(-1, 3).min(0), quads.reshape(-1, 3).max(0)) if frame is None else map(np.asarray, frame)
+    centre, half = (lo + hi) / 2, max((hi - lo).max() / 2, 0.5 / n)  # equal ranges: cubes stay cubes
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    # face normals in the display frame: rotate the grid-axis normals like the vertices
+    normals = to_world(mesh.normals.astype(np.float32) * n, n, up_axis) - to_world(np.zeros(3), n, up_axis)
+    el, az = np.radians(elev), np.radians(azim)
+    towards_camera = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    front = normals @ towards_camera > 1e-6  # a closed surface: faces turned away are never seen
+    quads, normals, voxels = quads[front], normals[front], mesh.voxels[front]
+    shade = normals @ _LIGHT  # (F,) Lambert term for a fixed light, plus ambient
+    shade = _AMBIENT + (1 - _AMBIENT) * np.clip(shade, 0, 1)
+    if labels is None:
+        base = np.tile(hex_to_rgb(color), (len(quads), 1))
+    else:
+        lab = np.asarray(labels)[tuple(voxels.T)]
+        palette = np.array([hex_to_rgb(part_color(q)) for q in range(max(int(lab.max()) + 1, 1))])
+        base = palette[lab]
+    colors = np.clip(base * shade[:, None], 0, 1)
+    ax.add_collection3d(Poly3DCollection(quads, facecolors=colors, edgecolors=colors * 0.85, linewidths=0.2))
+
+
+def world_bounds(*volumes, threshold: float = 0.5, up_axis: int = UP_AXIS):
+    """Display-frame box (lo (3,), hi (3,)) around the occupied voxels of all given (n, n, n) grids."""
+    pts = []
+    for vol in volumes:
+        occ = occupancy(_np(vol), threshold)
+        if occ.any():
+            idx = np.argwhere(occ)
+            pts.append(to_world(np.concatenate([idx, idx + 1]), occ.shape[0], up_axis))
+    if not pts:
+        return np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 1.0])
+    pts = np.concatenate(pts)
+    return pts.min(0), pts.max(0)
+
+
+def plot_voxels(volumes, titles=None, threshold: float = 0.5, colors=None, size: float = 3.0, elev: float = 20.0,
+                azim: float = 35.0, up_axis: int = UP_AXIS) -> Figure:
+    """One or several (n, n, n) grids side by side (PNG-ready: `fig.savefig(...)` or `save_figure`)."""
+    vols = [volumes] if _np(volumes).ndim == 3 else list(volumes)
+    fig, axes = _grid(1, len(vols), size, projection="3d")
+    for i, (ax, vol) in enumerate(zip(axes, vols)):
+        col = colors[i] if colors else PRED_COLOR
+        draw_voxels_mpl(ax, _np(vol), col, threshold=threshold, elev=elev, azim=azim, up_axis=up_axis,
+                        title=titles[i] if titles else None)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.92 if titles else 1, wspace=0)
+    return fig
+
+
+def plot_reconstruction(gt=None, pred=None, factors: dict | None = None, threshold: float = 0.3, index: int = 0,
+                        size: float = 3.0, **view) -> Figure:
+    """Ground truth and prediction side by side; with `factors`, the prediction coloured by part."""
+    panels = []
+    if gt is not None:
+        g = _np(gt)
+        panels.append(("ground truth", dict(volume=g[index] if g.ndim == 4 else g, color=GT_COLOR, threshold=0.5)))
+    if factors is not None:
+        panels.append(("prediction (parts)", dict(labels=part_labels(factors, None, threshold, index))))
+    elif pred is not None:
+        p = _np(pred)
+        panels.append(("prediction", dict(volume=p[index] if p.ndim == 4 else p, threshold=threshold)))
+    if not panels:
+        raise ValueError("plot_reconstruction: give at least one of gt, pred, factors")
+    frame = world_bounds(*[kw["volume"] >= kw["threshold"] if "volume" in kw else kw["labels"] >= 0 for _, kw in panels])
+    fig, axes = _grid(1, len(panels), size, projection="3d")
+    for ax, (title, kw) in zip(axes, panels):
+        draw_voxels_mpl(ax, title=title, frame=frame, **kw, **view)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.92, wspace=0)
+    return fig
+
+
+def plot_parts(factors: dict, threshold: float = 0.3, index: int = 0, ncols: int = 6, size: float = 1.8,
+               **view) -> Figure:
+    """One thumbnail per query: its rank-1 part thresholded on its own, in the part's palette colour."""
+    parts = part_grids(factors, threshold, index)  # (q, n, n, n)
+    q = len(parts)
+    frame = world_bounds(aggregate(factors, None, index) >= threshold, *parts)  # every part where it sits
+    ncols = min(ncols, q)
+    fig, axes = _grid(math.ceil(q / ncols), ncols, size, projection="3d")
+    for i, ax in enumerate(axes):
+        if i < q:
+            draw_voxels_mpl(ax, parts[i], part_color(i), title=f"part {i + 1} ({int(parts[i].sum())} vox)",
+                            frame=frame, **view)
+        else:
+            ax.set_axis_off()
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.93, wspace=0, hspace=0.1)
+    return fig
+
+
+def plot_aggregation(factors: dict, threshold: float = 0.3, index: int = 0, ks=None, size: float = 1.8,
+                     **view) -> Figure:
+    """The progressive aggregation strip: parts 1..k accumulated, min(1, sum), for each k in ks (default 1..q)."""
+    ks = list(ks) if ks is not None else list(range(1, n_parts(factors) + 1))
+    frame = world_bounds(aggregate(factors, None, index) >= threshold)  # one frame: the object grows in place
+    fig, axes = _grid(1, len(ks), size, projection="3d")
+    for ax, k in zip(axes, ks):
+        draw_voxels_mpl(ax, labels=part_labels(factors, k, threshold, index), title=f"k = {k}", frame=frame, **view)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.9, wspace=0)
+    return fig
+
+
+# ------------------------------------------------------------------------------------------ attention
+def _layers(maps: list, layer) -> list[tuple[int, np.ndarray]]:
+    if not maps:
+        raise ValueError("attention: empty list; call the model with return_attention=True")
+    if layer == "all":
+        return list(enumerate(_np(m) for m in maps))
+    i = range(len(maps))[layer]
+    return [(i, _np(maps[layer]))]
+
+
+def _head_mean(a: np.ndarray, index: int) -> np.ndarray:
+    if a.ndim != 4:
+        raise ValueError(f"attention map of shape {a.shape}: expected (b, heads, q, t)")
+    return a[index].mean(axis=0)  # (q, t)
+
+
+def _heatmaps(mats: list[tuple[str, np.ndarray]], xlabel: str, ylabel: str, size: float) -> Figure:
+    fig, axes = _grid(1, len(mats), size)
+    for ax, (title, m) in zip(axes, mats):
+        im = ax.imshow(m, cmap="viridis", aspect="auto", vmin=0)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_yticks(range(m.shape[0]), [str(i + 1) for i in range(m.shape[0])], fontsize=7)
+        if m.shape[1] <= 24:
+            ax.set_xticks(range(m.shape[1]), [str(i + 1) for i in range(m.shape[1])], fontsize=7)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    fig.tight_layout()
+    return fig
+
+
+def plot_view_attention(attention: dict, index: int = 0, layer=-1, n_views: int | None = None,
+                        size: float = 3.5) -> Figure:
+    """Decoder-to-encoder attention, queries x views, averaged over heads (-M: one token per view).
+
+    layer: an index (default the last) or "all" (one panel per layer). For -S give n_views to sum
+    each view's patch tokens into one column.
+    """
+    mats = []
+    for i, a in _layers(attention["decoder_cross"], layer):
+        m = _head_mean(a, index)  # (q, t)
+        if n_views is not None and m.shape[1] != n_views:
+            if m.shape[1] % n_views:
+                raise ValueError(f"n_views={n_views}: does not divide the {m.shape[1]} memory tokens")
+            m = m.reshape(m.shape[0], n_views, -1).sum(-1)  # (q, v)
+        mats.append((f"decoder layer {i + 1}", m))
+    return _heatmaps(mats, "view", "query", size)
+
+
+def plot_query_attention(attention: dict, index: int = 0, layer=-1, size: float = 3.5) -> Figure:
+    """Decoder-to-decoder (self) attention, queries x queries, averaged over heads."""
+    mats = [(f"decoder layer {i + 1}", _head_mean(a, index)) for i, a in _layers(attention["decoder_self"], layer)]
+    return _heatmaps(mats, "attended query", "query", size)
+
+
+def plot_patch_attention(attention: dict, images, queries=None, index: int = 0, layer=-1, view: int = 0,
+                         ncols: int = 6, size: float = 2.0, alpha: float = 0.55) -> Figure:
+    """-S: each query's cross-attention over the patch grid of one view, overlaid on that view.
+
+    The memory has v * p tokens (views major, patches row-major, as lego.model embeds them); the
+    p = s*s weights of `view` are reshaped to the s x s patch grid (7x7 in the paper).
+    """
+    (i, a), = _layers(attention["decoder_cross"], layer)
+    m = _head_mean(a, index)  # (q, v*p)
+    x = _np(images)
+    x = x[index] if x.ndim == 5 else x  # (v, 3, H, W)
+    v = x.shape[0]
+    if m.shape[1] % v:
+        raise ValueError(f"{m.shape[1]} memory tokens are not {v} views x patches")
+    p = m.shape[1] // v
+    s = math.isqrt(p)
+    if s * s != p:
+        raise ValueError(f"{p} tokens per view: expected a square patch grid")
+    grids = m.reshape(m.shape[0], v, s, s)[:, view]  # (q, s, s)
+    img = denormalize(x[view])  # (H, W, 3)
+    queries = list(range(m.shape[0])) if queries is None else list(queries)
+    ncols = min(ncols, len(queries))
+    fig, axes = _grid(math.ceil(len(queries) / ncols), ncols, size)
+    h, w = img.shape[:2]
+    for ax, qi in zip(axes, queries + [None] * (len(axes) - len(queries))):
+        ax.axis("off")
+        if qi is None:
+            continue
+        ax.imshow(img)
+        ax.imshow(grids[qi], cmap="inferno", alpha=alpha, extent=(0, w, h, 0), interpolation="nearest")
+        ax.set_title(f"query {qi + 1}", fontsize=9)
+    fig.suptitle(f"decoder layer {i + 1}: cross-attention over the {s}x{s} patches of view {view + 1}", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig: Figure, path, dpi: int = 150) -> Path:
+    """Save atomically (temporary file, then rename); the format follows the suffix (.png, .pdf, .svg)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    os.replace(tmp, path)
+    return path
