@@ -1,0 +1,131 @@
+"""Trained-model checkpoints: a plain dict any PyTorch can read with `torch.load(path, weights_only=True)`.
+
+    {"format": "lego-model-1", "config": cfg.to_dict(), "state_dict": model.state_dict(),
+     "preset": str, "git_commit": str, "global_step": int, ...}
+
+`load_model` also accepts a Lightning checkpoint of `lego.lit.LitLegoFormer` (e.g. RUN_DIR/checkpoints/
+last.ckpt): its config is in "hyper_parameters" and its weights carry a "model." prefix.
+A checkpoint can be checked against a requested preset: only the fields that shape the network
+(`ARCHITECTURE_FIELDS`) must agree; training-only fields (lr, max_steps, ...) may differ.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from lego.config import LegoConfig, resolve
+from lego.errors import DataError, UsageError
+
+FORMAT = "lego-model-1"
+
+# Fields that do not change the network's structure or its outputs' meaning; all others must match.
+TRAINING_FIELDS = frozenset({
+    "pretrained_backbone", "freeze_backbone", "seed", "lr", "warmup_steps", "batch_size", "max_steps", "max_epochs",
+    "train_views", "train_views_low", "train_views_high", "val_views", "val_every_steps", "log_every_steps",
+    "num_workers", "augment", "threshold", "dropout", "accelerator", "devices", "num_nodes", "strategy", "precision",
+})
+
+
+def architecture_fields() -> list[str]:
+    from dataclasses import fields
+
+    return [f.name for f in fields(LegoConfig) if f.name not in TRAINING_FIELDS]
+
+
+def git_commit(path: str | os.PathLike | None = None) -> str:
+    """`git rev-parse HEAD` of the repository holding `path` (default: this package), or "unknown"."""
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+def save_model(path: str | os.PathLike, model: torch.nn.Module, cfg: LegoConfig, *, preset: str = "custom",
+               commit: str | None = None, **extra: Any) -> Path:
+    """Write the plain-dict checkpoint atomically (temp file + os.replace) and return its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    payload = {"format": FORMAT, "config": cfg.to_dict(), "state_dict": state, "preset": preset,
+               "git_commit": commit if commit is not None else git_commit(), **extra}
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """-> {"config": dict, "state_dict": {...}, "preset": str, "git_commit": str, ...}, from our format or a
+    Lightning checkpoint of LitLegoFormer. Always `weights_only=True`; a bad file is a one-line DataError."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: checkpoint not found (expected a model.pt or a Lightning .ckpt file)")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # unpickling errors come in many types
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DataError(f"{path}: cannot load checkpoint with weights_only=True ({first[:200]}); "
+                        "expected a file written by `python -m lego train`") from None
+    if not isinstance(raw, dict):
+        raise DataError(f"{path}: checkpoint holds a {type(raw).__name__}, expected a dict with config and state_dict")
+    if "hyper_parameters" in raw and "config" in raw.get("hyper_parameters", {}):  # Lightning checkpoint
+        hp = raw["hyper_parameters"]
+        state = {k[len("model."):]: v for k, v in raw["state_dict"].items() if k.startswith("model.")}
+        return {"format": "lightning", "config": hp["config"], "state_dict": state,
+                "preset": hp.get("preset", "custom"), "git_commit": "unknown", "global_step": raw.get("global_step")}
+    if "config" not in raw or "state_dict" not in raw:
+        raise DataError(f"{path}: checkpoint has keys {sorted(raw)[:6]}, expected 'config' and 'state_dict'")
+    return raw
+
+
+def expected_config(expected: str | LegoConfig | None, overrides=()) -> tuple[str | None, LegoConfig | None]:
+    """A preset name (+ overrides) or a LegoConfig -> (label, config) to check a checkpoint against."""
+    if expected is None:
+        return None, None
+    if isinstance(expected, LegoConfig):
+        return "the given config", expected
+    return f"preset {expected!r}", resolve(expected, overrides)
+
+
+def check_config(path: str | os.PathLike, ckpt_cfg: LegoConfig, ckpt_preset: str,
+                 expected: str | LegoConfig | None, overrides=()) -> None:
+    """UsageError naming the first architecture field where the checkpoint differs from the request."""
+    label, want = expected_config(expected, overrides)
+    if want is None:
+        return
+    for name in architecture_fields():
+        have, need = getattr(ckpt_cfg, name), getattr(want, name)
+        if have != need:
+            raise UsageError(f"{path}: checkpoint was trained with preset {ckpt_preset!r} and {name}={have!r}, "
+                             f"but {label} expects {name}={need!r}")
+
+
+def load_model(path: str | os.PathLike, expected_preset: str | LegoConfig | None = None, *, overrides=(),
+               map_location: str | torch.device = "cpu"):
+    """-> (model in eval mode, LegoConfig). `expected_preset` (a preset name, with optional `--set`
+    overrides, or a LegoConfig): the checkpoint must have been trained with the same architecture."""
+    from lego.model import build_model
+
+    raw = read_checkpoint(path)
+    cfg = LegoConfig.from_dict(dict(raw["config"]), source=f"{path} config")
+    check_config(path, cfg, raw.get("preset", "custom"), expected_preset, overrides)
+    # never download weights while rebuilding: the checkpoint holds all of them
+    model = build_model(LegoConfig.from_dict({**cfg.to_dict(), "pretrained_backbone": False}, source=str(path)))
+    missing, unexpected = model.load_state_dict(raw["state_dict"], strict=False)
+    if missing or unexpected:
+        raise DataError(f"{path}: checkpoint weights do not fit its config (missing {missing[:3]}, "
+                        f"unexpected {unexpected[:3]}); expected a checkpoint written by this version of lego")
+    return model.to(map_location).eval(), cfg
+
+
+def checkpoint_info(path: str | os.PathLike) -> dict[str, Any]:
+    """Everything but the weights: preset, git commit, config, step (for reports)."""
+    raw = read_checkpoint(path)
+    return {k: v for k, v in raw.items() if k != "state_dict"}

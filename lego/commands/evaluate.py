@@ -1,0 +1,86 @@
+"""`python -m lego eval --ckpt CKPT --data DIR --views 1,2,3,4,5,8,12,16,20 --out FILE.json`.
+
+IoU at tau and F-score@1% per category and overall, for each view count; writes FILE.json,
+FILE.csv and FILE.md (see lego.evaluate). `--baseline` instead scores the trivial baselines
+(mean training grid, per-category mean grid; lego.baselines) and needs no checkpoint.
+"""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a checkpoint at several view counts (IoU, F-score@1%%)")
+    p.add_argument("--ckpt", metavar="CKPT", help="model.pt or a Lightning .ckpt written by `train`")
+    p.add_argument("--data", required=True, metavar="DIR", help="dataset root in the 3D-R2N2 layout")
+    p.add_argument("--views", default=None, metavar="K,K,...",
+                   help="view counts (default 1,2,3,4,5,8,12,16,20 for -M; 1 for -S)")
+    p.add_argument("--out", required=True, metavar="FILE.json", help="results; .csv and .md are written next to it")
+    p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--max-objects", type=int, default=None, metavar="N", help="only the first N objects")
+    p.add_argument("--preset", default=None, metavar="NAME", help="fail unless the checkpoint has this preset's architecture")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --preset: overrides of the expected config")
+    p.add_argument("--threshold", type=float, default=None, help="occupancy threshold (default: the checkpoint's, 0.3)")
+    p.add_argument("--no-fscore", action="store_true", help="IoU only (faster)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
+    p.add_argument("--from-scratch", action="store_true",
+                   help="run the whole model for every view count (no backbone-feature reuse; for checking)")
+    p.add_argument("--per-object", action="store_true", help="also store every object's scores in the JSON")
+    p.add_argument("--baseline", action="store_true", help="score the trivial baselines instead of a checkpoint")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+
+    from lego.errors import UsageError
+
+    if args.baseline:
+        return _run_baselines(args)
+    if not args.ckpt:
+        raise UsageError("--ckpt: required (a model.pt or .ckpt from `train`), unless --baseline is given")
+    if args.threshold is not None and not 0 < args.threshold < 1:
+        raise UsageError(f"--threshold {args.threshold}: expected a value in (0, 1)")
+    from lego.checkpoint import checkpoint_info, load_model
+    from lego.evaluate import DEFAULT_VIEWS, evaluate, parse_views, write_results
+    from lego.train import check_data_root
+
+    if args.overrides and not args.preset:
+        raise UsageError("--set: only meaningful with --preset (the expected config)")
+    model, cfg = load_model(args.ckpt, args.preset, overrides=args.overrides)
+    check_data_root(args.data)
+    views = parse_views(args.views) if args.views else (list(DEFAULT_VIEWS) if cfg.variant == "m" else [1])
+    info = checkpoint_info(args.ckpt)
+    meta = {"checkpoint": str(args.ckpt), "preset": info.get("preset"), "git_commit": info.get("git_commit"),
+            "global_step": info.get("global_step")}
+    results = evaluate(model, cfg, args.data, views, split=args.split, max_objects=args.max_objects,
+                       reuse_features=not args.from_scratch, with_fscore=not args.no_fscore,
+                       threshold=args.threshold, batch_size=args.batch_size, device=args.device, progress=True,
+                       per_object=args.per_object, meta=meta)
+    paths = write_results(results, args.out, title=f"{args.ckpt} on {args.data} ({args.split})")
+    summary = {k: {m: round(v, 4) for m, v in o.items() if m != "n"} for k, o in results["overall"].items()}
+    print(json.dumps({"overall": summary, **{k: str(p) for k, p in paths.items()}}))
+    return 0
+
+
+def _run_baselines(args) -> int:
+    import json
+    from pathlib import Path
+
+    from lego.baselines import baselines_markdown, evaluate_baselines
+    from lego.errors import UsageError
+    from lego.evaluate import _atomic_write_text
+    from lego.train import check_data_root
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".json":
+        raise UsageError(f"--out {out}: expected a .json file name (the .md goes next to it)")
+    check_data_root(args.data)
+    results = evaluate_baselines(args.data, split=args.split, tau=args.threshold or 0.3,
+                                 max_objects=args.max_objects, with_fscore=not args.no_fscore)
+    _atomic_write_text(out, json.dumps(results, indent=2) + "\n")
+    _atomic_write_text(out.with_suffix(".md"), baselines_markdown(results))
+    print(json.dumps({name: {rule: {"threshold": r["threshold"], "iou": round(r["overall"]["all"]["iou"], 4)}
+                             for rule, r in rules.items()} for name, rules in results["baselines"].items()}))
+    return 0

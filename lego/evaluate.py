@@ -1,0 +1,262 @@
+"""Evaluation at many view counts (§4.1): IoU at tau = cfg.threshold and F-score@1%, per category and overall.
+
+Protocol: every test object gets a fixed, nested view order (`lego.data.eval_dataset`), so its
+k-view input is the first k views. For -M the backbone runs once per view of an object: the tokens
+of all max(views) views are computed once (`model.embed_views`) and each view count decodes its
+own prefix (`model.decode(tokens[:, :k])`). Views are embedded independently, so this gives the
+same volumes as running `model(images[:, :k])` from scratch, for a fraction of the cost
+(benchmarks/bench_eval.py). -S is evaluated on 1 view (more views concatenate patch tokens).
+
+Results (`evaluate(...)` returns, `write_results` writes FILE.json + FILE.csv + FILE.md, atomically):
+    {"meta": {...},
+     "views": [1, 2, ...],
+     "overall": {"1": {"n": int, "iou": sample-weighted mean (Pix2Vox's number),
+                       "iou_category_mean": mean of the category means, "fscore": ..., "fscore_category_mean": ...}},
+     "per_category": {"1": {"chair": {"taxonomy_id": "03001627", "n": int, "iou": ..., "fscore": ...}, ...}},
+     "per_object": [{"taxonomy_id", "model_id", "category", "iou": {"1": ...}, "fscore": {"1": ...}}]  (optional)}
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import torch
+
+from lego.config import LegoConfig
+from lego.errors import DataError, UsageError
+
+DEFAULT_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20)
+FSCORE_THRESHOLD = 0.01  # F-score@1%
+
+
+def parse_views(text: str | Sequence[int]) -> list[int]:
+    """"1,2,3" or [1, 2, 3] -> sorted unique positive view counts; UsageError otherwise."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    try:
+        views = sorted({int(str(v).strip()) for v in items if str(v).strip()})
+    except ValueError:
+        raise UsageError(f"--views {text!r}: expected comma-separated positive integers, e.g. 1,2,4,8") from None
+    if not views or views[0] < 1:
+        raise UsageError(f"--views {text!r}: expected comma-separated positive integers, e.g. 1,2,4,8")
+    return views
+
+
+# ------------------------------------------------------------------------------------ predictions
+@torch.no_grad()
+def volumes_for_views(model, images: torch.Tensor, views: Sequence[int], *, reuse_features: bool = True
+                      ) -> dict[int, torch.Tensor]:
+    """images (b, V, 3, S, S) with V >= max(views) -> {k: volume (b, n, n, n) from the first k views}.
+
+    reuse_features=True embeds the V views once and decodes each prefix of tokens; False runs the
+    whole model for every k (the reference to check it against).
+    """
+    if max(views) > images.shape[1]:
+        raise UsageError(f"view count {max(views)}: the batch holds only {images.shape[1]} views")
+    if reuse_features:
+        tokens = model.embed_views(images[:, : max(views)])  # (b, V, t, d)
+        return {k: model.decode(tokens[:, :k])["volume"] for k in views}
+    return {k: model(images[:, :k])["volume"] for k in views}
+
+
+def score(volume: torch.Tensor, gt: torch.Tensor, threshold: float, *, with_fscore: bool = True
+          ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """volume (b, n, n, n) probabilities, gt (b, n, n, n) in {0, 1} -> IoU (b,), F-score@1% (b,) or None."""
+    from lego.metrics import fscore, iou
+
+    pred = (volume >= threshold).cpu()  # Pix2Vox: torch.ge(volume, tau)
+    truth = (gt > 0.5).cpu()
+    return iou(pred, truth), (fscore(pred, truth, FSCORE_THRESHOLD) if with_fscore else None)
+
+
+# ------------------------------------------------------------------------------------ summaries
+def _mean(values: Iterable[float]) -> float:
+    values = list(values)
+    return float(sum(values) / len(values)) if values else float("nan")
+
+
+def summarize(records: list[dict[str, Any]], views: Sequence[int]) -> dict[str, Any]:
+    """Per-object records {"taxonomy_id", "category", "iou": {k: v}, "fscore": {k: v} or None} ->
+    {"overall": {k: ...}, "per_category": {k: {category: ...}}} (keys k as strings, for JSON)."""
+    overall: dict[str, Any] = {}
+    per_category: dict[str, Any] = {}
+    categories: dict[str, str] = {}
+    for r in records:
+        categories.setdefault(r["category"], r["taxonomy_id"])
+    for k in views:
+        key = str(k)
+        cats = {}
+        for name, tid in categories.items():
+            mine = [r for r in records if r["category"] == name]
+            entry = {"taxonomy_id": tid, "n": len(mine), "iou": _mean(r["iou"][key] for r in mine)}
+            if all(r.get("fscore") for r in mine):
+                entry["fscore"] = _mean(r["fscore"][key] for r in mine)
+            cats[name] = entry
+        per_category[key] = cats
+        row = {"n": len(records), "iou": _mean(r["iou"][key] for r in records),
+               "iou_category_mean": _mean(c["iou"] for c in cats.values())}
+        if records and all(r.get("fscore") for r in records):
+            row["fscore"] = _mean(r["fscore"][key] for r in records)
+            row["fscore_category_mean"] = _mean(c["fscore"] for c in cats.values())
+        overall[key] = row
+    return {"overall": overall, "per_category": per_category}
+
+
+# ------------------------------------------------------------------------------------ the loop
+def evaluate_batches(model, cfg: LegoConfig, batches: Iterable[dict], views: Sequence[int], *,
+                     reuse_features: bool = True, with_fscore: bool = True, threshold: float | None = None,
+                     device: str | torch.device = "cpu", progress: bool = False, total: int | None = None
+                     ) -> list[dict[str, Any]]:
+    """Per-object records over `batches` (the batch contract with >= max(views) nested views)."""
+    from tqdm.auto import tqdm
+
+    tau = cfg.threshold if threshold is None else threshold
+    model = model.to(device).eval()
+    records: list[dict[str, Any]] = []
+    for batch in tqdm(batches, total=total, disable=not progress, desc="eval", unit="batch"):
+        images = batch["images"].to(device)  # (b, V, 3, S, S)
+        vols = volumes_for_views(model, images, views, reuse_features=reuse_features)
+        scores = {k: score(v, batch["volume"], tau, with_fscore=with_fscore) for k, v in vols.items()}
+        for i in range(images.shape[0]):
+            records.append({
+                "taxonomy_id": batch["taxonomy_id"][i], "model_id": batch["model_id"][i],
+                "category": batch["category"][i],
+                "iou": {str(k): float(s[0][i]) for k, s in scores.items()},
+                "fscore": {str(k): float(s[1][i]) for k, s in scores.items()} if with_fscore else None,
+            })
+    return records
+
+
+def available_views(dataset) -> int:
+    """Views per object of `dataset`: the renderings present for its first object (24 in R2N2)."""
+    n = 0
+    for path in dataset.objects[0].renderings:
+        if not os.path.isfile(path):
+            break
+        n += 1
+    return n
+
+
+def eval_loader(cfg: LegoConfig, data_root: str | os.PathLike, n_views: int, *, split: str = "test",
+                max_objects: int | None = None, batch_size: int | None = None, num_workers: int | None = None):
+    """(loader, n_objects) over `split` with `n_views` fixed nested views per object (test pipeline)."""
+    from lego.data import eval_dataset, make_loader
+    from lego.train import check_data_root
+
+    check_data_root(data_root)
+    ds = eval_dataset(data_root, cfg.image_size, 1, split=split)
+    if len(ds) == 0:
+        raise DataError(f"{data_root}: split {split!r} has no objects (expected a non-empty {split} list)")
+    available = available_views(ds)
+    if n_views > available:
+        raise UsageError(f"--views {n_views}: more than the {available} views per object in {data_root}")
+    ds = eval_dataset(data_root, cfg.image_size, n_views, split=split)
+    if max_objects is not None:
+        if max_objects < 1:
+            raise UsageError(f"--max-objects {max_objects}: expected a positive count")
+        ds.objects = ds.objects[:max_objects]
+    bs = batch_size or min(cfg.batch_size, 32)
+    loader = make_loader(ds, bs, n_views, seed=cfg.seed, shuffle=False, drop_last=False,
+                         num_workers=cfg.num_workers if num_workers is None else num_workers, rank=0, world_size=1)
+    return loader, len(ds)
+
+
+def evaluate(model, cfg: LegoConfig, data_root: str | os.PathLike, views: Sequence[int] = DEFAULT_VIEWS, *,
+             split: str = "test", max_objects: int | None = None, reuse_features: bool = True,
+             with_fscore: bool = True, threshold: float | None = None, batch_size: int | None = None,
+             device: str | torch.device | None = None, progress: bool = False, per_object: bool = False,
+             meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Evaluate `model` on `split` of `data_root` at each view count; returns the results dict (module doc)."""
+    views = parse_views(views)
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    loader, n = eval_loader(cfg, data_root, max(views), split=split, max_objects=max_objects, batch_size=batch_size)
+    start = time.perf_counter()
+    records = evaluate_batches(model, cfg, loader, views, reuse_features=reuse_features, with_fscore=with_fscore,
+                               threshold=threshold, device=device, progress=progress, total=len(loader))
+    results = {
+        "meta": {"data_root": str(data_root), "split": split, "n_objects": n, "views": list(views),
+                 "threshold": cfg.threshold if threshold is None else threshold, "fscore_threshold": FSCORE_THRESHOLD,
+                 "variant": cfg.variant, "scheme": cfg.scheme, "reuse_features": reuse_features,
+                 "seconds": round(time.perf_counter() - start, 3), **(meta or {})},
+        "views": list(views),
+        **summarize(records, views),
+    }
+    if per_object:
+        results["per_object"] = records
+    return results
+
+
+# ------------------------------------------------------------------------------------ writers
+def _atomic_write_text(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def _fmt(x: float | None) -> str:
+    return "" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.4f}"
+
+
+def table_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Long-format rows: one per (view count, category), plus the two overall means per view count."""
+    rows = []
+    for key in map(str, results["views"]):
+        for name, c in sorted(results["per_category"][key].items()):
+            rows.append({"views": int(key), "category": name, "taxonomy_id": c["taxonomy_id"], "n_objects": c["n"],
+                         "iou": c["iou"], "fscore": c.get("fscore")})
+        o = results["overall"][key]
+        rows.append({"views": int(key), "category": "mean (samples)", "taxonomy_id": "", "n_objects": o["n"],
+                     "iou": o["iou"], "fscore": o.get("fscore")})
+        rows.append({"views": int(key), "category": "mean (categories)", "taxonomy_id": "", "n_objects": o["n"],
+                     "iou": o["iou_category_mean"], "fscore": o.get("fscore_category_mean")})
+    return rows
+
+
+def to_csv(results: dict[str, Any]) -> str:
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=["views", "category", "taxonomy_id", "n_objects", "iou", "fscore"])
+    writer.writeheader()
+    for row in table_rows(results):
+        writer.writerow({**row, "iou": _fmt(row["iou"]), "fscore": _fmt(row["fscore"])})
+    return out.getvalue()
+
+
+def to_markdown(results: dict[str, Any], title: str | None = None) -> str:
+    """Two tables like the paper's Table 1: IoU and F-score@1%, categories x view counts."""
+    keys = list(map(str, results["views"]))
+    cats = sorted(results["per_category"][keys[0]])
+    lines = [f"# {title}", ""] if title else []
+    meta = results.get("meta", {})
+    lines.append(f"split `{meta.get('split', '?')}`, {meta.get('n_objects', '?')} objects, "
+                 f"IoU at tau = {meta.get('threshold', '?')}, F-score@1%")
+    for metric, label in (("iou", "IoU"), ("fscore", "F-score@1%")):
+        if metric == "fscore" and "fscore" not in results["overall"][keys[0]]:
+            continue
+        lines += ["", f"## {label}", "", "| category | " + " | ".join(f"{k} view{'s' * (k != '1')}" for k in keys) + " |",
+                  "|---|" + "---:|" * len(keys)]
+        for c in cats:
+            lines.append(f"| {c} | " + " | ".join(_fmt(results["per_category"][k][c].get(metric)) for k in keys) + " |")
+        lines.append("| **mean (samples)** | " + " | ".join(_fmt(results["overall"][k].get(metric)) for k in keys) + " |")
+        lines.append("| **mean (categories)** | "
+                     + " | ".join(_fmt(results["overall"][k].get(f"{metric}_category_mean")) for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_results(results: dict[str, Any], path: str | os.PathLike, title: str | None = None) -> dict[str, Path]:
+    """FILE.json plus FILE.csv and FILE.md next to it, each written atomically; returns the paths."""
+    path = Path(path)
+    if path.suffix.lower() != ".json":
+        raise UsageError(f"--out {path}: expected a .json file name (the .csv and .md go next to it)")
+    return {
+        "json": _atomic_write_text(path, json.dumps(results, indent=2, sort_keys=False, allow_nan=True) + "\n"),
+        "csv": _atomic_write_text(path.with_suffix(".csv"), to_csv(results)),
+        "md": _atomic_write_text(path.with_suffix(".md"), to_markdown(results, title)),
+    }

@@ -1,0 +1,321 @@
+"""The one place training code imports Lightning: a LightningModule around the pure-torch model.
+
+`LitLegoFormer` adds what training needs to `lego.model.LegoFormer` and nothing else:
+  - Adagrad with a linear warm-up of the learning rate, then constant (§4.1: lr 0.01, 10K steps,
+    no decay): lr(step) = cfg.lr * min(1, (step + 1) / cfg.warmup_steps), stepped every optimizer step;
+  - the MSE loss on the clipped volume (§3.1), `lego.losses.mse_loss`;
+  - IoU at cfg.threshold, logged as `train_iou` / `val_iou` next to `train_loss` / `val_loss` from
+    one `_shared_step(batch, mode)`; validation metrics are reduced across ranks (torchmetrics);
+  - a stop with a one-line error when the loss is NaN or infinite (`NonFiniteLossError`).
+Scheme "naive" is trained with teacher forcing (target = the ground truth) and validated
+autoregressively, as §3.2 describes.
+
+Also here: `CSVLogger`, which appends one row per logged step to RUN_DIR/metrics.csv and survives
+`--resume` (Lightning's own CSV logger deletes an existing metrics.csv).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import os
+from pathlib import Path
+from typing import Any
+
+import pytorch_lightning as pl
+import torch
+from pytorch_lightning.loggers import Logger
+from pytorch_lightning.utilities import rank_zero_only
+from torchmetrics import MeanMetric
+
+from lego.config import LegoConfig
+from lego.losses import NonFiniteLossError, check_finite, mse_loss
+from lego.model import build_model
+
+
+def warmup_factor(step: int, warmup_steps: int) -> float:
+    """Multiplier of cfg.lr at optimizer step `step` (0-based): linear warm-up, then 1 (the reference code)."""
+    if warmup_steps <= 0:
+        return 1.0
+    return min(1.0, (step + 1) / warmup_steps)
+
+
+def step_seed(seed: int, step: int, rank: int) -> int:
+    """Seed of the model's own randomness (dropout) at one training step of one rank.
+
+    A pure function of (seed, step, rank), so a resumed run draws the same dropout masks as an
+    uninterrupted one without storing random-generator states in the checkpoint.
+    """
+    digest = hashlib.sha256(f"lego-step:{seed}:{step}:{rank}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & 0x7FFF_FFFF_FFFF_FFFF
+
+
+class LitLegoFormer(pl.LightningModule):
+    """Training wrapper. `config` is a LegoConfig or its `to_dict()`; it is saved as a hyperparameter,
+    so a Lightning checkpoint is self-describing (`LitLegoFormer.load_from_checkpoint(path)`)."""
+
+    def __init__(self, config: dict[str, Any] | LegoConfig, preset: str = "custom"):
+        super().__init__()
+        config_dict = config.to_dict() if isinstance(config, LegoConfig) else dict(config)
+        self.save_hyperparameters({"config": config_dict, "preset": preset})
+        self.cfg = LegoConfig.from_dict(config_dict, source="LitLegoFormer config")
+        self.preset = preset
+        self.model = build_model(self.cfg)
+        self.val_loss = MeanMetric()  # per-sample means, reduced across ranks at epoch end
+        self.val_iou = MeanMetric()
+
+    def forward(self, images: torch.Tensor, target: torch.Tensor | None = None) -> dict:
+        """images (b, v, 3, S, S) -> the model's output dict (see LegoFormer)."""
+        return self.model(images, target=target)
+
+    # ------------------------------------------------------------------ steps
+    def _shared_step(self, batch: dict, mode: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> (loss scalar, per-sample squared error (b,), per-sample IoU (b,)) for mode "train" or "val"."""
+        from lego.metrics import iou
+
+        images, volume = batch["images"], batch["volume"]  # (b, v, 3, S, S), (b, n, n, n)
+        teacher = self.cfg.scheme == "naive" and mode == "train"  # §3.2: teacher forcing only in training
+        out = self.model(images, target=volume if teacher else None)
+        pred = out["volume"]  # (b, n, n, n), already clipped to [0, 1]
+        loss = mse_loss(pred, volume)
+        per_sample_mse = ((pred.detach() - volume) ** 2).flatten(1).mean(1)  # (b,)
+        per_sample_iou = iou(pred.detach() >= self.cfg.threshold, volume > 0.5).to(pred.dtype)  # (b,)
+        return loss, per_sample_mse, per_sample_iou
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        torch.manual_seed(step_seed(self.cfg.seed, self.global_step, self.global_rank))
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        loss, _, per_iou = self._shared_step(batch, "train")
+        finite = bool(torch.isfinite(loss.detach()))
+        if self._trainer is not None:  # all ranks stop together (one all-reduce of a flag under DDP)
+            finite_everywhere = self._trainer.strategy.reduce_boolean_decision(finite, all=True)
+        else:
+            finite_everywhere = finite
+        if not finite_everywhere:
+            check_finite(loss.detach(), step=self.global_step, batch_idx=batch_idx, epoch=self.current_epoch)
+            raise NonFiniteLossError(f"training loss is NaN or infinite on another rank at global step "
+                                     f"{self.global_step}, batch {batch_idx} of epoch {self.current_epoch}: stopping the run")
+        b = batch["volume"].shape[0]
+        self.log("train_loss", loss, on_step=True, on_epoch=False, prog_bar=True, sync_dist=True, batch_size=b)
+        self.log("train_iou", per_iou.mean(), on_step=True, on_epoch=False, prog_bar=True, sync_dist=True,
+                 batch_size=b)
+        self.log("lr", self.optimizers().param_groups[0]["lr"], on_step=True, on_epoch=False, batch_size=b)
+        return loss
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        _, per_mse, per_iou = self._shared_step(batch, "val")
+        self.val_loss.update(per_mse)
+        self.val_iou.update(per_iou)
+        # logging the metric objects makes Lightning compute (all-reduce) them once per validation run
+        self.log("val_loss", self.val_loss, on_step=False, on_epoch=True, prog_bar=True)
+        self.log("val_iou", self.val_iou, on_step=False, on_epoch=True, prog_bar=True)
+
+    # ------------------------------------------------------------------ optimisation
+    def configure_optimizers(self):
+        params = [p for p in self.model.parameters() if p.requires_grad]  # a frozen VGG16 is left out
+        optimizer = torch.optim.Adagrad(params, lr=self.cfg.lr)
+        warmup = self.cfg.warmup_steps
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: warmup_factor(step, warmup))
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1}}
+
+
+class CSVLogger(Logger):
+    """Append-only CSV of logged metrics at `path` (one row per logged step; columns grow as needed).
+
+    On resume, rows from steps after the resumed checkpoint (written by the killed run before it died)
+    are dropped first, so the file reads like that of an uninterrupted run. Writes on rank zero only;
+    each save rewrites the whole (small) file atomically.
+    """
+
+    FIRST = ["step", "epoch", "train_loss", "train_iou", "val_loss", "val_iou", "lr"]
+
+    def __init__(self, path: str | os.PathLike):
+        super().__init__()
+        self.path = Path(path)
+        self._rows: list[dict[str, Any]] = []
+        self._pending: list[dict[str, Any]] = []
+
+    @property
+    def name(self) -> str:
+        return "lego"
+
+    @property
+    def version(self) -> str:
+        return "0"
+
+    @property
+    def save_dir(self) -> str:
+        return str(self.path.parent)
+
+    @rank_zero_only
+    def log_hyperparams(self, params: Any, *args: Any, **kwargs: Any) -> None:
+        pass  # config.json in the run folder holds the config
+
+    @rank_zero_only
+    def truncate_from(self, step: int) -> None:
+        """Forget rows logged at `step` or later (a run resumed from a checkpoint at `step` re-logs them)."""
+        rows = self._read()
+        kept = [r for r in rows if r.get("step", "") == "" or int(float(r["step"])) < step]
+        if len(kept) != len(rows):
+            self._write(kept)
+
+    @rank_zero_only
+    def log_metrics(self, metrics: dict[str, float], step: int | None = None) -> None:
+        row = {k: (v.item() if isinstance(v, torch.Tensor) else v) for k, v in metrics.items()}
+        row["step"] = step
+        self._pending.append(row)
+
+    @rank_zero_only
+    def save(self) -> None:
+        if not self._pending:
+            return
+        rows = self._read() + self._pending
+        self._pending = []
+        self._write(rows)
+
+    @rank_zero_only
+    def finalize(self, status: str) -> None:
+        self.save()
+
+    def _read(self) -> list[dict[str, Any]]:
+        if not self.path.is_file():
+            return []
+        with open(self.path, newline="") as f:
+            return list(csv.DictReader(f))
+
+    def _write(self, rows: list[dict[str, Any]]) -> None:
+        keys = {k for r in rows for k in r}
+        header = [k for k in self.FIRST if k in keys] + sorted(keys - set(self.FIRST))
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=header)
+            writer.writeheader()
+            writer.writerows(rows)
+        os.replace(tmp, self.path)
+
+
+class ExportModel(pl.Callback):
+    """Writes the plain-dict model checkpoint (model.pt) whenever Lightning writes a checkpoint, on rank zero."""
+
+    def __init__(self, path: str | os.PathLike, cfg: LegoConfig, preset: str, commit: str):
+        self.path, self.cfg, self.preset, self.commit = Path(path), cfg, preset, commit
+
+    def on_save_checkpoint(self, trainer: pl.Trainer, pl_module: "LitLegoFormer", checkpoint: dict) -> None:
+        if trainer.is_global_zero:
+            from lego.checkpoint import save_model
+
+            save_model(self.path, pl_module.model, self.cfg, preset=self.preset, commit=self.commit,
+                       global_step=int(trainer.global_step))
+
+
+# ---------------------------------------------------------------------- exact resume of the data order
+class _SkipSampler(torch.utils.data.Sampler):
+    """`inner`'s batches of one epoch without the first `skip` (cheap: samplers yield indices/specs)."""
+
+    def __init__(self, inner, skip: int, epoch: int):
+        self.inner, self.skip, self.epoch = inner, skip, epoch
+
+    def __len__(self) -> int:
+        return max(0, len(self.inner) - self.skip)
+
+    def __iter__(self):
+        if hasattr(self.inner, "set_epoch"):
+            self.inner.set_epoch(self.epoch)
+        it = iter(self.inner)
+        for _ in range(self.skip):
+            next(it, None)
+        return it
+
+
+class ResumableLoader:
+    """Wraps the training DataLoader so that the batches of a run do not depend on where it was resumed.
+
+    At every `iter()` (Lightning calls it at the start of each epoch, and once after restoring a
+    checkpoint) the position is derived from the optimizer step count: epoch = global_step // len,
+    and the first global_step % len batches of that epoch are skipped. The wrapped sampler must make
+    an epoch's batches a pure function of its epoch (`set_epoch`, as `lego.data.ViewCountBatchSampler`
+    does). Skipping rebuilds the DataLoader once with a sampler that starts later, so skipped batches
+    are never loaded. Assumes one optimizer step per batch (no gradient accumulation, no skipped steps).
+    """
+
+    def __init__(self, loader: torch.utils.data.DataLoader, trainer_ref):
+        self.loader = loader
+        self._trainer_ref = trainer_ref  # callable -> the Trainer (or None)
+
+    @property
+    def sampler(self):  # Lightning calls sampler.set_epoch(epoch) through this
+        return self.loader.sampler
+
+    @property
+    def dataset(self):
+        return self.loader.dataset
+
+    def __len__(self) -> int:
+        return len(self.loader)
+
+    # Being "stateful" tells Lightning that resuming mid-epoch is supported (the position itself comes
+    # from the restored global step).
+    def state_dict(self) -> dict[str, int]:
+        trainer = self._trainer_ref()
+        return {"global_step": int(trainer.global_step)} if trainer is not None else {}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        pass
+
+    def position(self) -> tuple[int, int]:
+        """(epoch, batches of it already trained) from the Trainer's optimizer step count."""
+        trainer = self._trainer_ref()
+        n = len(self)
+        if trainer is None or n == 0:
+            return getattr(self.loader.sampler, "epoch", 0), 0
+        return divmod(int(trainer.global_step), n)
+
+    def __iter__(self):
+        return self._iterate(*self.position())
+
+    def _iterate(self, epoch: int, skip: int):
+        # A generator: its body (and the sampler's read of the epoch) runs at the first next(), after
+        # Lightning's own set_epoch call, which counts epochs differently after some resumes.
+        sampler = self.loader.sampler
+        if skip == 0:
+            if hasattr(sampler, "set_epoch"):
+                sampler.set_epoch(epoch)
+            yield from self.loader
+            return
+        dl = self.loader
+        resumed = type(dl)(dl.dataset, sampler=_SkipSampler(sampler, skip, epoch), batch_size=None,
+                           collate_fn=dl.collate_fn, num_workers=dl.num_workers, pin_memory=dl.pin_memory,
+                           worker_init_fn=dl.worker_init_fn, timeout=dl.timeout)
+        yield from resumed
+
+
+class ResumableDataModule(pl.LightningDataModule):
+    """Delegates to a LightningDataModule, wrapping its training loader in `ResumableLoader`."""
+
+    def __init__(self, inner: pl.LightningDataModule):
+        super().__init__()
+        self.inner = inner
+
+    def prepare_data(self) -> None:
+        self.inner.prepare_data()
+
+    def setup(self, stage: str) -> None:
+        self.inner.trainer = self.trainer
+        self.inner.setup(stage)
+
+    def train_dataloader(self):
+        return ResumableLoader(self.inner.train_dataloader(), lambda: self.trainer)
+
+    def val_dataloader(self):
+        return self.inner.val_dataloader()
+
+    def test_dataloader(self):
+        return self.inner.test_dataloader()
+
+    def state_dict(self) -> dict:
+        return self.inner.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.inner.load_state_dict(state)

@@ -1,0 +1,201 @@
+"""Training: a Lightning Trainer around `lego.lit.LitLegoFormer`, writing one run folder.
+
+RUN_DIR after `fit(cfg, data_root, RUN_DIR)`:
+    config.json             the resolved config, the preset, the git commit, the data root
+    metrics.csv             one row per logged step: step, epoch, train_loss, train_iou, lr, val_loss, val_iou
+    checkpoints/last.ckpt   the Lightning checkpoint (weights, optimizer, loop and data-loader state) that
+                            `resume=True` (`--resume`) continues from; saved every cfg.val_every_steps
+                            training steps and at the end
+    model.pt                the trained model as a plain dict (`lego.checkpoint.load_model`), written at the
+                            end and at each checkpoint
+
+Reproducibility: `seed_everything(cfg.seed, workers=True)` seeds every rank (Lightning adds the rank to the
+worker seeds); the model's own randomness (dropout) is reseeded at every step from (seed, step, rank), so
+a resumed run continues with the same random numbers; `deterministic=True` on CPU. Resuming mid-epoch is
+exact when the training DataLoader is stateful (`state_dict` / `load_state_dict`), which Lightning saves
+in last.ckpt.
+
+Multi-GPU / multi-node: `--set accelerator=gpu --set devices=4 --set strategy=ddp [--set num_nodes=2]`.
+Checkpoints, model.pt, config.json and metrics.csv are written by rank zero only; validation metrics
+are reduced across ranks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Iterable
+
+from lego.config import LegoConfig
+from lego.errors import DataError, UsageError
+
+# Fields that may change between a run and its --resume (they do not change what is computed).
+RESUMABLE_CHANGES = frozenset({"max_steps", "max_epochs", "num_workers", "val_every_steps", "log_every_steps",
+                               "accelerator", "devices", "num_nodes", "strategy"})
+
+# Lightning's messages that are noise for a student (each checked against pytorch-lightning 2.6).
+NOISE = (
+    r".*does not have many workers.*",
+    r".*Checkpoint directory .* exists and is not empty.*",
+    r".*is smaller than the logging interval.*",
+    r".*GPU available but not used.*",
+    r".*Tensor Cores.*float32_matmul_precision.*",
+    r".*litlogger.*",
+    r".*litmodels.*",
+    r".*`isinstance\(treespec, LeafSpec\)` is deprecated.*",
+    r".*Consider setting `persistent_workers=True`.*",
+)
+QUIET_LOGGERS = ("pytorch_lightning.utilities.rank_zero", "lightning_fabric.utilities.seed",
+                 "pytorch_lightning.accelerators.cuda", "lightning_fabric.utilities.distributed")
+
+
+@contextlib.contextmanager
+def quiet_lightning():
+    """Silence Lightning's known noise (GPU/TPU availability lines, tips, few-workers hints); keep real warnings."""
+    levels = {name: logging.getLogger(name).level for name in QUIET_LOGGERS}
+    with warnings.catch_warnings():
+        for pattern in NOISE:
+            warnings.filterwarnings("ignore", message=pattern)
+        for name in QUIET_LOGGERS:
+            logging.getLogger(name).setLevel(logging.WARNING)
+        try:
+            yield
+        finally:
+            for name, level in levels.items():
+                logging.getLogger(name).setLevel(level)
+
+
+def check_data_root(root: str | os.PathLike) -> Path:
+    """DataError unless `root` looks like a dataset in the 3D-R2N2 layout."""
+    from lego.data.taxonomy import TAXONOMY_FILE
+
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: data root is not a folder (expected a dataset in the 3D-R2N2 layout, "
+                        "e.g. made by `python -m lego data synth`)")
+    for need in (TAXONOMY_FILE, "ShapeNetRendering", "ShapeNetVox32"):
+        if not (root / need).exists():
+            raise DataError(f"{root}: not a dataset, {need} is missing (expected {TAXONOMY_FILE}, "
+                            "ShapeNetRendering/ and ShapeNetVox32/)")
+    return root
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _check_resume(run_dir: Path, cfg: LegoConfig) -> None:
+    saved_path = run_dir / "config.json"
+    if not saved_path.is_file():
+        return
+    try:
+        saved = json.loads(saved_path.read_text())["config"]
+    except (OSError, ValueError, KeyError) as err:
+        raise DataError(f"{saved_path}: cannot read the run's config ({err}); expected the file `train` wrote")
+    now = cfg.to_dict()
+    for key in sorted(set(saved) | set(now)):
+        if key not in RESUMABLE_CHANGES and saved.get(key) != now.get(key):
+            raise UsageError(f"--resume: config field {key}={now.get(key)!r} differs from {saved.get(key)!r} in "
+                             f"{saved_path}; expected the run's own config (only {', '.join(sorted(RESUMABLE_CHANGES))} "
+                             "may change)")
+
+
+def _deterministic(cfg: LegoConfig) -> bool:
+    """deterministic=True on CPU (where every op we use supports it); off on GPUs, for speed."""
+    import torch
+
+    if cfg.accelerator == "cpu":
+        return True
+    return not (cfg.accelerator in ("auto", "gpu", "cuda") and torch.cuda.is_available())
+
+
+def _devices(value: str):
+    """`devices` as Lightning takes it: "auto", a count or a comma-separated list of ids."""
+    return int(value) if value.lstrip("-").isdigit() else value
+
+
+def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), progress: bool = True,
+                  model_summary: bool = True):
+    """The Trainer `fit` uses (and its CSV logger), exposed for notebooks that want to drive it themselves."""
+    import pytorch_lightning as pl
+    from pytorch_lightning.callbacks import ModelCheckpoint
+
+    from lego.lit import CSVLogger
+
+    ckpt = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
+                           every_n_train_steps=max(1, cfg.val_every_steps), save_on_train_epoch_end=False)
+    logger = CSVLogger(run_dir / "metrics.csv")
+    trainer = pl.Trainer(
+        accelerator=cfg.accelerator, devices=_devices(cfg.devices), num_nodes=cfg.num_nodes, strategy=cfg.strategy,
+        precision=cfg.precision, max_steps=cfg.max_steps, max_epochs=cfg.max_epochs,
+        val_check_interval=max(1, cfg.val_every_steps), check_val_every_n_epoch=None, num_sanity_val_steps=0,
+        log_every_n_steps=max(1, cfg.log_every_steps), deterministic=_deterministic(cfg),
+        callbacks=[ckpt, *callbacks], logger=logger, default_root_dir=str(run_dir),
+        enable_progress_bar=progress, enable_model_summary=model_summary,
+        use_distributed_sampler=False,  # lego.data's batch sampler shards itself across ranks
+    )
+    return trainer, logger
+
+
+def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
+        preset: str = "custom", datamodule=None, callbacks: Iterable = (), progress: bool = True,
+        model_summary: bool = True) -> Path:
+    """Train LegoFormer on the dataset at `data_root`, writing the run folder `out_dir` (see the module
+    docstring). Returns the path of the plain model checkpoint (out_dir/model.pt).
+
+    resume=True continues from out_dir/checkpoints/last.ckpt with the same config (max_steps/max_epochs
+    may be raised). `datamodule` replaces `LegoDataModule(cfg, data_root)` (tests); `callbacks` are added
+    to the Trainer's. Raises NonFiniteLossError when the loss turns NaN/inf, UsageError/DataError on bad input.
+    """
+    import pytorch_lightning as pl
+    import torch
+    from pytorch_lightning.utilities import rank_zero_only
+
+    from lego.checkpoint import git_commit, save_model
+    from lego.lit import ExportModel, LitLegoFormer, ResumableDataModule
+
+    cfg.validate()
+    run_dir = Path(out_dir)
+    last = run_dir / "checkpoints" / "last.ckpt"
+    if resume and not last.is_file():
+        raise UsageError(f"--resume: {last} not found (expected the run folder of an earlier `train`)")
+    if not resume and last.is_file():
+        raise UsageError(f"{run_dir}: already holds a run ({last.relative_to(run_dir)}); "
+                         "expected --resume to continue it, or a new --out folder")
+    if resume:
+        _check_resume(run_dir, cfg)
+    if datamodule is None:
+        from lego.data.datamodule import LegoDataModule
+
+        check_data_root(data_root)
+        datamodule = LegoDataModule(cfg, data_root)
+
+    commit = git_commit()
+    with quiet_lightning():
+        pl.seed_everything(cfg.seed, workers=True)
+        if rank_zero_only.rank == 0:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(run_dir / "config.json", {"preset": preset, "git_commit": commit,
+                                                        "data_root": str(data_root), "config": cfg.to_dict()})
+        export = ExportModel(run_dir / "model.pt", cfg, preset, commit)
+        trainer, logger = build_trainer(cfg, run_dir, callbacks=[export, *callbacks], progress=progress,
+                                        model_summary=model_summary)
+        lit = LitLegoFormer(cfg, preset=preset)
+        if resume:
+            step = torch.load(last, map_location="cpu", weights_only=True).get("global_step", 0)
+            logger.truncate_from(int(step))
+        trainer.fit(lit, datamodule=ResumableDataModule(datamodule), ckpt_path=str(last) if resume else None, weights_only=True)
+        trainer.save_checkpoint(last, weights_only=False)  # the state at the end, for a later --resume
+        if trainer.is_global_zero:
+            save_model(run_dir / "model.pt", lit.model, cfg, preset=preset, commit=commit,
+                       global_step=int(trainer.global_step))
+    return run_dir / "model.pt"
