@@ -11,6 +11,7 @@ dependencies:
       - "torch>=2.3"
       - "torchvision>=0.18"
       - "pytorch-lightning>=2.2"
+      - "torchmetrics>=1.0"
       - "numpy>=1.24"
       - "scipy>=1.10"
       - "pillow>=10.0"
