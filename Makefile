@@ -28,5 +28,14 @@ test-all: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_model.py
 
+# The main job: the synthetic `small` dataset (made if missing), every ablation notebook at the `small`
+# preset with papermill (each unique model trained once, finished runs skipped), then the tables and
+# figures under results/ and results/RUN_RECORD.md. `make tables` again resumes an interrupted sweep.
+SMALL_DATA := data/synthetic-small
+tables: $(STAMP)
+	start=$$(date +%s) && \
+	{ test -f $(SMALL_DATA)/ShapeNet.json || $(PY) -m lego data synth --out $(SMALL_DATA) --preset small --seed 0; } && \
+	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --results results --workers 2 --since $$start
+
 clean-venv:
 	rm -rf $(VENV)

@@ -1,0 +1,142 @@
+"""Each ablation notebook, executed with papermill exactly as `python -m lego sweep` executes it (the
+same `sweep.execute`), on one tiny dataset with 2 training steps, asserting on its metrics.json.
+
+The settings are chosen so the shared model cache is exercised: query_count (12 queries),
+train_views (4 views) and decoding_schemes (lego) need the same base model, which one of them trains
+and the others reuse; weight_sharing (shared) and main_results (-S) train their own. Two runs at a
+time, as `--workers 2` does. Plus static checks of the notebooks' parameters cells.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from lego import sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+SETTINGS = {  # executed in this order
+    "query_count": 12, "train_views": 4, "weight_sharing": True, "decoding_schemes": "lego", "main_results": "s",
+}
+EVAL_VIEWS = "1,2"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    from lego.data.synth import PRESETS, generate
+
+    return generate(tmp_path_factory.mktemp("data") / "synthetic-tiny", PRESETS["tiny"], 0, workers=2,
+                    progress=False)
+
+
+@pytest.fixture(scope="module")
+def executed(dataset, tmp_path_factory) -> dict[str, tuple[sweep.Run, dict]]:
+    """Every notebook executed once by the sweep, two at a time: {ablation: (its Run, its status.json)}."""
+    out_dir = tmp_path_factory.mktemp("sweep")
+    runs = sweep.plan("tiny", str(dataset), out_dir / "results", only=list(SETTINGS), eval_views=EVAL_VIEWS,
+                      max_steps=2, model_cache=str(out_dir / "models"))
+    picked = [r for r in runs if r.params[sweep.ABLATIONS[r.ablation].param] == SETTINGS[r.ablation]]
+    summary = sweep.run_sweep(picked, workers=2, threads=1, timeout=300, progress=False, log=lambda *_: None)
+    by_id = {s["run_id"]: s for s in summary["runs"]}
+    return {r.ablation: (r, by_id[r.run_id]) for r in picked}
+
+
+def _metrics(executed, name) -> dict:
+    run, status = executed[name]
+    assert status["status"] == "ok", f"{name}: {status.get('error')}\n{status.get('log_tail', '')[-2000:]}"
+    return json.loads((run.run_dir / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize("name", list(SETTINGS))
+def test_notebook_writes_its_run_folder(executed, name):
+    run, _ = executed[name]
+    m = _metrics(executed, name)
+    assert m["format"] == sweep.METRICS_FORMAT and m["ablation"] == name
+    assert m["run_id"] == run.run_id and m["params_hash"] == run.params_hash  # the sweep recognises it as done
+    assert sweep.run_status(run) == "done"
+    assert m["setting"] == {sweep.ABLATIONS[name].param: SETTINGS[name]}
+    views = [1] if name == "main_results" else [1, 2]
+    assert m["views"] == views and m["n_test_objects"] == 13
+    for k in views:
+        o = m["overall"][str(k)]
+        assert 0.0 <= o["iou"] <= 1.0 and 0.0 <= o["fscore"] <= 1.0 and o["n"] == 13
+        assert len(m["per_category"][str(k)]) == 13
+    for b in ("mean_grid", "category_mean"):
+        assert 0.0 < m["baselines"][b]["best_train"]["iou"] < 1.0
+    assert m["model"]["global_step"] == 2 and m["config"]["max_steps"] == 2
+    assert m["env"]["torch"] and m["wall_seconds"] > 0
+    cfg = json.loads((run.run_dir / "config.json").read_text())
+    assert cfg["preset"] == "tiny" and cfg["config"] == m["config"]
+    assert (run.run_dir / "notebook.ipynb").is_file()
+    assert (run.run_dir / "figures" / "iou_fscore.png").stat().st_size > 1000
+    scene = (run.run_dir / "scene.html").read_text()
+    assert 'src="../../assets/meshcat-viewer.min.js"' in scene and "legoCommands" in scene
+    from lego.viz.scene import VIEWER_JS
+
+    assert VIEWER_JS.read_text(encoding="utf-8")[:300] not in scene  # the 2.3 MB viewer is not inlined
+    assert (run.run_dir.parent.parent / "assets" / "meshcat-viewer.min.js").is_file()
+
+
+def test_the_shared_model_is_trained_once(executed):
+    q, tv, schemes = (_metrics(executed, n) for n in ("query_count", "train_views", "decoding_schemes"))
+    # whichever ran first trained it; the sweep held the others back until it was cached
+    assert sorted(m["model"]["reused"] for m in (q, tv, schemes)) == [False, True, True]
+    assert q["model"]["key"] == tv["model"]["key"] == schemes["model"]["key"]
+    assert q["overall"] == tv["overall"]  # the same model on the same test split
+    assert _metrics(executed, "weight_sharing")["model"]["key"] != q["model"]["key"]
+    folder = Path(q["model"]["path"]).parent
+    assert len(list(folder.glob("eval-*.json"))) == 1  # and evaluated once, the results kept beside it
+
+
+def test_ablation_specific_measurements(executed):
+    counts = _metrics(executed, "weight_sharing")["extra"]["param_counts"]
+    assert counts["paper_m"]["total"] == 30_590_304  # the paper: 30.6M with sharing
+    assert 0 < counts["run"]["total"] < counts["paper_m"]["total"]
+    inference = _metrics(executed, "decoding_schemes")["extra"]["inference"]
+    assert inference["time_ms_median"] > 0 and inference["batch"] == 4 and inference["views"] == 4
+    assert inference["peak_memory_mb"] is None or inference["peak_memory_mb"] > 0
+    main = _metrics(executed, "main_results")
+    assert main["config"]["variant"] == "s" and main["config"]["train_views"] == 1
+    run, _ = executed["query_count"]
+    assert (run.run_dir / "figures" / "parts.png").is_file()
+
+
+def test_tables_from_the_executed_runs(executed):
+    from lego import collect
+
+    results = executed["query_count"][0].run_dir.parent.parent
+    collect.collect(results, paper_dir=ROOT / "results" / "paper")
+    md = (results / "query_count.md").read_text()
+    q = _metrics(executed, "query_count")
+    assert f"{q['overall']['1']['iou']:.3f} (0.617)" in md  # 12 queries at 1 view, beside the paper's
+    assert "missing (0.585)" in md  # 2 queries were not run
+
+
+# ------------------------------------------------------------------------------------ static checks
+@pytest.mark.parametrize("name", list(sweep.ABLATIONS))
+def test_parameters_cell(name):
+    nb = nbformat.read(ROOT / sweep.ABLATIONS[name].notebook, as_version=4)
+    tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
+    assert len(tagged) == 1, "expected exactly one cell tagged `parameters`"
+    i = tagged[0]
+    assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# ")
+    assert [c.cell_type for c in nb.cells[:i]].count("code") == 1, "expected one setup cell before the parameters"
+    names = []
+    for line in nb.cells[i].source.splitlines():
+        tree = ast.parse(line.split("  #")[0])
+        target = tree.body[0].targets[0].id
+        assert target.isupper(), line
+        value = ast.literal_eval(tree.body[0].value)
+        assert isinstance(value, (bool, int, float, str)), f"{line}: expected a scalar"
+        assert "  # " in line, f"{line}: expected a comment listing the allowed values"
+        names.append(target)
+    assert {"PRESET", "DATA_DIR", "SEED", "EVAL_VIEWS", "RUN_DIR", "MODEL_CACHE", sweep.ABLATIONS[name].param} <= set(names)
+    config_cell = nb.cells[i + 1].source
+    assert f'sweep.ablation_config("{name}", PRESET, {sweep.ABLATIONS[name].param}' in config_cell
+    code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
+    assert "from lego import" in code and "LEGO_TINY" in code and "\nclass " not in code
+    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")

@@ -1,0 +1,366 @@
+"""The sweep and the tables: grids and run ids, the shared model cache, skip-finished / failed-run
+handling with papermill, the collector on hand-made run folders, and the transcribed paper tables.
+
+Fast: no training here (the ablation notebooks themselves run in test_ablation_notebooks.py). The
+papermill tests execute two throw-away notebooks that only write metrics.json or raise.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbformat.v4 import new_code_cell, new_notebook
+
+from lego import collect, sweep
+from lego.cli import main
+from lego.errors import DataError, UsageError
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "results" / "paper"
+
+
+@pytest.fixture()
+def fake_data(tmp_path) -> Path:
+    """Just enough of a dataset for fingerprints and plans: the taxonomy file."""
+    root = tmp_path / "data"
+    root.mkdir()
+    (root / "ShapeNet.json").write_text(json.dumps([{"taxonomy_id": "03001627", "train": ["a"], "test": ["b"]}]))
+    return root
+
+
+# ------------------------------------------------------------------------------------ grids and ids
+def test_grids_are_the_papers():
+    assert sweep.ABLATIONS["query_count"].values == (2, 3, 4, 6, 8, 12, 16)
+    assert sweep.ABLATIONS["train_views"].values == (2, 4, 8, 0)
+    assert sweep.ABLATIONS["decoding_schemes"].values == ("naive", "naive_nar", "naive_full", "lego")
+    assert sweep.parse_eval_views(sweep.EVAL_VIEWS) == [1, 2, 3, 4, 5, 8, 12, 16, 20]
+    for abl in sweep.ABLATIONS.values():
+        assert (ROOT / abl.notebook).is_file(), abl.notebook
+        assert (PAPER / f"{abl.paper_table}.csv").is_file()
+
+
+def test_run_id_and_hash():
+    p = dict(PRESET="tiny", DATA_DIR="data/x", SEED=0, EVAL_VIEWS="1,2", MAX_STEPS=-1, N_QUERIES=6)
+    a = sweep.describe_run("query_count", **p)
+    assert a == sweep.describe_run("query_count", **p, RUN_DIR="/else", MODEL_CACHE="/where")  # not in the hash
+    assert a["run_id"] == f"q6-seed0-{a['params_hash']}" and len(a["params_hash"]) == 8
+    assert sweep.describe_run("query_count", **{**p, "DATA_DIR": "data/x/"})["params_hash"] == a["params_hash"]
+    for change in ({"SEED": 1}, {"PRESET": "small"}, {"N_QUERIES": 8}, {"EVAL_VIEWS": "1"}, {"MAX_STEPS": 5}):
+        assert sweep.describe_run("query_count", **{**p, **change})["params_hash"] != a["params_hash"], change
+    assert sweep.describe_run("train_views", **{**p, "TRAIN_VIEWS": 0})["run_id"].startswith("tv1-10-seed0-")
+    with pytest.raises(UsageError, match="N_QUERIES"):
+        sweep.describe_run("query_count", PRESET="tiny")
+    with pytest.raises(UsageError, match="unknown ablation"):
+        sweep.describe_run("nope", PRESET="tiny")
+
+
+def test_configs_share_the_base_model(fake_data):
+    key = lambda abl, v: sweep.model_key(sweep.ablation_config(abl, "tiny", v), fake_data)  # noqa: E731
+    base = key("query_count", 12)
+    assert key("train_views", 4) == key("weight_sharing", False) == key("decoding_schemes", "lego") == base
+    assert key("main_results", "m") == key("train_views", 8) != base
+    assert len({base, key("query_count", 2), key("weight_sharing", True), key("decoding_schemes", "naive")}) == 4
+    s = sweep.ablation_config("main_results", "tiny", "s")
+    assert (s.variant, s.train_views, s.n_queries) == ("s", 1, 12)
+    assert sweep.eval_views_for(s, "1,2,4") == [1]
+    cfg = sweep.ablation_config("train_views", "tiny", 0, seed=3, max_steps=7)
+    assert (cfg.train_views, cfg.seed, cfg.max_steps) == (0, 3, 7)
+    # the test-time threshold does not change the trained weights, the data does
+    import dataclasses
+
+    assert sweep.model_key(dataclasses.replace(cfg, threshold=0.5), fake_data) == sweep.model_key(cfg, fake_data)
+    (fake_data / "ShapeNet.json").write_text("[]")
+    assert sweep.model_key(cfg, fake_data) != key("train_views", 0)
+
+
+def test_a_change_of_the_training_code_retrains(fake_data, monkeypatch):
+    cfg = sweep.ablation_config("query_count", "tiny", 12)
+    before = sweep.model_key(cfg, fake_data)
+    assert sweep.code_fingerprint() == sweep.code_fingerprint(sweep.TRAINING_CODE) != sweep.code_fingerprint(("sweep.py",))
+    monkeypatch.setattr(sweep, "code_fingerprint", lambda patterns=sweep.TRAINING_CODE: "edited")
+    assert sweep.model_key(cfg, fake_data) != before
+
+
+def test_plan_trains_each_unique_model_once(fake_data, tmp_path):
+    runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", model_cache=str(tmp_path / "models"))
+    assert len(runs) == 7 + 4 + 2 + 4 + 2
+    assert len({r.model_key for r in runs}) == 15  # 19 runs, 4 reuse a model another table trains
+    assert len({r.run_dir for r in runs}) == 19
+    two = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"], seeds=2)
+    assert [(r.params["SHARE_LAYERS"], r.params["SEED"]) for r in two] == [(False, 0), (False, 1), (True, 0), (True, 1)]
+    with pytest.raises(UsageError):
+        sweep.plan("tiny", str(fake_data), tmp_path, only=["bogus"])
+
+
+def test_next_runnable_skips_models_being_trained(fake_data, tmp_path):
+    runs = sweep.plan("tiny", str(fake_data), tmp_path, only=["train_views", "weight_sharing"])
+    tv2, tv4, tv8, tv0, vanilla, shared = runs
+    assert sweep.next_runnable([tv4, vanilla, shared], set()) is tv4
+    assert sweep.next_runnable([vanilla, shared], {tv4.model_key}) is shared  # vanilla would wait for tv4's training
+    assert sweep.next_runnable([vanilla], {tv4.model_key}) is None
+
+
+def test_tiny_settings_shrink(tmp_path):
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    (tiny / "lego_synth.json").write_text(json.dumps({"objects_per_category": 3}))
+    assert sweep.tiny_settings(str(tiny), "1,2,3,4,5,8", -1) == ("tiny", str(tiny), "1,2,3,4", sweep.TINY_MAX_STEPS)
+    assert sweep.tiny_settings(str(tiny), "8,12", 3)[2:] == ("1", 3)
+
+
+# ------------------------------------------------------------------------------------ the model cache
+def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch):
+    import lego.checkpoint
+    import lego.train
+
+    calls = []
+
+    def fake_fit(cfg, data_root, out_dir, resume=False, **kw):
+        calls.append(resume)
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "model.pt").write_text("weights")
+        return out / "model.pt"
+
+    monkeypatch.setattr(lego.train, "fit", fake_fit)
+    monkeypatch.setattr(lego.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
+    monkeypatch.setattr(lego.checkpoint, "checkpoint_info", lambda path: {"global_step": 7})
+    cfg = sweep.ablation_config("query_count", "tiny", 12)
+    cache = tmp_path / "models"
+    model, info = sweep.train_or_load(cfg, fake_data, cache)
+    assert model == "model" and info["reused"] is False and calls == [False]
+    model, again = sweep.train_or_load(cfg, fake_data, cache)
+    assert again["reused"] is True and again["key"] == info["key"] and calls == [False]
+    # killed mid-training: a checkpoint but no cache.json -> resume; no checkpoint -> start over
+    folder = cache / info["key"]
+    (folder / "cache.json").unlink()
+    (folder / "checkpoints").mkdir()
+    (folder / "checkpoints" / "last.ckpt").write_text("state")
+    sweep.train_or_load(cfg, fake_data, cache)
+    assert calls == [False, True]
+    assert json.loads((folder / "cache.json").read_text())["resumed"] is True
+    assert sweep.cached_model_path(cfg, fake_data, cache) == folder / "model.pt"
+
+
+def test_data_fingerprint_names_a_missing_dataset(tmp_path):
+    with pytest.raises(DataError, match="ShapeNet.json is missing"):
+        sweep.data_fingerprint(tmp_path / "nope")
+
+
+# ------------------------------------------------------------------------------------ papermill runs
+FAKE = '''import json, os
+from lego import sweep
+RUN = sweep.describe_run("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED, EVAL_VIEWS=EVAL_VIEWS,
+                         MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
+if SHARE_LAYERS:
+    raise ValueError("deliberate failure for the test")
+sweep.write_json_atomic(os.path.join(RUN_DIR, "metrics.json"), {**RUN, "overall": {}})'''
+
+
+@pytest.fixture()
+def fake_notebooks(tmp_path) -> Path:
+    """A stand-in weight_sharing notebook: writes metrics.json for vanilla, raises for shared."""
+    folder = tmp_path / "notebooks"
+    folder.mkdir()
+    params = ('PRESET = "tiny"\nDATA_DIR = ""\nSEED = 0\nEVAL_VIEWS = "1"\nMAX_STEPS = -1\nSHARE_LAYERS = False\n'
+              'RUN_DIR = ""\nMODEL_CACHE = ""')
+    nb = new_notebook(cells=[new_code_cell(params, metadata={"tags": ["parameters"]}), new_code_cell(FAKE)])
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, folder / "weight_sharing.ipynb")
+    return folder
+
+
+def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_notebooks, tmp_path):
+    runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
+                      model_cache=str(tmp_path / "models"))
+    vanilla, shared = runs
+    first = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None)
+    assert (first["ok"], first["failed"], first["skipped"]) == (1, 1, 0)
+    assert sweep.run_status(vanilla) == "done" and sweep.run_status(shared) == "failed"
+    status = json.loads((shared.run_dir / "status.json").read_text())
+    assert status["status"] == "failed" and "deliberate failure for the test" in status["error"]
+    assert (vanilla.run_dir / "notebook.ipynb").is_file()
+    # a run killed mid-way (status "running", no metrics.json) is pending again
+    sweep.write_json_atomic(shared.run_dir / "status.json", {**status, "status": "running"})
+    assert sweep.run_status(shared) == "pending"
+    # resume: the finished run is skipped, the failed one is tried again (and fails again) ...
+    again = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None)
+    assert (again["ok"], again["failed"], again["skipped"]) == (0, 1, 1)
+    # ... unless asked to leave it
+    left = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, retry_failed=False)
+    assert (left["ok"], left["failed"], left["skipped"]) == (0, 0, 2)
+    record = sweep.run_record(runs, first, preset="tiny", seeds=1, workers=1, data_dir=str(fake_data))
+    sweep.write_run_record(record, tmp_path / "results")
+    text = (tmp_path / "results" / "RUN_RECORD.md").read_text()
+    assert record["runs_ok"] == 1 and record["runs_failed"] == 1 and record["cores"] >= 1
+    assert "torch" in text and record["torch"] in text and vanilla.run_id in text
+
+
+# ------------------------------------------------------------------------------------ the collector
+def _metrics(ablation: str, value, seed: int, iou: float, *, preset: str = "tiny", views=(1, 2, 4)) -> dict:
+    abl = sweep.ABLATIONS[ablation]
+    run = sweep.describe_run(ablation, PRESET=preset, DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
+                             **{abl.param: value})
+    overall = {str(k): {"iou": iou + 0.01 * k, "fscore": iou / 2, "n": 4} for k in views}
+    per_cat = {str(k): {"chair": {"iou": iou, "fscore": iou / 2, "n": 2}, "car": {"iou": iou, "fscore": 0.1, "n": 2}}
+               for k in views}
+    base = {"mean_grid": {"best_train": {"threshold": 0.25, "iou": 0.11, "fscore": 0.05,
+                                         "per_category": {"chair": {"iou": 0.1, "fscore": 0.04, "n": 2}}}},
+            "category_mean": {"best_train": {"threshold": 0.3, "iou": 0.22, "fscore": 0.07, "per_category": {}}}}
+    return {"format": sweep.METRICS_FORMAT, **run, "preset": preset, "seed": seed, "views": list(views),
+            "overall": overall, "per_category": per_cat, "baselines": base, "n_test_objects": 4, "threshold": 0.3,
+            "extra": {}, "finished": f"2026-01-01T00:00:0{seed}"}
+
+
+def _write(results: Path, m: dict) -> Path:
+    sweep.write_json_atomic(results / m["ablation"] / m["run_id"] / "metrics.json", m)
+    return results / m["ablation"] / m["run_id"]
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_collector_cells_mean_std_missing_failed(tmp_path):
+    results = tmp_path / "results"
+    _write(results, _metrics("query_count", 2, 0, 0.5))
+    _write(results, _metrics("query_count", 2, 1, 0.7))
+    _write(results, _metrics("query_count", 12, 0, 0.6))
+    failed = sweep.describe_run("query_count", PRESET="tiny", DATA_DIR="d", SEED=0, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
+                                N_QUERIES=4)
+    sweep.write_json_atomic(results / "query_count" / failed["run_id"] / "status.json",
+                            {**failed, "status": "failed", "error": "ValueError: boom"})
+    written = collect.collect(results, only=["query_count"], paper_dir=PAPER)
+    assert set(written["query_count"]) == {"csv", "md", "tex", "png"}
+    rows = _rows(results / "query_count.csv")
+    cell = {(r["series"], r["metric"], r["views"]): r for r in rows}
+    c = cell[("2 queries", "iou", "1")]
+    assert math.isclose(float(c["ours_mean"]), 0.61) and math.isclose(float(c["ours_std"]), math.sqrt(0.02), rel_tol=1e-5)
+    assert (c["n_seeds"], c["status"], c["paper"]) == ("2", "ok", "0.585")
+    assert cell[("12 queries", "iou", "4")]["paper"] == "0.695" and cell[("12 queries", "iou", "4")]["ours_std"] == ""
+    assert cell[("4 queries", "iou", "1")]["status"] == "failed" and cell[("4 queries", "iou", "1")]["ours_mean"] == ""
+    assert cell[("3 queries", "fscore", "20")]["status"] == "missing"
+    assert cell[("12 queries", "iou", "3")]["status"] == "missing"  # a paper view count we did not evaluate
+    base = [r for r in rows if r["status"] == "baseline" and r["metric"] == "iou" and r["views"] == "1"]
+    assert sorted(float(r["ours_mean"]) for r in base) == [0.11, 0.22]
+    md = (results / "query_count.md").read_text()
+    assert "0.610 ± 0.141 (0.585)" in md and "failed (0.606)" in md and "missing (0.598)" in md
+    assert "| 16 | " in md  # the paper's rows are there even where we have nothing
+    tex = (results / "query_count.tex").read_text()
+    assert "0.610$\\pm$0.141 (0.585)" in tex and "\\begin{tabular}" in tex
+    assert (results / "figures" / "query_count.png").stat().st_size > 1000
+    assert "query_count" in (results / "tables.md").read_text() or "queries" in (results / "tables.md").read_text()
+
+
+def test_collector_extras_and_presets(tmp_path):
+    results = tmp_path / "results"
+    m = _metrics("weight_sharing", True, 0, 0.4)
+    m["extra"] = {"param_counts": {"run": {"total": 46016}, "paper_m": {"total": 30590304}}}
+    _write(results, m)
+    _write(results, _metrics("weight_sharing", False, 0, 0.5))
+    s = _metrics("main_results", "s", 0, 0.3, views=(1,))
+    _write(results, s)
+    collect.collect(results, paper_dir=PAPER)
+    ws = {(r["series"], r["metric"], r["views"]): r for r in _rows(results / "weight_sharing.csv")}
+    assert math.isclose(float(ws[("difference", "iou", "1")]["ours_mean"]), -0.1)
+    assert ws[("difference", "iou", "1")]["paper"] == "-0.021"
+    assert float(ws[("parameter sharing", "params_paper_m", "")]["ours_mean"]) == 30590304
+    assert float(ws[("parameter sharing", "params_paper_m", "")]["paper"]) == 30.6e6
+    assert "30.59M" in (results / "weight_sharing.md").read_text()
+    main = _rows(results / "main_results.csv")
+    per_cat = {(r["series"], r["category"], r["metric"]): r for r in main if r["table"] == "single_view_per_category"}
+    assert per_cat[("LegoFormer-S", "chair", "iou")]["paper"] == "0.557"
+    assert float(per_cat[("LegoFormer-S", "chair", "iou")]["ours_mean"]) == 0.3
+    assert per_cat[("LegoFormer-M", "car", "iou")]["status"] == "missing"
+    assert (results / "figures" / "main_results_categories.png").is_file()
+    # runs of a second preset: the collector must be told which
+    _write(results, _metrics("weight_sharing", False, 0, 0.9, preset="small"))
+    with pytest.raises(UsageError, match="several presets"):
+        collect.collect(results, paper_dir=PAPER)
+    collect.collect(results, preset="small", only=["weight_sharing"], paper_dir=PAPER)
+    ws = {(r["series"], r["metric"], r["views"]): r for r in _rows(results / "weight_sharing.csv")}
+    assert math.isclose(float(ws[("vanilla", "iou", "1")]["ours_mean"]), 0.91)
+    assert ws[("parameter sharing", "iou", "1")]["status"] == "missing"
+
+
+# ------------------------------------------------------------------------------------ the paper's tables
+def _paper():
+    return collect.load_paper(PAPER)
+
+
+def _value(paper, table, model, setting, views, metric, category="overall"):
+    hits = [r["value"] for r in paper if (r["table"], r["model"], r["setting"], r["views"], r["metric"],
+                                          r["category"]) == (table, model, setting, views, metric, category)]
+    assert len(hits) == 1, (table, model, setting, views, metric, category, hits)
+    return hits[0]
+
+
+def test_paper_tables_parse_and_spot_check():
+    paper = _paper()
+    counts = {}
+    for r in paper:
+        counts[r["table"]] = counts.get(r["table"], 0) + 1
+        assert r["metric"] in ("iou", "fscore", "params")
+        assert r["metric"] == "params" or -1 < r["value"] < 1
+    assert counts == {"multi_view_comparison": 128, "view_count_vs_query_count": 126, "training_view_counts": 90,
+                      "weight_sharing": 56, "comparison_decoding_schemes": 72, "comparison_single_view": 364}
+    # values read off the .tex by hand
+    assert _value(paper, "multi_view_comparison", "LegoFormer-M", "", 1, "iou") == 0.519
+    assert _value(paper, "multi_view_comparison", "LegoFormer-M", "", 20, "fscore") == 0.473
+    assert _value(paper, "multi_view_comparison", "LegoFormer-S", "", 1, "fscore") == 0.404
+    assert _value(paper, "multi_view_comparison", "Pix2Vox++/A", "", 16, "iou") == 0.718
+    assert _value(paper, "multi_view_comparison", "3D-R2N2", "", 4, "fscore") == 0.378
+    assert _value(paper, "view_count_vs_query_count", "LegoFormer-M", "n_queries=12", 4, "iou") == 0.695
+    assert _value(paper, "view_count_vs_query_count", "LegoFormer-M", "n_queries=2", 20, "fscore") == 0.390
+    assert _value(paper, "training_view_counts", "LegoFormer-M", "train_views=0", 1, "iou") == 0.601
+    assert _value(paper, "training_view_counts", "Pix2Vox++/A", "", 20, "fscore") == 0.462
+    assert _value(paper, "weight_sharing", "LegoFormer-M", "share_layers=true", 5, "fscore") == 0.438
+    assert _value(paper, "weight_sharing", "LegoFormer-M", "share_layers=false", None, "params", "") == 168e6
+    assert _value(paper, "comparison_decoding_schemes", "LegoFormer-M", "scheme=naive_nar", 12, "fscore") == 0.486
+    assert _value(paper, "comparison_single_view", "IM-Net", "", 1, "iou", "airplane") == 0.702
+    assert _value(paper, "comparison_single_view", "LegoFormer-S", "", 1, "fscore", "watercraft") == 0.386
+    assert _value(paper, "comparison_single_view", "Pix2Vox++/A", "", 1, "fscore", "speaker") == 0.152
+    assert not [r for r in paper if r["model"] == "Pix2Vox/F" and r["metric"] == "fscore"
+                and r["table"] == "comparison_single_view"]  # "-" in the paper
+
+
+def test_paper_tables_agree_with_each_other():
+    """The paper's ablations share one model, so its rows must agree across tables (a transcription check)."""
+    paper = _paper()
+    for metric in ("iou", "fscore"):
+        for k in collect.PAPER_VIEWS:
+            base = {_value(paper, "view_count_vs_query_count", "LegoFormer-M", "n_queries=12", k, metric),
+                    _value(paper, "training_view_counts", "LegoFormer-M", "train_views=4", k, metric),
+                    _value(paper, "weight_sharing", "LegoFormer-M", "share_layers=false", k, metric),
+                    _value(paper, "comparison_decoding_schemes", "LegoFormer-M", "scheme=lego", k, metric)}
+            assert len(base) == 1, (metric, k, base)
+            assert (_value(paper, "training_view_counts", "LegoFormer-M", "train_views=8", k, metric)
+                    == _value(paper, "multi_view_comparison", "LegoFormer-M", "", k, metric))
+            diff = _value(paper, "weight_sharing", "LegoFormer-M", "difference", k, metric)
+            shared = _value(paper, "weight_sharing", "LegoFormer-M", "share_layers=true", k, metric)
+            assert abs(shared - base.pop() - diff) < 0.0015, (metric, k)
+        for model in ("LegoFormer-M", "LegoFormer-S", "Pix2Vox++/A", "3D-R2N2"):
+            assert (_value(paper, "comparison_single_view", model, "", 1, metric)
+                    == _value(paper, "multi_view_comparison", model, "", 1, metric))
+
+
+# ------------------------------------------------------------------------------------ the command line
+def test_cli(fake_data, tmp_path, capsys):
+    assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--results", str(tmp_path / "r"),
+                 "--models", str(tmp_path / "m"), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "19 runs, 15 distinct models (15 to train)" in out and "pending" in out
+    assert main(["sweep", "--preset", "tiny", "--data", str(tmp_path / "nope")]) == 1
+    assert "ShapeNet.json is missing" in capsys.readouterr().err
+    assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--only", "bogus", "--dry-run"]) == 2
+    assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--workers", "0"]) == 2
+    results = tmp_path / "r2"
+    _write(results, _metrics("train_views", 4, 0, 0.5))
+    assert main(["collect", "--results", str(results), "--only", "train_views"]) == 0
+    assert (results / "train_views.md").is_file() and (results / "train_views.tex").is_file()
