@@ -16,10 +16,15 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# Unit tests, notebook tests (nbval on the tiny configuration) and papermill smoke runs.
+# Unit tests (incl. papermill runs of the ablation notebooks and the browser test), then every
+# notebook top to bottom under nbval on the tiny configuration (LEGO_TINY=1), then a check that no
+# meshcat server or notebook kernel was left running.
 test: $(STAMP)
 	bash scripts/ensure-chromium.sh || true
+	$(PY) scripts/leftovers.py snapshot .test-processes
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q
+	LEGO_TINY=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider --nbval-lax notebooks
+	$(PY) scripts/leftovers.py check .test-processes
 
 # Everything, slow checks included.
 test-all: $(STAMP)

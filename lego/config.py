@@ -55,12 +55,16 @@ class LegoConfig:
     # ---------------------------------------------------------------- output
     n_vox: int = 32  # side of the occupancy grid
     vox_patch: int = 4  # naive schemes: side of the 3D patch one decoder output predicts (8^3 = 512 patches of 4^3)
+    factor_bias_init: float = 0.0  # scheme "lego": initial bias of FC_{z,y,x}; 0 keeps the reference init, < 0 starts
+    #   with small parts (sigmoid(b)^3 each), so fewer voxels start above 1, where the clip passes no gradient
     clip_output: bool = True  # P = min(1, sum of parts): clipping acts as boolean OR (§3.1)
     threshold: float = 0.3  # occupancy threshold tau at test time (§4.1)
 
     # ---------------------------------------------------------------- training (§4.1)
     seed: int = 0
-    lr: float = 0.01  # Adagrad learning rate
+    optimizer: str = "adagrad"  # "adagrad" (paper) or "adamw"
+    lr: float = 0.01  # learning rate (Adagrad 0.01 in the paper)
+    weight_decay: float = 0.0  # AdamW only
     warmup_steps: int = 10_000  # linear warm-up, then constant (no decay)
     batch_size: int = 128
     max_steps: int = 80_000  # 80K for -M, 160K for -S in the paper; -1 = no step limit
@@ -139,6 +143,8 @@ class LegoConfig:
             raise bad("backbone", f"one of {', '.join(BACKBONES)}")
         if self.query_init not in ("normal", "uniform"):
             raise bad("query_init", "normal or uniform")
+        if self.optimizer not in ("adagrad", "adamw"):
+            raise bad("optimizer", "adagrad or adamw")
         if self.decoder_mask not in ("no_self", "none"):
             raise bad("decoder_mask", "no_self or none")
         for name in ("d_model", "n_heads", "d_ff", "n_enc_layers", "n_dec_layers", "n_queries", "n_vox", "vox_patch",
@@ -202,12 +208,19 @@ def _tiny() -> LegoConfig:
 
 
 def _small() -> LegoConfig:
-    """For the sweeps on a 2-core CPU: the whole `make tables` job in about 45 minutes."""
+    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in about 45 minutes.
+
+    Tuned for learning in ~1,400 steps rather than the paper's 80K (see README, "The small preset"):
+    AdamW instead of Adagrad, factor biases starting at -1 (fewer voxels clipped at the start, where
+    the clip passes no gradient), 48-pixel images; the naive schemes predict 8^3 patches (64 of them)
+    instead of 4^3 (512), which would cost ~7x more per step than every other model.
+    """
     return LegoConfig(
-        backbone="cnn", image_size=64, cnn_width=16, cnn_stages=3, m_channels=16, s_channels=16, s_patch=2,
+        backbone="cnn", image_size=48, cnn_width=16, cnn_stages=3, m_channels=16, s_channels=16, s_patch=2,
         d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
-        lr=0.01, warmup_steps=100, batch_size=32, max_steps=1500, train_views=4, val_views=4,
-        val_every_steps=500, log_every_steps=25, num_workers=0,
+        factor_bias_init=-1.0, vox_patch=8,
+        optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=32, max_steps=1400, train_views=4, val_views=4,
+        val_every_steps=100_000, log_every_steps=25, num_workers=0,
     )
 
 

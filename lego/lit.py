@@ -1,7 +1,7 @@
 """The one place training code imports Lightning: a LightningModule around the pure-torch model.
 
 `LitLegoFormer` adds what training needs to `lego.model.LegoFormer` and nothing else:
-  - Adagrad with a linear warm-up of the learning rate, then constant (§4.1: lr 0.01, 10K steps,
+  - Adagrad (or AdamW, `cfg.optimizer`) with a linear warm-up of the learning rate, then constant (§4.1: lr 0.01, 10K steps,
     no decay): lr(step) = cfg.lr * min(1, (step + 1) / cfg.warmup_steps), stepped every optimizer step;
   - the MSE loss on the clipped volume (§3.1), `lego.losses.mse_loss`;
   - IoU at cfg.threshold, logged as `train_iou` / `val_iou` next to `train_loss` / `val_loss` from
@@ -114,7 +114,10 @@ class LitLegoFormer(pl.LightningModule):
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
         params = [p for p in self.model.parameters() if p.requires_grad]  # a frozen VGG16 is left out
-        optimizer = torch.optim.Adagrad(params, lr=self.cfg.lr)
+        if self.cfg.optimizer == "adagrad":  # the paper (§4.1)
+            optimizer = torch.optim.Adagrad(params, lr=self.cfg.lr)
+        else:  # "adamw": faster progress in the few hundred steps a CPU sweep can afford
+            optimizer = torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
         warmup = self.cfg.warmup_steps
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: warmup_factor(step, warmup))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1}}

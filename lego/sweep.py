@@ -758,6 +758,18 @@ def next_runnable(todo: list[Run], training: set[str]) -> Run | None:
     return next((r for r in todo if r.model_key is None or r.model_key not in training), None)
 
 
+def relative_cost(run: Run) -> float:
+    """Rough training cost of a run relative to the base model, for scheduling only: the longest runs
+    start first, so that the workers finish together. The backbone's cost grows with the training
+    views (0 = drawn from [1, 10): 5 on average), the decoder's with its number of outputs (512 patch
+    queries for the paper's naive schemes), -S sees one view."""
+    p = run.params
+    abl = ABLATIONS[run.ablation]
+    cfg = ablation_config(run.ablation, p["PRESET"], p[abl.param], seed=p["SEED"], max_steps=p["MAX_STEPS"])
+    views = 5 if cfg.train_views == 0 else cfg.train_views
+    return (0.5 + views / 8) * (1 + cfg.n_decoder_queries / 64)
+
+
 def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, progress: bool = True,
               timeout: float | None = None, log=print, notebook_dir: str | os.PathLike | None = None,
               threads: int | None = None) -> dict[str, Any]:
@@ -778,6 +790,7 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
     start = time.perf_counter()
     states = {r.name: run_status(r) for r in runs}
     todo = [r for r in runs if states[r.name] == "pending" or (retry_failed and states[r.name] == "failed")]
+    todo.sort(key=relative_cost, reverse=True)  # longest first (stable: ties keep the plan's order)
     skipped = len(runs) - len(todo)
     threads = threads or max(1, (os.cpu_count() or 1) // workers)
     executed: list[dict[str, Any]] = []

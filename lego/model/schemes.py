@@ -86,7 +86,9 @@ class LegoScheme(ParallelScheme):
         super().__init__(cfg, cfg.n_queries, masked=cfg.decoder_mask == "no_self")
         self.to_z, self.to_y, self.to_x = (nn.Linear(cfg.d_model, cfg.n_vox) for _ in range(3))
         for lin in (self.to_z, self.to_y, self.to_x):
-            nn.init.xavier_uniform_(lin.weight)
+            nn.init.xavier_uniform_(lin.weight)  # as the reference implementation
+            if cfg.factor_bias_init:  # start with small parts, so that fewer voxels begin clipped (no gradient)
+                nn.init.constant_(lin.bias, cfg.factor_bias_init)
 
     def output(self, y: torch.Tensor) -> dict:
         z, yy, x = self.to_z(y).sigmoid(), self.to_y(y).sigmoid(), self.to_x(y).sigmoid()  # (b, q, n) each
