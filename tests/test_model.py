@@ -39,7 +39,7 @@ def test_output_shapes_every_small_preset_and_scheme(preset, scheme):
     else:
         assert "factors" not in out
     if scheme in ("naive", "naive_nar"):
-        assert out["patches"].shape == (2, 512, 64)
+        assert out["patches"].shape == (2, cfg.n_patches_3d, cfg.vox_patch**3)
 
 
 @pytest.mark.parametrize("preset", ["paper-m", "paper-s"])
