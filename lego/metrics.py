@@ -45,6 +45,9 @@ is the fraction of ground-truth points near the prediction); F is symmetric, so 
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 from functools import lru_cache
 from typing import Any
 
@@ -368,5 +371,14 @@ def fscore(pred: Any, gt: Any, threshold: float = FSCORE_THRESHOLD, *, n_points:
     if n_points < 1:
         raise UsageError(f"fscore: n_points must be >= 1, got {n_points}")
     p, g = _pair(pred, gt)
-    out = [fscore_one(p[i], g[i], threshold, n_points=n_points, seed=seed) for i in range(len(p))]
+
+    def one(i: int) -> float:
+        return fscore_one(p[i], g[i], threshold, n_points=n_points, seed=seed)
+
+    workers = min(len(p), os.cpu_count() or 1)
+    if workers > 1:  # samples are independent and seeded on their own: threads change no value
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            out = list(pool.map(one, range(len(p))))
+    else:
+        out = [one(i) for i in range(len(p))]
     return torch.tensor(out, dtype=torch.float32, device=_device_of(pred, gt))
