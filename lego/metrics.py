@@ -46,7 +46,8 @@ is the fraction of ground-truth points near the prediction); F is symmetric, so 
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 
 from functools import lru_cache
 from typing import Any
@@ -359,6 +360,28 @@ def fscore_one(pred: np.ndarray, gt: np.ndarray, threshold: float = FSCORE_THRES
     return _fscore_from_flags(*_close_flags_xyz(p, g, threshold))[0]
 
 
+_POOL: ProcessPoolExecutor | None = None
+
+
+def _fscore_args(args) -> float:
+    grid_p, grid_g, threshold, n_points, seed = args
+    return fscore_one(grid_p, grid_g, threshold, n_points=n_points, seed=seed)
+
+
+def _worker_pool() -> ProcessPoolExecutor | None:
+    """One forked process per core, created once and reused by every later call (numpy work only).
+
+    Threads do not help here (the sampling and neighbour search are many small numpy calls that hold
+    the GIL). None where there is one core or fork is unavailable, and inside daemonic processes."""
+    global _POOL
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if cores < 2 or multiprocessing.current_process().daemon or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    if _POOL is None:
+        _POOL = ProcessPoolExecutor(max_workers=cores, mp_context=multiprocessing.get_context("fork"))
+    return _POOL
+
+
 def fscore(pred: Any, gt: Any, threshold: float = FSCORE_THRESHOLD, *, n_points: int = N_POINTS, seed: int = 0) -> torch.Tensor:
     """F-score@threshold per sample (Tatarchenko et al. 2019; threshold 0.01 is the paper's F-score@1%).
 
@@ -371,14 +394,11 @@ def fscore(pred: Any, gt: Any, threshold: float = FSCORE_THRESHOLD, *, n_points:
     if n_points < 1:
         raise UsageError(f"fscore: n_points must be >= 1, got {n_points}")
     p, g = _pair(pred, gt)
-
-    def one(i: int) -> float:
-        return fscore_one(p[i], g[i], threshold, n_points=n_points, seed=seed)
-
-    workers = min(len(p), os.cpu_count() or 1)
-    if workers > 1:  # samples are independent and seeded on their own: threads change no value
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            out = list(pool.map(one, range(len(p))))
+    args = [(p[i], g[i], threshold, n_points, seed) for i in range(len(p))]
+    pool = _worker_pool() if len(args) >= 4 else None
+    if pool is not None:  # samples are independent and seeded on their own: workers change no value
+        chunk = -(-len(args) // pool._max_workers)
+        out = list(pool.map(_fscore_args, args, chunksize=chunk))
     else:
-        out = [one(i) for i in range(len(p))]
+        out = [_fscore_args(a) for a in args]
     return torch.tensor(out, dtype=torch.float32, device=_device_of(pred, gt))
