@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+from lego import atomic
 from lego.errors import UsageError
 from lego.sweep import ABLATIONS, project_root, read_json, setting_label, short_hash
 
@@ -465,26 +466,18 @@ def to_tex(t: Table) -> str:
     return "\n".join(lines)
 
 
-def _write_text(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+_write_text = atomic.write_text
 
 
 def save_png(fig, path: str | os.PathLike, dpi: int = 120, close: bool = True) -> Path:
     """Write a matplotlib figure atomically; close it unless close=False (a notebook still shows it)."""
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     if close:
         plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return Path(path)
 
 
 # ------------------------------------------------------------------------------------ figures

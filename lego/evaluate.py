@@ -29,6 +29,7 @@ from typing import Any, Iterable, Sequence
 
 import torch
 
+from lego import atomic
 from lego.config import LegoConfig
 from lego.errors import DataError, UsageError
 
@@ -193,12 +194,7 @@ def evaluate(model, cfg: LegoConfig, data_root: str | os.PathLike, views: Sequen
 
 
 # ------------------------------------------------------------------------------------ writers
-def _atomic_write_text(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+_atomic_write_text = atomic.write_text
 
 
 def _fmt(x: float | None) -> str:

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+from lego import atomic
 from lego.errors import DataError, UsageError
 
 EVAL_VIEWS = "1,2,3,4,5,8,12,16,20"  # the paper's evaluation view counts
@@ -246,13 +247,7 @@ def ensure_synthetic(data_dir: str | os.PathLike, preset: str, seed: int = 0) ->
 
 
 # ------------------------------------------------------------------------------------ files
-def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=True) + "\n")
-    os.replace(tmp, path)
-    return path
+write_json_atomic = atomic.write_json
 
 
 def read_json(path: str | os.PathLike) -> dict[str, Any] | None:
@@ -890,8 +885,4 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
         status = r["status"] + ("" if r["executed_now"] else " (earlier)") if r["status"] == "done" else r["status"]
         lines.append(f"| {r['ablation']} | `{r['run_id']}` | {status} | {wall} | {model} | {train} |")
     text = "\n".join(lines) + "\n"
-    path = results / "RUN_RECORD.md"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    return atomic.write_text(results / "RUN_RECORD.md", text)

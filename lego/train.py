@@ -28,8 +28,9 @@ import logging
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Iterable
 
+from lego import atomic
 from lego.config import LegoConfig
 from lego.errors import DataError, UsageError
 
@@ -84,13 +85,7 @@ def check_data_root(root: str | os.PathLike) -> Path:
     return root
 
 
-def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-    return path
+write_json_atomic = atomic.write_json  # kept as a name: the sweep and the tests call it
 
 
 def _check_resume(run_dir: Path, cfg: LegoConfig) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lego import atomic
 from lego.errors import DataError
 
 
@@ -105,8 +106,4 @@ def encode_binvox(grid: np.ndarray, translate=(0.0, 0.0, 0.0), scale: float = 1.
 
 def write_binvox(path: str | os.PathLike, grid: np.ndarray, translate=(0.0, 0.0, 0.0), scale: float = 1.0) -> None:
     """Write atomically (a temporary file renamed into place)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(encode_binvox(grid, translate, scale))
-    os.replace(tmp, path)
+    atomic.write_bytes(path, encode_binvox(grid, translate, scale))

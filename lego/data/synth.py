@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lego import atomic
 from lego.data import camera, render, taxonomy
 from lego.data.binvox import encode_binvox
 from lego.data.render import Part, box, cylinder, hull, rotation
@@ -705,10 +706,7 @@ def make_object(taxonomy_id: str, index: int, seed: int = 0, n_views: int = taxo
     return SynthObject(taxonomy_id, model_id(seed, taxonomy_id, index), parts, grid, translate, scale, views)
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+_write_atomic = atomic.write_bytes
 
 
 def write_object(root: Path, obj: SynthObject) -> None:

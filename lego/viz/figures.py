@@ -8,7 +8,6 @@ output["attention"] dict (lists per layer of (b, heads, q, t) / (b, heads, q, q)
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -16,6 +15,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
+from lego.atomic import atomic_path
 from lego.viz.meshes import GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, to_world, voxel_faces
 from lego.viz.parts import aggregate, n_parts, part_grids, part_labels
 
@@ -278,9 +278,6 @@ def plot_patch_attention(attention: dict, images, queries=None, index: int = 0, 
 
 def save_figure(fig: Figure, path, dpi: int = 150) -> Path:
     """Save atomically (temporary file, then rename); the format follows the suffix (.png, .pdf, .svg)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-    os.replace(tmp, path)
-    return path
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    return Path(path)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import base64
 import html as html_lib
 import json
-import os
 from pathlib import Path
 
 import warnings
@@ -27,6 +26,7 @@ with warnings.catch_warnings():  # meshcat's server module imports pyzmq's depre
     import meshcat.transformations as tf
     from meshcat.servers.tree import SceneTree, find_node, walk
 
+from lego.atomic import write_text
 from lego.viz.meshes import (GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, smooth_mesh,
                              to_world, voxel_faces)
 from lego.viz.parts import n_parts, part_labels
@@ -148,13 +148,7 @@ def scene_html(vis: meshcat.Visualizer, title: str = "lego", caption: str | None
     return vis.static_html()
 
 
-def atomic_write_text(path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+atomic_write_text = write_text
 
 
 def save_scene_html(path, vis: meshcat.Visualizer, title: str | None = None, caption: str | None = None) -> Path:
