@@ -39,7 +39,7 @@ bench: $(STAMP)
 SMALL_DATA := data/synthetic-small
 tables: $(STAMP)
 	start=$$(date +%s) && \
-	{ test -f $(SMALL_DATA)/ShapeNet.json || $(PY) -m lego data synth --out $(SMALL_DATA) --preset small --seed 0; } && \
+	$(PY) -m lego data synth --out $(SMALL_DATA) --preset small --seed 0 && \
 	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --results results --workers 2 --since $$start
 
 clean-venv:

@@ -17,6 +17,7 @@ from lego.errors import ConfigError, UsageError
 SCHEMES = ("lego", "naive", "naive_nar", "naive_full")
 VARIANTS = ("m", "s")
 BACKBONES = ("vgg16", "cnn")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -65,7 +66,8 @@ class LegoConfig:
     optimizer: str = "adagrad"  # "adagrad" (paper) or "adamw"
     lr: float = 0.01  # learning rate (Adagrad 0.01 in the paper)
     weight_decay: float = 0.0  # AdamW only
-    warmup_steps: int = 10_000  # linear warm-up, then constant (no decay)
+    warmup_steps: int = 10_000  # linear warm-up over this many steps
+    lr_schedule: str = "constant"  # after warm-up: "constant" (paper, no decay) or "cosine" (decays to 0 at max_steps)
     batch_size: int = 128
     max_steps: int = 80_000  # 80K for -M, 160K for -S in the paper; -1 = no step limit
     max_epochs: int = -1  # -1 = no epoch limit
@@ -167,6 +169,10 @@ class LegoConfig:
             raise bad("lr", "a positive learning rate")
         if self.warmup_steps < 0:
             raise bad("warmup_steps", "0 or more")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise bad("lr_schedule", "one of " + ", ".join(LR_SCHEDULES))
+        if self.lr_schedule == "cosine" and self.max_steps <= self.warmup_steps:
+            raise bad("max_steps", f"more than warmup_steps={self.warmup_steps} for lr_schedule=cosine")
         if self.backbone == "cnn" and self.image_size % 2**self.cnn_stages:
             raise bad("image_size", f"a multiple of 2**cnn_stages={2 ** self.cnn_stages}")
         if self.backbone == "vgg16" and self.image_size % 8:
@@ -208,20 +214,27 @@ def _tiny() -> LegoConfig:
 
 
 def _small() -> LegoConfig:
-    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in about 45 minutes.
+    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in about 40 minutes.
 
-    Tuned for learning in ~1,400 steps rather than the paper's 80K (see README, "The small preset"):
-    AdamW instead of Adagrad, factor biases starting at -1 (fewer voxels clipped at the start, where
-    the clip passes no gradient), 48-pixel images; the naive schemes predict 8^3 patches (64 of them)
-    instead of 4^3 (512), which would cost ~7x more per step than every other model.
+    Tuned for learning in 2,500 steps of batch 16 rather than the paper's 80K of 128 (see README,
+    "The small preset"): AdamW instead of Adagrad, factor biases starting at -1 (fewer voxels clipped
+    at the start, where the clip passes no gradient), 48-pixel images, no train-time augmentation
+    (the models are under-fitted at this budget; augmentation cost 0.03 IoU); the naive schemes
+    predict 8^3 patches (64 of them) instead of 4^3 (512), which would cost ~7x more per step.
     """
     return LegoConfig(
-        backbone="cnn", image_size=48, cnn_width=16, cnn_stages=3, m_channels=16, s_channels=16, s_patch=2,
+        backbone="cnn", image_size=48, cnn_width=16, cnn_stages=3, m_channels=64, s_channels=16, s_patch=2,
         d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
-        factor_bias_init=-1.0, vox_patch=8,
-        optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=32, max_steps=1400, train_views=4, val_views=4,
+        factor_bias_init=-1.0, vox_patch=8, augment=False,
+        optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=16, max_steps=2500, train_views=4, val_views=4,
         val_every_steps=100_000, log_every_steps=25, num_workers=0,
     )
+
+
+def _small_s() -> LegoConfig:
+    """LegoFormer-S at the small scale: one view per sample makes a step ~half the cost of -M's 4 views,
+    so it gets twice the steps (the paper, too, trains -S twice as long: 160K against 80K)."""
+    return dataclasses.replace(_small(), variant="s", train_views=1, val_views=1, max_steps=5000)
 
 
 PRESETS = {
@@ -230,7 +243,7 @@ PRESETS = {
     "tiny": _tiny,
     "tiny-s": lambda: dataclasses.replace(_tiny(), variant="s", train_views=1, val_views=1),
     "small": _small,
-    "small-s": lambda: dataclasses.replace(_small(), variant="s", train_views=1, val_views=1),
+    "small-s": _small_s,
 }
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -33,11 +34,15 @@ from lego.losses import NonFiniteLossError, check_finite, mse_loss
 from lego.model import build_model
 
 
-def warmup_factor(step: int, warmup_steps: int) -> float:
-    """Multiplier of cfg.lr at optimizer step `step` (0-based): linear warm-up, then 1 (the reference code)."""
-    if warmup_steps <= 0:
+def lr_factor(step: int, warmup_steps: int, schedule: str = "constant", max_steps: int = -1) -> float:
+    """Multiplier of cfg.lr at optimizer step `step` (0-based): linear warm-up, then 1 (the reference code,
+    schedule "constant"), or a cosine from 1 at the end of warm-up to 0 at `max_steps` (schedule "cosine")."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    if schedule == "constant" or max_steps <= warmup_steps:
         return 1.0
-    return min(1.0, (step + 1) / warmup_steps)
+    progress = min(1.0, (step - warmup_steps) / (max_steps - warmup_steps))
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 def step_seed(seed: int, step: int, rank: int) -> int:
@@ -118,8 +123,9 @@ class LitLegoFormer(pl.LightningModule):
             optimizer = torch.optim.Adagrad(params, lr=self.cfg.lr)
         else:  # "adamw": faster progress in the few hundred steps a CPU sweep can afford
             optimizer = torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
-        warmup = self.cfg.warmup_steps
-        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: warmup_factor(step, warmup))
+        cfg = self.cfg
+        scheduler = torch.optim.lr_scheduler.LambdaLR(
+            optimizer, lambda step: lr_factor(step, cfg.warmup_steps, cfg.lr_schedule, cfg.max_steps))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1}}
 
 

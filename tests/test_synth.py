@@ -123,11 +123,35 @@ def test_chairs_stand_like_shapenet_chairs():
 
 def test_generate_refuses_a_foreign_folder_and_skips_a_finished_one(dataset, tmp_path):
     (tmp_path / "stuff.txt").write_text("x")
-    with pytest.raises(UsageError, match="not empty"):
+    with pytest.raises(UsageError, match="not empty and not a finished"):
         synth.generate(tmp_path, 1, progress=False)
     before = files(dataset)
     assert synth.generate(dataset, N, seed=0, progress=False) == dataset  # same request: nothing to do
     assert files(dataset) == before
+
+
+def test_an_interrupted_generation_leaves_no_dataset_and_the_next_run_finishes(dataset, tmp_path, monkeypatch):
+    out = tmp_path / "ds"
+    calls = []
+
+    def dies_on_the_third_object(job):
+        calls.append(job)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        real_job(job)
+
+    real_job = synth._job
+    monkeypatch.setattr(synth, "_job", dies_on_the_third_object)
+    with pytest.raises(KeyboardInterrupt):
+        synth.generate(out, N, seed=0, workers=1, progress=False)
+    assert not out.exists() and synth.partial_dir(out).is_dir()  # nothing half-made under the real name
+    monkeypatch.setattr(synth, "_job", real_job)
+    assert synth.generate(out, N, seed=0, workers=1, progress=False) == out  # no "not empty" refusal
+    assert not synth.partial_dir(out).exists()
+    assert files(out) == files(dataset)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert files(synth.generate(empty, N, seed=0, workers=1, progress=False)) == files(dataset)
 
 
 def test_silhouette_check_command(dataset, tmp_path, capsys):

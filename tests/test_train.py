@@ -11,7 +11,8 @@ import torch
 
 from data_fixtures import make_r2n2_dataset
 from lego.config import resolve
-from lego.lit import LitLegoFormer, warmup_factor
+from lego.errors import ConfigError
+from lego.lit import LitLegoFormer, lr_factor
 from lego.losses import NonFiniteLossError
 from lego.train import fit
 
@@ -81,7 +82,29 @@ def test_warmup_schedule_follows_reference():
     assert lrs[9] == pytest.approx(0.01) and lrs[10] == pytest.approx(0.01)  # warmup reached
     assert lrs[24] == pytest.approx(0.01)  # constant afterwards, no decay
     assert all(a <= b for a, b in zip(lrs, lrs[1:]))
-    assert warmup_factor(3, 0) == 1.0
+    assert lr_factor(3, 0) == 1.0
+
+
+def test_cosine_schedule_decays_to_zero_after_warmup():
+    cfg = resolve("tiny", ["warmup_steps=10", "lr=0.01", "lr_schedule=cosine", "max_steps=30"])
+    conf = LitLegoFormer(cfg).configure_optimizers()
+    opt, sched = conf["optimizer"], conf["lr_scheduler"]["scheduler"]
+    lrs = []
+    for _ in range(32):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(0.001) and lrs[10] == pytest.approx(0.01)  # the same warm-up
+    assert lrs[20] == pytest.approx(0.005)  # half way down the cosine
+    assert lrs[30] == pytest.approx(0.0, abs=1e-12) and lrs[31] == pytest.approx(0.0, abs=1e-12)
+    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:]))  # never rises again
+
+
+def test_cosine_schedule_needs_a_step_limit():
+    with pytest.raises(ConfigError, match="max_steps"):
+        resolve("tiny", ["lr_schedule=cosine", "max_steps=-1"])
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        resolve("tiny", ["lr_schedule=linear"])
 
 
 def test_frozen_backbone_is_not_optimised():

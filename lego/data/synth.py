@@ -39,7 +39,7 @@ from lego.errors import UsageError
 # objects per category of each dataset preset (the lead tunes these)
 PRESETS = {
     "tiny": 3,  # tests and notebook CI: seconds
-    "small": 80,  # CPU sweeps: ~1000 objects
+    "small": 160,  # CPU sweeps: 2,080 objects (1,456 train / 208 val / 416 test)
 }
 SPLIT_FRACTIONS = (0.7, 0.1, 0.2)  # train / val / test, per category
 FORMAT_VERSION = 1  # bump when the generators change, so old folders are not taken as current
@@ -776,6 +776,12 @@ def is_current(out: str | os.PathLike, objects_per_category: int, seed: int = 0)
     return stamp == _stamp(objects_per_category, seed) and (root / taxonomy.TAXONOMY_FILE).is_file()
 
 
+def partial_dir(out: str | os.PathLike) -> Path:
+    """The folder a dataset is built in before it is renamed to `out`."""
+    out = Path(out)
+    return out.with_name(out.name + ".partial")
+
+
 def generate(out: str | os.PathLike, objects_per_category: int, seed: int = 0, workers: int | None = None,
              progress: bool = True) -> Path:
     """Write the dataset under `out` (created); returns its root. Skips the work when `out`
@@ -784,19 +790,30 @@ def generate(out: str | os.PathLike, objects_per_category: int, seed: int = 0, w
 
     from tqdm import tqdm
 
+    import shutil
+
     root = Path(out)
     n = int(objects_per_category)
     if n < 1:
         raise UsageError(f"objects per category: {n}, expected at least 1")
     stamp = _stamp(n, seed)
-    stamp_path = root / STAMP_FILE
     if root.exists() and any(root.iterdir()):
         if is_current(root, n, seed):
             return root
-        raise UsageError(f"{root}: folder exists and is not empty (and is not this same synthetic dataset); "
-                         "expected a new or empty folder")
-    root.mkdir(parents=True, exist_ok=True)
-    jobs = [(str(root), tid, i, int(seed)) for tid in taxonomy.CATEGORIES for i in range(n)]
+        try:
+            other = json.loads((root / STAMP_FILE).read_text())
+            made = f"holds a synthetic dataset of {other['objects_per_category']} objects per category, seed {other['seed']}"
+        except (OSError, ValueError, KeyError, TypeError):
+            made = "is not empty and not a finished synthetic dataset"
+        raise UsageError(f"{root}: {made}; expected a new or empty folder for {n} objects per category, "
+                         f"seed {seed} (delete it, or choose another --out)")
+    # built in a sibling folder and renamed when complete: an interrupted run leaves only `<out>.partial`,
+    # which the next run deletes and starts again
+    work = partial_dir(root)
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    jobs = [(str(work), tid, i, int(seed)) for tid in taxonomy.CATEGORIES for i in range(n)]
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     bar = tqdm(total=len(jobs), desc="synth", unit="obj", disable=not progress)
     if workers == 1:
@@ -808,9 +825,11 @@ def generate(out: str | os.PathLike, objects_per_category: int, seed: int = 0, w
             for _ in pool.imap_unordered(_job, jobs, chunksize=2):
                 bar.update()
     bar.close()
-    # the taxonomy file is written last: its presence means the dataset is complete
-    _write_atomic(stamp_path, (json.dumps(stamp, indent=2) + "\n").encode())
-    _write_atomic(root / taxonomy.TAXONOMY_FILE, json.dumps(taxonomy_json(n, seed), indent=2).encode())
+    (work / STAMP_FILE).write_text(json.dumps(stamp, indent=2) + "\n")
+    (work / taxonomy.TAXONOMY_FILE).write_text(json.dumps(taxonomy_json(n, seed), indent=2))
+    if root.exists():
+        root.rmdir()  # empty (checked above); os.replace needs the name free or an empty folder
+    os.replace(work, root)
     return root
 
 
