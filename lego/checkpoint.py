@@ -18,6 +18,7 @@ from typing import Any
 
 import torch
 
+from lego.atomic import atomic_path
 from lego.config import LegoConfig, resolve
 from lego.errors import DataError, UsageError
 
@@ -49,15 +50,14 @@ def git_commit(path: str | os.PathLike | None = None) -> str:
 
 def save_model(path: str | os.PathLike, model: torch.nn.Module, cfg: LegoConfig, *, preset: str = "custom",
                commit: str | None = None, **extra: Any) -> Path:
-    """Write the plain-dict checkpoint atomically (temp file + os.replace) and return its path."""
+    """Write the plain-dict checkpoint atomically (lego.atomic) and return its path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     payload = {"format": FORMAT, "config": cfg.to_dict(), "state_dict": state, "preset": preset,
                "git_commit": commit if commit is not None else git_commit(), **extra}
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
     return path
 
 

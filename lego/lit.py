@@ -29,6 +29,7 @@ from pytorch_lightning.loggers import Logger
 from pytorch_lightning.utilities import rank_zero_only
 from torchmetrics import MeanMetric
 
+from lego.atomic import atomic_path
 from lego.config import LegoConfig
 from lego.losses import NonFiniteLossError, check_finite, mse_loss
 from lego.model import build_model
@@ -196,13 +197,10 @@ class CSVLogger(Logger):
     def _write(self, rows: list[dict[str, Any]]) -> None:
         keys = {k for r in rows for k in r}
         header = [k for k in self.FIRST if k in keys] + sorted(keys - set(self.FIRST))
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with open(tmp, "w", newline="") as f:
+        with atomic_path(self.path) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=header)
             writer.writeheader()
             writer.writerows(rows)
-        os.replace(tmp, self.path)
 
 
 class ExportModel(pl.Callback):

@@ -13,12 +13,12 @@ Meshes for the browser viewer (exposed voxel faces) live in lego.viz, not here.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from lego import atomic
 from lego.errors import DataError, UsageError
 
 MESH_FORMATS = (".obj", ".glb")
@@ -90,15 +90,7 @@ def export_mesh(mesh, path: str | os.PathLike) -> Path:
     if isinstance(data, str):
         data = data.encode("utf-8")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic.write_bytes(path, data)
     except OSError as err:
         raise DataError(f"{path}: cannot write mesh ({err.strerror})") from None
     return path

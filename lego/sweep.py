@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from lego import atomic
+from lego.atomic import atomic_path
 from lego.errors import DataError, UsageError
 
 EVAL_VIEWS = "1,2,3,4,5,8,12,16,20"  # the paper's evaluation view counts
@@ -556,14 +557,10 @@ def _share_viewer(page: Path, rel_dir: Path) -> None:
         return
     target = (page.parent / rel_dir).resolve() / "meshcat-viewer.min.js"
     if not target.is_file():
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        shutil.copyfile(VIEWER_JS, tmp)
-        os.replace(tmp, target)
+        with atomic_path(target) as tmp:
+            shutil.copyfile(VIEWER_JS, tmp)
     src = (rel_dir / target.name).as_posix()
-    tmp = page.with_name(f".{page.name}.{os.getpid()}.tmp")
-    tmp.write_text(text.replace(inlined, f'<script src="{src}"></script>'), encoding="utf-8")
-    os.replace(tmp, page)
+    atomic.write_text(page, text.replace(inlined, f'<script src="{src}"></script>'))
 
 
 def ensure_data(data_dir: str | os.PathLike) -> Path:
@@ -656,9 +653,15 @@ def plan(preset: str, data_dir: str, results_dir: str | os.PathLike = "results",
 
 
 def run_status(run: Run) -> str:
-    """"done" (metrics.json of these parameters), "failed" (status.json says so) or "pending"."""
+    """"done" (metrics.json of these parameters and of this run's model), "failed" (status.json says so)
+    or "pending".
+
+    The model key holds the resolved config, the dataset's fingerprint and the training code's, so a
+    finished run whose preset, data or training code has changed since is pending again, not reused.
+    """
     metrics = read_json(run.run_dir / "metrics.json")
-    if metrics is not None and metrics.get("params_hash") == run.params_hash:
+    same_model = run.model_key is None or ((metrics or {}).get("model") or {}).get("key") == run.model_key
+    if metrics is not None and metrics.get("params_hash") == run.params_hash and same_model:
         return "done"
     status = read_json(run.run_dir / "status.json")
     if status is not None and status.get("status") == "failed" and status.get("params_hash") == run.params_hash:
@@ -864,9 +867,21 @@ def run_record(runs: list[Run], summary: dict[str, Any], *, preset: str, seeds: 
             "models_trained": len(trained), "runs": rows}
 
 
+def invocation_summary(record: dict[str, Any]) -> dict[str, Any]:
+    """One line of the record's history: which command ran at which commit, for how long, and what it ran."""
+    keys = ("command", "git_commit", "preset", "seeds", "workers", "finished", "wall_seconds_total")
+    executed = [r for r in record["runs"] if r["executed_now"]]
+    return {**{k: record.get(k) for k in keys}, "runs_executed": len(executed),
+            "models_trained": len({r["model_key"] for r in executed if r["model_reused"] is False})}
+
+
 def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "results") -> Path:
-    """results/RUN_RECORD.json and RUN_RECORD.md."""
+    """results/RUN_RECORD.json and RUN_RECORD.md. The invocations of earlier sweeps into the same results
+    folder are kept (`invocations`, oldest first), so e.g. adding a seed later keeps the first run's timing."""
     results = project_path(results_dir)
+    previous = read_json(results / "RUN_RECORD.json") or {}
+    history = list(previous.get("invocations") or ([invocation_summary(previous)] if previous.get("runs") else []))
+    record = {**record, "invocations": history + [invocation_summary(record)]}
     write_json_atomic(results / "RUN_RECORD.json", record)
     lines = ["# Run record", "",
              f"- commit `{record['git_commit']}`, preset `{record['preset']}`, seeds {record['seeds']}, "
@@ -876,8 +891,16 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
              f"- finished {record['finished']}; this invocation took {record['wall_seconds_total']:.0f} s "
              f"({record['wall_seconds_total'] / 60:.1f} min)",
              f"- {record['runs_ok']}/{record['runs_total']} runs finished, {record['runs_failed']} failed, "
-             f"{record['models_trained']} models trained", "",
-             "| ablation | run | status | wall s | model | train s |", "|---|---|---|---:|---|---:|"]
+             f"{record['models_trained']} models trained", ""]
+    if len(record["invocations"]) > 1:
+        lines += ["Every invocation into this results folder, oldest first:", "",
+                  "| finished | command | commit | seeds | runs executed | models trained | wall s |",
+                  "|---|---|---|---:|---:|---:|---:|"]
+        for inv in record["invocations"]:
+            lines.append(f"| {inv['finished']} | `{inv['command']}` | `{str(inv['git_commit'])[:7]}` | {inv['seeds']} | "
+                         f"{inv['runs_executed']} | {inv['models_trained']} | {inv['wall_seconds_total']:.0f} |")
+        lines.append("")
+    lines += ["| ablation | run | status | wall s | model | train s |", "|---|---|---|---:|---|---:|"]
     for r in record["runs"]:
         wall = "" if r["wall_seconds"] is None else f"{r['wall_seconds']:.0f}"
         train = "" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"

@@ -159,7 +159,9 @@ RUN = sweep.describe_run("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEE
                          MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
 if SHARE_LAYERS:
     raise ValueError("deliberate failure for the test")
-sweep.write_json_atomic(os.path.join(RUN_DIR, "metrics.json"), {**RUN, "overall": {}})'''
+CFG = sweep.ablation_config("weight_sharing", PRESET, SHARE_LAYERS, seed=SEED, max_steps=MAX_STEPS)
+MODEL = {"key": sweep.model_key(CFG, DATA_DIR)}
+sweep.write_json_atomic(os.path.join(RUN_DIR, "metrics.json"), {**RUN, "overall": {}, "model": MODEL})'''
 
 
 @pytest.fixture()
@@ -185,6 +187,12 @@ def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_no
     status = json.loads((shared.run_dir / "status.json").read_text())
     assert status["status"] == "failed" and "deliberate failure for the test" in status["error"]
     assert (vanilla.run_dir / "notebook.ipynb").is_file()
+    # a finished run whose model changed since (another preset definition, dataset or training code) is pending
+    metrics = json.loads((vanilla.run_dir / "metrics.json").read_text())
+    sweep.write_json_atomic(vanilla.run_dir / "metrics.json", {**metrics, "model": {"key": "m-lego-older-config"}})
+    assert sweep.run_status(vanilla) == "pending"
+    sweep.write_json_atomic(vanilla.run_dir / "metrics.json", metrics)
+    assert sweep.run_status(vanilla) == "done"
     # a run killed mid-way (status "running", no metrics.json) is pending again
     sweep.write_json_atomic(shared.run_dir / "status.json", {**status, "status": "running"})
     assert sweep.run_status(shared) == "pending"
@@ -199,6 +207,16 @@ def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_no
     text = (tmp_path / "results" / "RUN_RECORD.md").read_text()
     assert record["runs_ok"] == 1 and record["runs_failed"] == 1 and record["cores"] >= 1
     assert "torch" in text and record["torch"] in text and vanilla.run_id in text
+    assert "Every invocation" not in text  # one invocation: no history table
+    # a later invocation (e.g. adding a seed) keeps the first one's command and timing in the history
+    later = sweep.run_record(runs, left, preset="tiny", seeds=2, workers=1, data_dir=str(fake_data))
+    later["wall_seconds_total"] = 12345.0
+    sweep.write_run_record(later, tmp_path / "results")
+    saved = json.loads((tmp_path / "results" / "RUN_RECORD.json").read_text())
+    first_inv, second_inv = saved["invocations"]
+    assert (first_inv["seeds"], first_inv["runs_executed"], first_inv["wall_seconds_total"]) == (1, 2, record["wall_seconds_total"])
+    assert (second_inv["seeds"], second_inv["runs_executed"], second_inv["wall_seconds_total"]) == (2, 0, 12345.0)
+    assert "Every invocation" in (tmp_path / "results" / "RUN_RECORD.md").read_text()
 
 
 # ------------------------------------------------------------------------------------ the collector

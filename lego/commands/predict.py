@@ -94,6 +94,7 @@ def write_prediction(out: dict, cfg, out_dir: str | os.PathLike, threshold: floa
     """The model's output dict (batch of one) -> the files listed in the module docstring."""
     import numpy as np
 
+    from lego.atomic import atomic_path
     from lego.data.binvox import write_binvox
     from lego.mesh import export_mesh, voxels_to_mesh
 
@@ -107,9 +108,8 @@ def write_prediction(out: dict, cfg, out_dir: str | os.PathLike, threshold: floa
     mesh = voxels_to_mesh(grid)
     for ext in ("obj", "glb"):
         files[ext] = str(export_mesh(mesh, out_dir / f"prediction.{ext}"))
-    tmp = out_dir / ".volume.npy.tmp.npy"
-    np.save(tmp, volume.numpy().astype(np.float32))
-    os.replace(tmp, out_dir / "volume.npy")
+    with atomic_path(out_dir / "volume.npy") as tmp:  # the temporary name keeps .npy, so np.save adds nothing
+        np.save(tmp, volume.numpy().astype(np.float32))
     files["volume"] = str(out_dir / "volume.npy")
     if "factors" in out:
         from lego.model import part_volumes
@@ -120,9 +120,8 @@ def write_prediction(out: dict, cfg, out_dir: str | os.PathLike, threshold: floa
         part_dir.mkdir(exist_ok=True)
         for q in range(parts.shape[0]):
             write_binvox(part_dir / f"part_{q:02d}.binvox", (parts[q] >= threshold).numpy(), (0.0, 0.0, 0.0), 1.0)
-        tmp = part_dir / ".factors.tmp.npz"
-        np.savez(tmp, z=z[0].numpy(), y=y[0].numpy(), x=x[0].numpy())
-        os.replace(tmp, part_dir / "factors.npz")
+        with atomic_path(part_dir / "factors.npz") as tmp:
+            np.savez(tmp, z=z[0].numpy(), y=y[0].numpy(), x=x[0].numpy())
         files["parts"] = str(part_dir)
     files["occupied_voxels"] = int(grid.sum())
     files["n_vox"] = n
