@@ -760,12 +760,13 @@ def relative_cost(run: Run) -> float:
     """Rough training cost of a run relative to the base model, for scheduling only: the longest runs
     start first, so that the workers finish together. The backbone's cost grows with the training
     views (0 = drawn from [1, 10): 5 on average), the decoder's with its number of outputs (512 patch
-    queries for the paper's naive schemes), -S sees one view."""
+    queries for the paper's naive schemes), -S sees one view; all of it once per training step."""
     p = run.params
     abl = ABLATIONS[run.ablation]
     cfg = ablation_config(run.ablation, p["PRESET"], p[abl.param], seed=p["SEED"], max_steps=p["MAX_STEPS"])
     views = 5 if cfg.train_views == 0 else cfg.train_views
-    return (0.5 + views / 8) * (1 + cfg.n_decoder_queries / 64)
+    steps = cfg.max_steps / 1000 if cfg.max_steps > 0 else 1.0  # -S presets train twice as long
+    return steps * (0.5 + views / 8) * (1 + cfg.n_decoder_queries / 64)
 
 
 def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, progress: bool = True,

@@ -105,6 +105,17 @@ def test_next_runnable_skips_models_being_trained(fake_data, tmp_path):
     assert sweep.next_runnable([vanilla], {tv4.model_key}) is None
 
 
+def test_scheduling_cost_counts_views_outputs_and_steps(fake_data, tmp_path):
+    runs = {r.name.split("/")[1].split("-seed")[0]: r for r in
+            sweep.plan("small", str(fake_data), tmp_path, only=["train_views", "main_results", "decoding_schemes"])}
+    cost = {name: sweep.relative_cost(r) for name, r in runs.items()}
+    assert cost["tv2"] < cost["tv4"] < cost["tv8"]  # the backbone runs once per training view
+    assert cost["naive"] > cost["lego"]  # 64 patch queries against 12
+    # -S sees one view, but the small-s preset trains twice as many steps: more than the 2-view model
+    assert cost["s"] > cost["tv2"]
+    assert cost["s"] == pytest.approx(2 * cost["tv1-10"] * (0.5 + 1 / 8) / (0.5 + 5 / 8))
+
+
 def test_tiny_settings_shrink(tmp_path):
     tiny = tmp_path / "tiny"
     tiny.mkdir()
