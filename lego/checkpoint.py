@@ -52,7 +52,6 @@ def save_model(path: str | os.PathLike, model: torch.nn.Module, cfg: LegoConfig,
                commit: str | None = None, **extra: Any) -> Path:
     """Write the plain-dict checkpoint atomically (lego.atomic) and return its path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     payload = {"format": FORMAT, "config": cfg.to_dict(), "state_dict": state, "preset": preset,
                "git_commit": commit if commit is not None else git_commit(), **extra}
