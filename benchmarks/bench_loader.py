@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from lego.config import resolve
-from lego.data.datamodule import LegoDataModule
+from lego.lit import LegoDataModule
 from lego.data.taxonomy import CATEGORIES
 from lego.model import build_model
 

@@ -5,8 +5,8 @@
 
 `load_model` also accepts a Lightning checkpoint of `lego.lit.LitLegoFormer` (e.g. RUN_DIR/checkpoints/
 last.ckpt): its config is in "hyper_parameters" and its weights carry a "model." prefix.
-A checkpoint can be checked against a requested preset: only the fields that shape the network
-(`ARCHITECTURE_FIELDS`) must agree; training-only fields (lr, max_steps, ...) may differ.
+A checkpoint can be checked against a requested preset: only the fields whose role is "model"
+(`lego.config.model_fields()`) must agree; training, hardware, logging and evaluation fields may differ.
 """
 
 from __future__ import annotations
@@ -19,23 +19,11 @@ from typing import Any
 import torch
 
 from lego.atomic import atomic_path
-from lego.config import LegoConfig, resolve
+from lego.config import LegoConfig, model_fields, resolve
 from lego.errors import DataError, UsageError
 
 FORMAT = "lego-model-1"
 
-# Fields that do not change the network's structure or its outputs' meaning; all others must match.
-TRAINING_FIELDS = frozenset({
-    "pretrained_backbone", "freeze_backbone", "seed", "lr", "warmup_steps", "batch_size", "max_steps", "max_epochs",
-    "train_views", "train_views_low", "train_views_high", "val_views", "val_every_steps", "log_every_steps",
-    "num_workers", "augment", "threshold", "dropout", "accelerator", "devices", "num_nodes", "strategy", "precision",
-})
-
-
-def architecture_fields() -> list[str]:
-    from dataclasses import fields
-
-    return [f.name for f in fields(LegoConfig) if f.name not in TRAINING_FIELDS]
 
 
 def git_commit(path: str | os.PathLike | None = None) -> str:
@@ -99,7 +87,7 @@ def check_config(path: str | os.PathLike, ckpt_cfg: LegoConfig, ckpt_preset: str
     label, want = expected_config(expected, overrides)
     if want is None:
         return
-    for name in architecture_fields():
+    for name in model_fields():
         have, need = getattr(ckpt_cfg, name), getattr(want, name)
         if have != need:
             raise UsageError(f"{path}: checkpoint was trained with preset {ckpt_preset!r} and {name}={have!r}, "

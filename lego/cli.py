@@ -34,6 +34,23 @@ def add_config_args(parser: argparse.ArgumentParser, *, preset_required: bool = 
                         help="override a config field (repeatable), e.g. --set n_queries=6")
 
 
+def add_expected_config_args(parser: argparse.ArgumentParser) -> None:
+    """--preset NAME [--set key=value ...] naming the config a checkpoint must match (its model fields)."""
+    parser.add_argument("--preset", default=None, metavar="NAME",
+                        help="fail unless the checkpoint has this preset's architecture (its model fields)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="with --preset: overrides of the expected config (repeatable)")
+
+
+def expected_config_from_args(args: argparse.Namespace) -> tuple[str | None, list[str]]:
+    """(preset or None, overrides) of `add_expected_config_args`; --set without --preset is a usage error."""
+    from lego.errors import UsageError
+
+    if args.overrides and not args.preset:
+        raise UsageError("--set: only meaningful with --preset (the expected config)")
+    return args.preset, list(args.overrides)
+
+
 def config_from_args(args: argparse.Namespace):
     from lego.config import resolve
 

@@ -1,5 +1,15 @@
 """Configuration: one flat dataclass, named presets, and `key=value` overrides.
 
+Every field declares its role once, where it is declared (`_f(default, ROLE)`), and every "which
+fields matter here" list is derived from those tags:
+  model       shapes the network or what its outputs mean: a checkpoint is evaluated only with these equal
+  training    changes what training computes (optimiser, steps, data, seed, initialisation, precision)
+  hardware    where and how fast training runs, not what it computes (devices, workers)
+  logging     what is logged and validated along the way
+  evaluation  test-time settings (the occupancy threshold)
+`model_fields()`, `same_model_fields()` (the sweep's model key and the tutorial's run hash) and
+`resumable_fields()` (what `train --resume` may change) are the derived lists.
+
 Every ablation switch of the paper is a field here (`n_queries`, `scheme`, `share_layers`,
 `train_views`, ...); nothing is a copied module. The config is saved in every checkpoint and run
 folder, so a model can always be rebuilt from it.
@@ -19,73 +29,82 @@ VARIANTS = ("m", "s")
 BACKBONES = ("vgg16", "cnn")
 LR_SCHEDULES = ("constant", "cosine")
 
+MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION = "model", "training", "hardware", "logging", "evaluation"
+ROLES = (MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION)
+
+
+def _f(default: Any, role: str, *, resumable: bool = False):
+    """A config field with its role (see the module docstring); `resumable`: may change on --resume."""
+    assert role in ROLES, role
+    return field(default=default, metadata={"role": role, "resumable": resumable})
+
 
 @dataclass
 class LegoConfig:
     # ---------------------------------------------------------------- what is built
-    variant: str = "m"  # "m": one token per view (LegoFormer-M); "s": patches of one view are the tokens (LegoFormer-S)
-    scheme: str = "lego"  # decoding scheme (§3.2): lego | naive | naive_nar | naive_full
+    variant: str = _f("m", MODEL)  # "m": one token per view (LegoFormer-M); "s": patches of one view are the tokens (LegoFormer-S)
+    scheme: str = _f("lego", MODEL)  # decoding scheme (§3.2): lego | naive | naive_nar | naive_full
 
     # ---------------------------------------------------------------- backbone (§3.1 "Backbone and Embedding")
-    backbone: str = "vgg16"  # "vgg16": ImageNet VGG16 features[:18] (paper); "cnn": a small CNN trained from scratch (CPU presets)
-    pretrained_backbone: bool = False  # load torchvision's ImageNet VGG16 weights (downloads once; off in tests, on for real training)
-    freeze_backbone: bool = True  # the paper freezes VGG16; only the conv blocks after it train (ignored for "cnn", which always trains)
-    image_size: int = 224  # input side in pixels (the paper resizes the 128px crop to 224)
-    cnn_width: int = 32  # "cnn" backbone: channels of the first stage, doubled at every further stage
-    cnn_stages: int = 3  # "cnn" backbone: stages of conv-BN-ReLU + stride 2; feature map side = image_size / 2**cnn_stages
-    m_channels: int = 64  # -M: channels of the last conv block; the flattened map (8x8x64 in the paper) becomes one token
-    s_channels: int = 48  # -S: channels of the 1x1 conv block (28x28x48 in the paper)
-    s_patch: int = 4  # -S: side of the square feature patch that becomes one token (7x7 = 49 tokens in the paper)
-    s_patch_projection: bool = True  # -S: project each patch with a Linear (paper); False feeds the raw values (public code)
+    backbone: str = _f("vgg16", MODEL)  # "vgg16": ImageNet VGG16 features[:18] (paper); "cnn": a small CNN trained from scratch (CPU presets)
+    pretrained_backbone: bool = _f(False, TRAINING)  # load torchvision's ImageNet VGG16 weights (downloads once; off in tests, on for real training)
+    freeze_backbone: bool = _f(True, TRAINING)  # the paper freezes VGG16; only the conv blocks after it train (ignored for "cnn", which always trains)
+    image_size: int = _f(224, MODEL)  # input side in pixels (the paper resizes the 128px crop to 224)
+    cnn_width: int = _f(32, MODEL)  # "cnn" backbone: channels of the first stage, doubled at every further stage
+    cnn_stages: int = _f(3, MODEL)  # "cnn" backbone: stages of conv-BN-ReLU + stride 2; feature map side = image_size / 2**cnn_stages
+    m_channels: int = _f(64, MODEL)  # -M: channels of the last conv block; the flattened map (8x8x64 in the paper) becomes one token
+    s_channels: int = _f(48, MODEL)  # -S: channels of the 1x1 conv block (28x28x48 in the paper)
+    s_patch: int = _f(4, MODEL)  # -S: side of the square feature patch that becomes one token (7x7 = 49 tokens in the paper)
+    s_patch_projection: bool = _f(True, MODEL)  # -S: project each patch with a Linear (paper); False feeds the raw values (public code)
 
     # ---------------------------------------------------------------- transformer (pre-norm, §3.1)
-    d_model: int = 768  # token width
-    n_heads: int = 8  # attention heads; must divide d_model
-    d_ff: int = 4096  # feed-forward width
-    dropout: float = 0.1
-    n_enc_layers: int = 8
-    n_dec_layers: int = 8
-    pre_norm: bool = True  # pre-norm residual blocks (paper) or post-norm (original Transformer)
-    share_layers: bool = False  # ALBERT-style sharing: one encoder and one decoder layer, each applied n times (Supp. "Reducing model dimensionality")
+    d_model: int = _f(768, MODEL)  # token width
+    n_heads: int = _f(8, MODEL)  # attention heads; must divide d_model
+    d_ff: int = _f(4096, MODEL)  # feed-forward width
+    dropout: float = _f(0.1, TRAINING)
+    n_enc_layers: int = _f(8, MODEL)
+    n_dec_layers: int = _f(8, MODEL)
+    pre_norm: bool = _f(True, MODEL)  # pre-norm residual blocks (paper) or post-norm (original Transformer)
+    share_layers: bool = _f(False, MODEL)  # ALBERT-style sharing: one encoder and one decoder layer, each applied n times (Supp. "Reducing model dimensionality")
 
     # ---------------------------------------------------------------- decoder queries (§3.1 "Decoding")
-    n_queries: int = 12  # learned queries = rank-1 parts (scheme "lego"); the naive schemes fix their own count
-    query_init: str = "normal"  # "normal": N(0, 1) (paper); "uniform": U[0, 1) (public code)
-    decoder_mask: str = "no_self"  # "no_self": a query may not attend to itself (paper); "none": no mask (public -S code)
+    n_queries: int = _f(12, MODEL)  # learned queries = rank-1 parts (scheme "lego"); the naive schemes fix their own count
+    query_init: str = _f("normal", TRAINING)  # "normal": N(0, 1) (paper); "uniform": U[0, 1) (public code)
+    decoder_mask: str = _f("no_self", MODEL)  # "no_self": a query may not attend to itself (paper); "none": no mask (public -S code)
 
     # ---------------------------------------------------------------- output
-    n_vox: int = 32  # side of the occupancy grid
-    vox_patch: int = 4  # naive schemes: side of the 3D patch one decoder output predicts (8^3 = 512 patches of 4^3)
-    factor_bias_init: float = 0.0  # scheme "lego": initial bias of FC_{z,y,x}; 0 keeps the reference init, < 0 starts
+    n_vox: int = _f(32, MODEL)  # side of the occupancy grid
+    vox_patch: int = _f(4, MODEL)  # naive schemes: side of the 3D patch one decoder output predicts (8^3 = 512 patches of 4^3)
+    factor_bias_init: float = _f(0.0, TRAINING)  # scheme "lego": initial bias of FC_{z,y,x}; 0 keeps the reference init, < 0 starts
     #   with small parts (sigmoid(b)^3 each), so fewer voxels start above 1, where the clip passes no gradient
-    clip_output: bool = True  # P = min(1, sum of parts): clipping acts as boolean OR (§3.1)
-    threshold: float = 0.3  # occupancy threshold tau at test time (§4.1)
+    clip_output: bool = _f(True, MODEL)  # P = min(1, sum of parts): clipping acts as boolean OR (§3.1)
+    threshold: float = _f(0.3, EVALUATION)  # occupancy threshold tau at test time (§4.1)
 
     # ---------------------------------------------------------------- training (§4.1)
-    seed: int = 0
-    optimizer: str = "adagrad"  # "adagrad" (paper) or "adamw"
-    lr: float = 0.01  # learning rate (Adagrad 0.01 in the paper)
-    weight_decay: float = 0.0  # AdamW only
-    warmup_steps: int = 10_000  # linear warm-up over this many steps
-    lr_schedule: str = "constant"  # after warm-up: "constant" (paper, no decay) or "cosine" (decays to 0 at max_steps)
-    batch_size: int = 128
-    max_steps: int = 80_000  # 80K for -M, 160K for -S in the paper; -1 = no step limit
-    max_epochs: int = -1  # -1 = no epoch limit
-    train_views: int = 8  # views per training sample (-M); 0 = a count drawn per batch from [train_views_low, train_views_high)
-    train_views_low: int = 1
-    train_views_high: int = 10  # exclusive, as in the paper's [1, 10)
-    val_views: int = 4  # views per validation sample (-S always uses 1)
-    val_every_steps: int = 1000  # validate every this many training steps
-    log_every_steps: int = 50
-    num_workers: int = 2  # DataLoader workers
-    augment: bool = True  # the paper's train-time image pipeline (crop, colour jitter, noise, flip, RGB permutation)
+    seed: int = _f(0, TRAINING)
+    optimizer: str = _f("adagrad", TRAINING)  # "adagrad" (paper) or "adamw"
+    lr: float = _f(0.01, TRAINING)  # learning rate (Adagrad 0.01 in the paper)
+    weight_decay: float = _f(0.0, TRAINING)  # AdamW only
+    warmup_steps: int = _f(10_000, TRAINING)  # linear warm-up over this many steps
+    lr_schedule: str = _f("constant", TRAINING)  # after warm-up: "constant" (paper, no decay) or "cosine" (decays to 0 at max_steps)
+    batch_size: int = _f(128, TRAINING)
+    max_steps: int = _f(80_000, TRAINING, resumable=True)  # 80K for -M, 160K for -S in the paper; -1 = no step limit
+    max_epochs: int = _f(-1, TRAINING, resumable=True)  # -1 = no epoch limit
+    train_views: int = _f(8, TRAINING)  # views per training sample (-M); 0 = a count drawn per batch from [train_views_low, train_views_high)
+    train_views_low: int = _f(1, TRAINING)
+    train_views_high: int = _f(10, TRAINING)  # exclusive, as in the paper's [1, 10)
+    val_views: int = _f(4, LOGGING)  # views per validation sample (-S always uses 1)
+    val_every_steps: int = _f(1000, LOGGING)  # validate every this many training steps
+    log_every_steps: int = _f(50, LOGGING)
+    num_workers: int = _f(2, HARDWARE)  # DataLoader workers
+    augment: bool = _f(True, TRAINING)  # the paper's train-time image pipeline (crop, colour jitter, noise, flip, RGB permutation)
 
-    # ---------------------------------------------------------------- hardware (issue 4: passed to Lightning's Trainer)
-    accelerator: str = "auto"  # "auto" | "cpu" | "gpu" | ...: Lightning's accelerator
-    devices: str = "auto"  # "auto", a count ("4") or a list ("0,1"): devices per node
-    num_nodes: int = 1  # machines; more than 1 needs strategy "ddp" and a launcher (torchrun, SLURM)
-    strategy: str = "auto"  # "auto" for one device; "ddp" for several GPUs or nodes
-    precision: str = "32-true"  # Lightning precision, e.g. "32-true" (paper), "bf16-mixed" (faster on recent GPUs)
+    # ---------------------------------------------------------------- hardware (passed to Lightning's Trainer)
+    accelerator: str = _f("auto", HARDWARE)  # "auto" | "cpu" | "gpu" | ...: Lightning's accelerator
+    devices: str = _f("auto", HARDWARE)  # "auto", a count ("4") or a list ("0,1"): devices per node
+    num_nodes: int = _f(1, HARDWARE)  # machines; more than 1 needs strategy "ddp" and a launcher (torchrun, SLURM)
+    strategy: str = _f("auto", HARDWARE)  # "auto" for one device; "ddp" for several GPUs or nodes
+    precision: str = _f("32-true", TRAINING)  # Lightning precision, e.g. "32-true" (paper), "bf16-mixed" (faster on recent GPUs)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -190,6 +209,38 @@ class LegoConfig:
         if self.train_views == 0 and not 1 <= self.train_views_low < self.train_views_high:
             raise bad("train_views_high", f"greater than train_views_low={self.train_views_low} >= 1")
         return self
+
+
+# -------------------------------------------------------------------- what each field is for
+def field_role(name: str) -> str:
+    """The role of config field `name` (model | training | hardware | logging | evaluation)."""
+    return {f.name: f.metadata.get("role") for f in fields(LegoConfig)}[name]
+
+
+def fields_with_role(*roles: str) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(LegoConfig) if f.metadata.get("role") in roles)
+
+
+def model_fields() -> tuple[str, ...]:
+    """Fields a checkpoint must share with the config it is evaluated under (the network's shape)."""
+    return fields_with_role(MODEL)
+
+
+def same_model_fields() -> tuple[str, ...]:
+    """Fields that make two trainings "the same model" (everything that can change the trained weights)."""
+    return fields_with_role(MODEL, TRAINING, HARDWARE)
+
+
+def model_identity(cfg: "LegoConfig") -> dict[str, Any]:
+    """The part of a config that identifies a trained model: hash this (with the data and code) to key runs."""
+    data = cfg.to_dict()
+    return {name: data[name] for name in same_model_fields()}
+
+
+def resumable_fields() -> tuple[str, ...]:
+    """Fields `train --resume` may change: hardware and logging, plus the step/epoch limits."""
+    return tuple(f.name for f in fields(LegoConfig)
+                 if f.metadata.get("role") in (HARDWARE, LOGGING) or f.metadata.get("resumable"))
 
 
 # -------------------------------------------------------------------- presets

@@ -10,7 +10,7 @@
 Scheme "naive" is trained with teacher forcing (target = the ground truth) and validated
 autoregressively, as §3.2 describes.
 
-Also here: `CSVLogger`, which appends one row per logged step to RUN_DIR/metrics.csv and survives
+Also here: `LegoDataModule` (the LightningDataModule over `lego.data`'s pure-torch loaders) and `CSVLogger`, which appends one row per logged step to RUN_DIR/metrics.csv and survives
 `--resume` (Lightning's own CSV logger deletes an existing metrics.csv).
 """
 
@@ -30,9 +30,13 @@ from pytorch_lightning.utilities import rank_zero_only
 from torchmetrics import MeanMetric
 
 from lego.atomic import atomic_path
+from lego.data.datamodule import LegoLoader, make_loader
+from lego.data.shapenet import ShapeNetDataset
 from lego.config import LegoConfig
 from lego.losses import NonFiniteLossError, check_finite, mse_loss
 from lego.model import build_model
+
+DEFAULT_CACHE_LIMIT = 2 * 1024**3  # bytes; "auto" caches a split when its cache fits in this
 
 
 def lr_factor(step: int, warmup_steps: int, schedule: str = "constant", max_steps: int = -1) -> float:
@@ -215,6 +219,88 @@ class ExportModel(pl.Callback):
 
             save_model(self.path, pl_module.model, self.cfg, preset=self.preset, commit=self.commit,
                        global_step=int(trainer.global_step))
+
+
+# ---------------------------------------------------------------------- data
+def _want_cache(cache: bool | str, dataset: ShapeNetDataset, limit: int) -> bool:
+    if cache == "auto":
+        return dataset.cache_bytes() <= limit
+    return bool(cache)
+
+
+class LegoDataModule(pl.LightningDataModule):
+    """ShapeNet (3D-R2N2 layout) for training, validation and test from a LegoConfig.
+
+    Uses cfg.image_size, cfg.batch_size, cfg.num_workers, cfg.augment, cfg.seed; training views
+    cfg.train_views (0: a count per batch from [cfg.train_views_low, cfg.train_views_high)),
+    validation/test views cfg.val_views with the fixed, nested view order; variant "s": one view.
+
+    Args:
+        cfg: the LegoConfig.
+        root: dataset root; taxonomy_file, categories and `layout` (rendering_template=...,
+            voxel_template=...) are passed to ShapeNetDataset.
+        cache: True, False or "auto" (cache a split in memory when it takes <= cache_limit bytes).
+        test_views: views per test sample (default cfg.val_views).
+    """
+
+    def __init__(self, cfg, root: str | os.PathLike, *, taxonomy_file=None, categories=None,
+                 cache: bool | str = "auto", cache_limit: int = DEFAULT_CACHE_LIMIT,
+                 test_views: int | None = None, **layout):
+        super().__init__()
+        self.cfg, self.root = cfg, root
+        self.taxonomy_file, self.categories, self.layout = taxonomy_file, categories, layout
+        self.cache, self.cache_limit = cache, cache_limit
+        self.test_views = test_views
+        self._datasets: dict[str, ShapeNetDataset] = {}
+
+    # ---------------------------------------------------------------- views per split
+    @property
+    def train_views(self) -> int | tuple[int, int]:
+        cfg = self.cfg
+        if cfg.variant == "s":
+            return 1
+        return (cfg.train_views_low, cfg.train_views_high) if cfg.train_views == 0 else cfg.train_views
+
+    @property
+    def eval_views(self) -> int:
+        return 1 if self.cfg.variant == "s" else self.cfg.val_views
+
+    def dataset(self, split: str) -> ShapeNetDataset:
+        """The split's dataset (built once, cached in memory per `cache`)."""
+        if split not in self._datasets:
+            cfg = self.cfg
+            views = self.train_views
+            n = max(views) - 1 if isinstance(views, tuple) else views
+            if split != "train":
+                n = self.test_views or self.eval_views if split == "test" else self.eval_views
+            ds = ShapeNetDataset(self.root, split, image_size=cfg.image_size, n_views=n,
+                                 train=split == "train", augment=cfg.augment, seed=cfg.seed,
+                                 categories=self.categories, taxonomy_file=self.taxonomy_file,
+                                 n_vox=cfg.n_vox, **self.layout)
+            if _want_cache(self.cache, ds, self.cache_limit):
+                ds.build_cache()
+            self._datasets[split] = ds
+        return self._datasets[split]
+
+    def setup(self, stage: str | None = None) -> None:
+        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for split in splits.get(stage, ("train", "val", "test")):
+            self.dataset(split)
+
+    def train_dataloader(self) -> LegoLoader:
+        cfg = self.cfg
+        return make_loader(self.dataset("train"), cfg.batch_size, self.train_views, seed=cfg.seed,
+                           shuffle=True, drop_last=True, num_workers=cfg.num_workers)
+
+    def val_dataloader(self) -> LegoLoader:
+        cfg = self.cfg
+        return make_loader(self.dataset("val"), cfg.batch_size, self.eval_views, seed=cfg.seed,
+                           num_workers=cfg.num_workers)
+
+    def test_dataloader(self) -> LegoLoader:
+        cfg = self.cfg
+        return make_loader(self.dataset("test"), cfg.batch_size, self.test_views or self.eval_views,
+                           seed=cfg.seed, num_workers=cfg.num_workers)
 
 
 # ---------------------------------------------------------------------- exact resume of the data order

@@ -295,7 +295,6 @@ def data_fingerprint(data_dir: str | os.PathLike) -> str:
     return h.hexdigest()[:12]
 
 
-EVAL_ONLY_FIELDS = frozenset({"threshold"})  # config fields that do not change the trained weights
 TRAINING_CODE = ("model/*.py", "data/*.py", "lit.py", "train.py", "losses.py")  # what a trained model depends on
 EVAL_CODE = ("evaluate.py", "metrics.py", "data/*.py")  # what its test results depend on
 BASELINE_CODE = ("baselines.py", "evaluate.py", "metrics.py", "data/*.py")
@@ -313,9 +312,11 @@ def code_fingerprint(patterns: Sequence[str] = TRAINING_CODE) -> str:
 
 
 def model_key(cfg, data_dir: str | os.PathLike) -> str:
-    """Cache key of a trained model: a readable prefix plus a hash of the config (all fields but the
-    test-time threshold), the dataset's fingerprint and the training code's."""
-    train = {k: v for k, v in cfg.to_dict().items() if k not in EVAL_ONLY_FIELDS}
+    """Cache key of a trained model: a readable prefix plus a hash of the config's model identity
+    (`lego.config.model_identity`), the dataset's fingerprint and the training code's."""
+    from lego.config import model_identity
+
+    train = model_identity(cfg)
     digest = short_hash({"config": train, "data": data_fingerprint(data_dir), "code": code_fingerprint()}, 12)
     tv = "tv1-10" if cfg.train_views == 0 else f"tv{cfg.train_views}"
     return f"{cfg.variant}-{cfg.scheme}-q{cfg.n_queries}-{tv}{'-shared' if cfg.share_layers else ''}-seed{cfg.seed}-{digest}"

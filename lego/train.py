@@ -31,12 +31,8 @@ from pathlib import Path
 from typing import Iterable
 
 from lego import atomic
-from lego.config import LegoConfig
+from lego.config import LegoConfig, resumable_fields
 from lego.errors import DataError, UsageError
-
-# Fields that may change between a run and its --resume (they do not change what is computed).
-RESUMABLE_CHANGES = frozenset({"max_steps", "max_epochs", "num_workers", "val_every_steps", "log_every_steps",
-                               "accelerator", "devices", "num_nodes", "strategy"})
 
 # Lightning's messages that are noise for a student (each checked against pytorch-lightning 2.6).
 NOISE = (
@@ -97,10 +93,11 @@ def _check_resume(run_dir: Path, cfg: LegoConfig) -> None:
     except (OSError, ValueError, KeyError) as err:
         raise DataError(f"{saved_path}: cannot read the run's config ({err}); expected the file `train` wrote")
     now = cfg.to_dict()
+    may_change = resumable_fields()
     for key in sorted(set(saved) | set(now)):
-        if key not in RESUMABLE_CHANGES and saved.get(key) != now.get(key):
+        if key not in may_change and saved.get(key) != now.get(key):
             raise UsageError(f"--resume: config field {key}={now.get(key)!r} differs from {saved.get(key)!r} in "
-                             f"{saved_path}; expected the run's own config (only {', '.join(sorted(RESUMABLE_CHANGES))} "
+                             f"{saved_path}; expected the run's own config (only {', '.join(sorted(may_change))} "
                              "may change)")
 
 
@@ -169,7 +166,7 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     if resume:
         _check_resume(run_dir, cfg)
     if datamodule is None:
-        from lego.data.datamodule import LegoDataModule
+        from lego.lit import LegoDataModule
 
         check_data_root(data_root)
         datamodule = LegoDataModule(cfg, data_root)

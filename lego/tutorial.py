@@ -51,8 +51,11 @@ def ensure_dataset(preset: str, seed: int = 0) -> Path:
 
 
 def config_hash(cfg: LegoConfig) -> str:
-    """8 hex digits identifying a config: a run folder is reused only for exactly this config."""
-    return hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    """8 hex digits identifying the trained model a config asks for (`lego.config.model_identity`: the
+    model, training and hardware fields; logging and the test-time threshold do not count)."""
+    from lego.config import model_identity
+
+    return hashlib.sha256(json.dumps(model_identity(cfg), sort_keys=True).encode()).hexdigest()[:8]
 
 
 def ensure_checkpoint(name: str, cfg: LegoConfig, data: str | os.PathLike, *, preset: str = "custom",

@@ -5,7 +5,8 @@ import torch
 
 from data_fixtures import make_r2n2_dataset
 from lego.config import resolve
-from lego.data.datamodule import LegoDataModule, ViewCountBatchSampler, make_loader
+from lego.data.datamodule import ViewCountBatchSampler, make_loader
+from lego.lit import LegoDataModule
 from lego.data.shapenet import ShapeNetDataset
 from lego.errors import DataError
 

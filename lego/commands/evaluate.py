@@ -8,6 +8,9 @@ FILE.csv and FILE.md (see lego.evaluate). `--baseline` instead scores the trivia
 from __future__ import annotations
 
 
+from lego.cli import add_expected_config_args, expected_config_from_args
+
+
 def register(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a checkpoint at several view counts (IoU, F-score@1%%)")
     p.add_argument("--ckpt", metavar="CKPT", help="model.pt or a Lightning .ckpt written by `train`")
@@ -17,9 +20,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="FILE.json", help="results; .csv and .md are written next to it")
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--max-objects", type=int, default=None, metavar="N", help="only the first N objects")
-    p.add_argument("--preset", default=None, metavar="NAME", help="fail unless the checkpoint has this preset's architecture")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="with --preset: overrides of the expected config")
+    add_expected_config_args(p)
     p.add_argument("--threshold", type=float, default=None, help="occupancy threshold (default: the checkpoint's, 0.3)")
     p.add_argument("--no-fscore", action="store_true", help="IoU only (faster)")
     p.add_argument("--batch-size", type=int, default=None)
@@ -46,9 +47,8 @@ def run(args) -> int:
     from lego.evaluate import DEFAULT_VIEWS, evaluate, parse_views, write_results
     from lego.train import check_data_root
 
-    if args.overrides and not args.preset:
-        raise UsageError("--set: only meaningful with --preset (the expected config)")
-    model, cfg = load_model(args.ckpt, args.preset, overrides=args.overrides)
+    preset, overrides = expected_config_from_args(args)
+    model, cfg = load_model(args.ckpt, preset, overrides=overrides)
     check_data_root(args.data)
     views = parse_views(args.views) if args.views else (list(DEFAULT_VIEWS) if cfg.variant == "m" else [1])
     info = checkpoint_info(args.ckpt)

@@ -23,6 +23,9 @@ import os
 from pathlib import Path
 
 
+from lego.cli import add_expected_config_args, expected_config_from_args
+
+
 def register(sub) -> None:
     p = sub.add_parser("predict", help="reconstruct a voxel grid and a mesh from your own images")
     p.add_argument("images", nargs="+", metavar="IMAGE", help="views of one object (PNG/JPEG, any size)")
@@ -32,7 +35,7 @@ def register(sub) -> None:
                    help="RGB images: the backdrop colour to treat as background (0-255 each)")
     p.add_argument("--tolerance", type=int, default=12, help="with --background: max per-channel difference")
     p.add_argument("--threshold", type=float, default=None, help="occupancy threshold (default: the checkpoint's)")
-    p.add_argument("--preset", default=None, metavar="NAME", help="fail unless the checkpoint has this preset's architecture")
+    add_expected_config_args(p)
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=run)
 
@@ -140,7 +143,8 @@ def run(args) -> int:
     background = parse_background(args.background)
     if args.threshold is not None and not 0 < args.threshold < 1:
         raise UsageError(f"--threshold {args.threshold}: expected a value in (0, 1)")
-    model, cfg = load_model(args.ckpt, args.preset, map_location=args.device)
+    preset, overrides = expected_config_from_args(args)
+    model, cfg = load_model(args.ckpt, preset, overrides=overrides, map_location=args.device)
     images = images_to_input(args.images, cfg.image_size, background, args.tolerance).to(args.device)
     with torch.no_grad():
         out = model(images)

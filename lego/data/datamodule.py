@@ -1,4 +1,4 @@
-"""Loaders: a batch sampler that fixes one view count per batch, and the LightningDataModule.
+"""Loaders (pure torch): a batch sampler that fixes one view count per batch, and the loader of whole batches.
 
 A batch is built whole by one worker (`ShapeNetDataset.load_batch`), so the image pipeline runs
 as batched tensor ops. The sampler yields `BatchSpec(indices, n_views, seed)`; everything random
@@ -10,7 +10,7 @@ No global RNG is read, so the batches do not depend on the number of workers or 
 builds them. Under DDP every rank computes the same global list and takes batches
 rank, rank + world, ...; each rank therefore sees different batches with the same counts it
 would see alone. (Pass `use_distributed_sampler=False` to the Trainer: the sampler shards itself.)
-Lightning calls `set_epoch` on the sampler each epoch; without it, each complete pass over a
+Lightning calls `set_epoch` on the sampler each epoch (the LightningDataModule is `lego.lit.LegoDataModule`); without it, each complete pass over a
 LegoLoader advances the sampler's epoch by one.
 """
 
@@ -20,15 +20,11 @@ import os
 from dataclasses import dataclass
 from typing import Iterator
 
-import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from lego.data.shapenet import ShapeNetDataset, seeded_generator
 from lego.errors import DataError
-
-DEFAULT_CACHE_LIMIT = 2 * 1024**3  # bytes; "auto" caches a split when its cache fits in this
-
 
 @dataclass(frozen=True)
 class BatchSpec:
@@ -153,84 +149,3 @@ def make_loader(dataset: ShapeNetDataset, batch_size: int, views: int | tuple[in
                                     drop_last=drop_last, rank=rank, world_size=world_size)
     return LegoLoader(BatchDataset(dataset), sampler=sampler, batch_size=None, collate_fn=_identity,
                       num_workers=num_workers, persistent_workers=num_workers > 0)
-
-
-def _want_cache(cache: bool | str, dataset: ShapeNetDataset, limit: int) -> bool:
-    if cache == "auto":
-        return dataset.cache_bytes() <= limit
-    return bool(cache)
-
-
-class LegoDataModule(pl.LightningDataModule):
-    """ShapeNet (3D-R2N2 layout) for training, validation and test from a LegoConfig.
-
-    Uses cfg.image_size, cfg.batch_size, cfg.num_workers, cfg.augment, cfg.seed; training views
-    cfg.train_views (0: a count per batch from [cfg.train_views_low, cfg.train_views_high)),
-    validation/test views cfg.val_views with the fixed, nested view order; variant "s": one view.
-
-    Args:
-        cfg: the LegoConfig.
-        root: dataset root; taxonomy_file, categories and `layout` (rendering_template=...,
-            voxel_template=...) are passed to ShapeNetDataset.
-        cache: True, False or "auto" (cache a split in memory when it takes <= cache_limit bytes).
-        test_views: views per test sample (default cfg.val_views).
-    """
-
-    def __init__(self, cfg, root: str | os.PathLike, *, taxonomy_file=None, categories=None,
-                 cache: bool | str = "auto", cache_limit: int = DEFAULT_CACHE_LIMIT,
-                 test_views: int | None = None, **layout):
-        super().__init__()
-        self.cfg, self.root = cfg, root
-        self.taxonomy_file, self.categories, self.layout = taxonomy_file, categories, layout
-        self.cache, self.cache_limit = cache, cache_limit
-        self.test_views = test_views
-        self._datasets: dict[str, ShapeNetDataset] = {}
-
-    # ---------------------------------------------------------------- views per split
-    @property
-    def train_views(self) -> int | tuple[int, int]:
-        cfg = self.cfg
-        if cfg.variant == "s":
-            return 1
-        return (cfg.train_views_low, cfg.train_views_high) if cfg.train_views == 0 else cfg.train_views
-
-    @property
-    def eval_views(self) -> int:
-        return 1 if self.cfg.variant == "s" else self.cfg.val_views
-
-    def dataset(self, split: str) -> ShapeNetDataset:
-        """The split's dataset (built once, cached in memory per `cache`)."""
-        if split not in self._datasets:
-            cfg = self.cfg
-            views = self.train_views
-            n = max(views) - 1 if isinstance(views, tuple) else views
-            if split != "train":
-                n = self.test_views or self.eval_views if split == "test" else self.eval_views
-            ds = ShapeNetDataset(self.root, split, image_size=cfg.image_size, n_views=n,
-                                 train=split == "train", augment=cfg.augment, seed=cfg.seed,
-                                 categories=self.categories, taxonomy_file=self.taxonomy_file,
-                                 n_vox=cfg.n_vox, **self.layout)
-            if _want_cache(self.cache, ds, self.cache_limit):
-                ds.build_cache()
-            self._datasets[split] = ds
-        return self._datasets[split]
-
-    def setup(self, stage: str | None = None) -> None:
-        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
-        for split in splits.get(stage, ("train", "val", "test")):
-            self.dataset(split)
-
-    def train_dataloader(self) -> LegoLoader:
-        cfg = self.cfg
-        return make_loader(self.dataset("train"), cfg.batch_size, self.train_views, seed=cfg.seed,
-                           shuffle=True, drop_last=True, num_workers=cfg.num_workers)
-
-    def val_dataloader(self) -> LegoLoader:
-        cfg = self.cfg
-        return make_loader(self.dataset("val"), cfg.batch_size, self.eval_views, seed=cfg.seed,
-                           num_workers=cfg.num_workers)
-
-    def test_dataloader(self) -> LegoLoader:
-        cfg = self.cfg
-        return make_loader(self.dataset("test"), cfg.batch_size, self.test_views or self.eval_views,
-                           seed=cfg.seed, num_workers=cfg.num_workers)
