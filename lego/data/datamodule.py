@@ -16,7 +16,6 @@ LegoLoader advances the sampler's epoch by one.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Iterator
 
