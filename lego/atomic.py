@@ -1,10 +1,12 @@
-"""Atomic file writes: write a temporary file beside the target, then rename it into place.
+"""Files that several processes share: atomic writes, tolerant JSON reads, and an advisory lock.
 
-A reader (or a run killed midway) sees either the old file or the new one, never half of one.
+Atomic writes put a temporary file beside the target, then rename it into place: a reader (or a
+run killed midway) sees either the old file or the new one, never half of one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import threading
@@ -45,3 +47,31 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 def write_json(path: str | os.PathLike, data: Any) -> Path:
     """Indented, key-sorted JSON with a final newline."""
     return write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def read_json(path: str | os.PathLike) -> dict[str, Any] | None:
+    """The JSON object in `path`, or None when it is missing or unreadable (e.g. a run in progress)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+@contextlib.contextmanager
+def file_lock(path: str | os.PathLike):
+    """An exclusive advisory lock (fcntl.flock) held for the block; other processes wait for it.
+    The kernel releases it when its holder dies, so a killed process never leaves a stale lock."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as handle:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no cross-process lock, runs may train a shared model twice
+            yield
+            return
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)

@@ -2,8 +2,8 @@
 numbers beside ours, and one figure per table under results/figures/.
 
 Inputs: results/<ablation>/<run-id>/metrics.json (written by the ablation notebooks, see
-`lego.sweep.run_metrics`) and status.json (a failed run), plus the paper's tables transcribed in
-results/paper/*.csv (tidy: table, model, setting, views, category, metric, value).
+`lego.measure.run_metrics`) and status.json (a failed run), plus the paper's tables transcribed in
+lego/paper_tables/*.csv (tidy: table, model, setting, views, category, metric, value).
 
 Per table cell: our mean over the seeds of one setting (± the sample standard deviation when there
 are several), and the paper's value. A setting with no finished run is marked `missing`, or
@@ -23,41 +23,21 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lego import atomic
+from lego.ablations import ABLATIONS, parse_names
+from lego.atomic import read_json
+from lego.data.taxonomy import CATEGORIES
 from lego.errors import UsageError
-from lego.sweep import ABLATIONS, project_root, read_json, setting_label, short_hash
+from lego.fingerprint import short_hash
+from lego.views import DEFAULT_VIEWS
 
 METRICS = (("iou", "IoU"), ("fscore", "F-score@1%"))
-PAPER_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20)
 BASELINE_RULE = "best_train"  # the baselines' threshold: the one that scores best on the training split
 BASELINE_LABELS = {"mean_grid": "mean training grid", "category_mean": "per-category mean grid"}
-CATEGORY_ORDER = ("airplane", "bench", "cabinet", "car", "chair", "display", "lamp", "speaker", "rifle", "sofa",
-                  "table", "telephone", "watercraft")
-# which series of the paper's table belongs to each grid value: (model, setting)
-PAPER_SERIES = {
-    "query_count": lambda v: ("LegoFormer-M", f"n_queries={v}"),
-    "train_views": lambda v: ("LegoFormer-M", f"train_views={v}"),
-    "weight_sharing": lambda v: ("LegoFormer-M", f"share_layers={'true' if v else 'false'}"),
-    "decoding_schemes": lambda v: ("LegoFormer-M", f"scheme={v}"),
-    "main_results": lambda v: (f"LegoFormer-{str(v).upper()}", ""),
-}
-SERIES_LABELS = {
-    "query_count": lambda v: f"{v} queries",
-    "train_views": lambda v: "trained on [1, 10)" if v == 0 else f"trained on {v}",
-    "weight_sharing": lambda v: "parameter sharing" if v else "vanilla",
-    "decoding_schemes": lambda v: {"naive": "Naive", "naive_nar": "Naive-nAR", "naive_full": "Naive-Full",
-                                   "lego": "LegoFormer-M"}[v],
-    "main_results": lambda v: f"LegoFormer-{str(v).upper()}",
-}
-VIEWS_AS_ROWS = {"query_count", "weight_sharing", "decoding_schemes"}  # the paper's layout of each table
+CATEGORY_ORDER = tuple(CATEGORIES.values())
+PAPER_DIR = Path(__file__).resolve().parent / "paper_tables"  # the paper's tables, transcribed (package data)
 
 
 # ------------------------------------------------------------------------------------ the paper
-def paper_dir_for(results_dir: Path) -> Path:
-    """results/paper next to the runs, else the repository's results/paper."""
-    own = results_dir / "paper"
-    return own if own.is_dir() else project_root() / "results" / "paper"
-
-
 def load_paper(paper_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """Every transcribed value: dicts with table, model, setting, views (int or None), category, metric, value."""
     import csv
@@ -209,7 +189,7 @@ def ours_series(ablation: str, groups: dict[Any, Group], paper: list[dict], view
     abl = ABLATIONS[ablation]
     out = []
     for value, g in groups.items():
-        model, setting = PAPER_SERIES[ablation](value)
+        model, setting = ABLATIONS[ablation].paper_series(value)
         cells: dict[str, dict[int, Cell]] = {}
         for metric, _ in METRICS:
             pv = paper_values(paper, abl.paper_table, model, setting, metric)
@@ -222,7 +202,7 @@ def ours_series(ablation: str, groups: dict[Any, Group], paper: list[dict], view
                 missing = "missing" if g.status == "ok" else g.status  # e.g. a view count that was not evaluated
                 row[k] = Cell(mean, std, n, missing if mean is None else "ok", pv.get(k))
             cells[metric] = row
-        out.append(Series(SERIES_LABELS[ablation](value), "ours", cells, setting_label(ablation, value)))
+        out.append(Series(ABLATIONS[ablation].label(value), "ours", cells, ABLATIONS[ablation].setting(value)))
     return out
 
 
@@ -273,7 +253,7 @@ def table_views(groups: dict[Any, Group], paper: list[dict], table: str) -> list
     """The paper's view counts for the table plus any other count we evaluated."""
     ours = {int(k) for g in groups.values() for m in g.runs for k in m.get("views", [])}
     theirs = {r["views"] for r in paper if r["table"] == table and r["views"] is not None}
-    return sorted(ours | theirs) or list(PAPER_VIEWS)
+    return sorted(ours | theirs) or list(DEFAULT_VIEWS)
 
 
 def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str | None) -> Table:
@@ -288,16 +268,16 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
         header = ["setting", "parameters (ours, this preset)", "parameters (ours at paper-m)", "parameters (paper)"]
         rows = []
         for value, g in groups.items():
-            _, setting = PAPER_SERIES[ablation](value)
+            _, setting = ABLATIONS[ablation].paper_series(value)
             pp = paper_values(paper, abl.paper_table, "LegoFormer-M", setting, "params", "")
             run_p, _, _ = g.extra("param_counts", "run", "total")
             m_p, _, _ = g.extra("param_counts", "paper_m", "total")
             paper_p = pp.get(None)
-            rows.append([SERIES_LABELS[ablation](value), _count(run_p, g.status), _count(m_p, g.status),
+            rows.append([ABLATIONS[ablation].label(value), _count(run_p, g.status), _count(m_p, g.status),
                          _count(paper_p, "–")])
             for metric, v, pv in (("params_run", run_p, None), ("params_paper_m", m_p, paper_p)):
-                t.csv_extra.append({"metric": metric, "series": SERIES_LABELS[ablation](value),
-                                    "setting": setting_label(ablation, value), "ours_mean": v, "paper": pv,
+                t.csv_extra.append({"metric": metric, "series": ABLATIONS[ablation].label(value),
+                                    "setting": ABLATIONS[ablation].setting(value), "ours_mean": v, "paper": pv,
                                     "status": "ok" if v is not None else g.status})
         t.extras.append(("Parameter counts (a shared layer counted once)", header, rows))
     if ablation == "decoding_schemes":
@@ -308,11 +288,11 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
             mm, ms, _ = g.extra("inference", "peak_memory_mb")
             inf = (g.runs[0].get("extra", {}).get("inference") if g.runs else None) or {}
             shape = f"{inf['batch']} x {inf['views']}" if inf else ""
-            rows.append([SERIES_LABELS[ablation](value), _pm(tm, ts, 1, g.status), _pm(mm, ms, 1, g.status), shape,
+            rows.append([ABLATIONS[ablation].label(value), _pm(tm, ts, 1, g.status), _pm(mm, ms, 1, g.status), shape,
                          inf.get("device", "")])
             for metric, v, s in (("time_ms", tm, ts), ("peak_memory_mb", mm, ms)):
-                t.csv_extra.append({"metric": metric, "series": SERIES_LABELS[ablation](value),
-                                    "setting": setting_label(ablation, value), "ours_mean": v, "ours_std": s,
+                t.csv_extra.append({"metric": metric, "series": ABLATIONS[ablation].label(value),
+                                    "setting": ABLATIONS[ablation].setting(value), "ours_mean": v, "ours_std": s,
                                     "status": "ok" if v is not None else g.status})
         method = next((g.runs[0].get("extra", {}).get("inference", {}).get("memory_method")
                        for g in groups.values() if g.runs), None)
@@ -323,21 +303,21 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
     if ablation == "main_results":
         cats = sorted({c for g in groups.values() for m in g.runs for c in (m.get("per_category", {}).get("1") or {})},
                       key=lambda c: (CATEGORY_ORDER.index(c) if c in CATEGORY_ORDER else 99, c))
-        header = ["category"] + [f"{SERIES_LABELS[ablation](v)} {label}" for v in groups for _, label in METRICS] \
+        header = ["category"] + [f"{ABLATIONS[ablation].label(v)} {label}" for v in groups for _, label in METRICS] \
             + [f"{BASELINE_LABELS[b]} {label}" for b in BASELINE_LABELS for _, label in METRICS]
         rows = []
         for cat in cats + ["overall"]:
             row = [cat]
             for value, g in groups.items():
-                model, _ = PAPER_SERIES[ablation](value)
+                model, _ = ABLATIONS[ablation].paper_series(value)
                 for metric, _ in METRICS:
                     mean, std, n = g.stat(metric, 1, None if cat == "overall" else cat)
                     pv = paper_values(paper, "comparison_single_view", model, "", metric, cat).get(1)
                     missing = "missing" if g.status == "ok" else g.status
                     cell = Cell(mean, std, n, missing if mean is None else "ok", pv)
                     row.append(cell.text())
-                    t.csv_extra.append({"metric": metric, "series": SERIES_LABELS[ablation](value),
-                                        "setting": setting_label(ablation, value), "views": 1, "category": cat,
+                    t.csv_extra.append({"metric": metric, "series": ABLATIONS[ablation].label(value),
+                                        "setting": ABLATIONS[ablation].setting(value), "views": 1, "category": cat,
                                         "ours_mean": mean, "ours_std": std, "n_seeds": n, "status": cell.status,
                                         "paper": pv, "table": "single_view_per_category"})
             for s in baseline_series(groups, [1], None if cat == "overall" else cat):
@@ -376,7 +356,7 @@ def _pm(mean: float | None, std: float | None, digits: int, status: str) -> str:
 # ------------------------------------------------------------------------------------ writers
 def _grid(t: Table, metric: str, tex: bool = False) -> tuple[list[str], list[list[str]]]:
     """(header, rows) of one metric block in the paper's orientation."""
-    if t.ablation in VIEWS_AS_ROWS:
+    if ABLATIONS[t.ablation].views_as_rows:
         header = ["views"] + [s.label for s in t.series]
         rows = [[str(k)] + [s.cells[metric][k].text(tex) for s in t.series] for k in t.views]
     else:
@@ -430,7 +410,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def to_markdown(t: Table) -> str:
     lines = [f"## {t.title}", "", *t.notes, "",
-             f"Each cell: ours (paper, `results/paper/{ABLATIONS[t.ablation].paper_table}.csv`); ± is the standard "
+             f"Each cell: ours (paper, `lego/paper_tables/{ABLATIONS[t.ablation].paper_table}.csv`); ± is the standard "
              "deviation over seeds; `missing` = no finished run, `failed` = its run failed (see its status.json). "
              "Baselines use the threshold that scores best on the training split.", ""]
     for metric, label in METRICS:
@@ -466,7 +446,6 @@ def to_tex(t: Table) -> str:
     return "\n".join(lines)
 
 
-_write_text = atomic.write_text
 
 
 def save_png(fig, path: str | os.PathLike, dpi: int = 120, close: bool = True) -> Path:
@@ -530,7 +509,7 @@ def table_figure(t: Table):
         ax = axes[2]
         names, times, mems = [], [], []
         for value, g in t.groups.items():
-            names.append(SERIES_LABELS[t.ablation](value))
+            names.append(ABLATIONS[t.ablation].label(value))
             times.append(g.extra("inference", "time_ms_median")[0] or 0.0)
             mems.append(g.extra("inference", "peak_memory_mb")[0])
         bars = ax.bar(names, times, color=colours[: len(names)])
@@ -558,7 +537,7 @@ def categories_figure(t: Table):
     cats += sorted({r["category"] for r in paper if r.get("category") and r["category"] not in cats
                     and r["category"] != "overall"}) + ["overall"]
     fig, ax = plt.subplots(figsize=(12, 3.8))
-    models = [SERIES_LABELS["main_results"](v) for v in t.groups]
+    models = [ABLATIONS["main_results"].label(v) for v in t.groups]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     w = 0.8 / (2 * len(models))
     x = np.arange(len(cats))
@@ -602,13 +581,13 @@ def run_figure(ablation: str, value: Any, results: dict[str, Any], baselines: di
     import matplotlib.pyplot as plt
 
     abl = ABLATIONS[ablation]
-    paper = load_paper(paper_dir or project_root() / "results" / "paper")
-    model, setting = PAPER_SERIES[ablation](value)
+    paper = load_paper(paper_dir or PAPER_DIR)
+    model, setting = ABLATIONS[ablation].paper_series(value)
     views = [int(k) for k in results["views"]]
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
     for ax, (metric, label) in zip(axes, METRICS):
         ys = [results["overall"][str(k)].get(metric) for k in views]
-        ax.plot(views, ys, "-o", ms=4, label=f"{SERIES_LABELS[ablation](value)} (ours)")
+        ax.plot(views, ys, "-o", ms=4, label=f"{ABLATIONS[ablation].label(value)} (ours)")
         pv = paper_values(paper, abl.paper_table, model, setting, metric)
         if pv:
             ax.plot(sorted(pv), [pv[k] for k in sorted(pv)], "--", color="C0", marker="x" if len(pv) == 1 else None,
@@ -620,7 +599,7 @@ def run_figure(ablation: str, value: Any, results: dict[str, Any], baselines: di
         _axes_views(ax, set(views) | set(pv))
         ax.set_ylabel(label)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"{abl.title}: {SERIES_LABELS[ablation](value)}", fontsize=10)
+    fig.suptitle(f"{abl.title}: {ABLATIONS[ablation].label(value)}", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -629,39 +608,41 @@ def run_figure(ablation: str, value: Any, results: dict[str, Any], baselines: di
 def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = None,
             only: Iterable[str] | None = None, paper_dir: str | os.PathLike | None = None,
             figures: bool = True) -> dict[str, dict[str, Path]]:
-    """Write results/<ablation>.{csv,md,tex} and results/figures/<ablation>.png for each ablation, and
-    results/tables.md with all of them. `preset` picks the runs when folders of several presets exist.
-    Returns {ablation: {"csv", "md", "tex", "png"...: path}}."""
-    from lego.sweep import project_path
+    """Write results/<ablation>.{csv,md,tex} and results/figures/<ablation>.png for each ablation in
+    `only` (default: all), and results/tables.md with every ablation that has run folders (whatever
+    `only` says, so a partial sweep never drops the other tables). `preset` picks the runs when folders
+    of several presets exist. Returns {ablation: {"csv", "md", "tex", "png"...: path}}."""
+    from lego.paths import project_path
 
     results = project_path(results_dir)
-    names = list(only) if only else list(ABLATIONS)
-    for n in names:
-        if n not in ABLATIONS:
-            raise UsageError(f"unknown ablation {n!r}: expected one of {', '.join(ABLATIONS)}")
+    names = parse_names(only)
     if preset is None:
         found = presets_found(results) - {None}
         if len(found) > 1:
             raise UsageError(f"{results}: runs of several presets ({', '.join(sorted(found))}); expected --preset NAME "
                              "to choose one")
         preset = next(iter(found), None)
-    paper = load_paper(paper_dir or paper_dir_for(results))
+    paper_dir = Path(paper_dir) if paper_dir else PAPER_DIR
+    paper = load_paper(paper_dir)
     if not paper:
-        raise UsageError(f"{paper_dir or paper_dir_for(results)}: no paper tables (*.csv); expected the transcribed "
-                         "tables of results/paper/")
+        raise UsageError(f"{paper_dir}: no paper tables (*.csv); expected the transcribed tables of lego/paper_tables/")
     written: dict[str, dict[str, Path]] = {}
+    in_tables = [n for n in ABLATIONS if n in names or (results / n).is_dir()]
     mds = []
-    for name in names:
+    for name in in_tables:
         t = build_table(name, results, paper, preset)
-        out = {"csv": _write_text(results / f"{name}.csv", to_csv(t)),
-               "md": _write_text(results / f"{name}.md", to_markdown(t)),
-               "tex": _write_text(results / f"{name}.tex", to_tex(t))}
+        mds.append(to_markdown(t))
+        if name not in names:
+            continue
+        out = {"csv": atomic.write_text(results / f"{name}.csv", to_csv(t)),
+               "md": atomic.write_text(results / f"{name}.md", to_markdown(t)),
+               "tex": atomic.write_text(results / f"{name}.tex", to_tex(t))}
         if figures:
             out["png"] = save_png(table_figure(t), results / "figures" / f"{name}.png")
             if name == "main_results":
                 out["png_categories"] = save_png(categories_figure(t), results / "figures" / "main_results_categories.png")
-        mds.append(to_markdown(t))
         written[name] = out
-    _write_text(results / "tables.md", "# Tables: ours beside the paper's\n\n"
-                f"Generated by `python -m lego collect` from the run folders under `{results_dir}/`.\n\n" + "\n".join(mds))
+    atomic.write_text(results / "tables.md", "# Tables: ours beside the paper's\n\n"
+                      f"Generated by `python -m lego collect` from the run folders under `{results_dir}/`.\n\n"
+                      + "\n".join(mds))
     return written

@@ -3,18 +3,18 @@ switch, "make the dataset if it is missing" and "load the checkpoint if present,
 
 Environment variables (all optional):
     LEGO_TINY=1     tests/CI: the notebooks switch to the tiny dataset, tiny presets and step counts
-    LEGO_DATA_DIR   where datasets live (default <repo>/data)
+    LEGO_DATA_DIR   where datasets live (default <repo>/data; `lego.paths`)
     LEGO_RUNS_DIR   where trained runs live (default <repo>/runs)
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 from pathlib import Path
 
 from lego.config import LegoConfig
+from lego.fingerprint import model_digest
+from lego.paths import data_dir, runs_dir
 
 _TRUE = ("1", "true", "yes", "on")
 
@@ -22,20 +22,6 @@ _TRUE = ("1", "true", "yes", "on")
 def is_tiny() -> bool:
     """True when the environment asks for the tiny configuration (LEGO_TINY=1), as the notebook tests do."""
     return os.environ.get("LEGO_TINY", "").strip().lower() in _TRUE
-
-
-def repo_root() -> Path:
-    """The checkout holding this package (editable install), else the current folder."""
-    here = Path(__file__).resolve().parents[1]
-    return here if (here / "pyproject.toml").is_file() else Path.cwd()
-
-
-def data_dir() -> Path:
-    return Path(os.environ.get("LEGO_DATA_DIR") or repo_root() / "data")
-
-
-def runs_dir() -> Path:
-    return Path(os.environ.get("LEGO_RUNS_DIR") or repo_root() / "runs")
 
 
 def ensure_dataset(preset: str, seed: int = 0) -> Path:
@@ -50,22 +36,15 @@ def ensure_dataset(preset: str, seed: int = 0) -> Path:
     return generate(data_dir() / name, PRESETS[preset], seed=seed, progress=True)
 
 
-def config_hash(cfg: LegoConfig) -> str:
-    """8 hex digits identifying the trained model a config asks for (`lego.config.model_identity`: the
-    model, training and hardware fields; logging and the test-time threshold do not count)."""
-    from lego.config import model_identity
-
-    return hashlib.sha256(json.dumps(model_identity(cfg), sort_keys=True).encode()).hexdigest()[:8]
-
-
 def ensure_checkpoint(name: str, cfg: LegoConfig, data: str | os.PathLike, *, preset: str = "custom",
                       progress: bool = True) -> Path:
-    """Path of runs_dir()/<name>-<config hash>/model.pt: returned as is if that run finished, resumed
-    if it was interrupted, trained with `lego.train.fit` otherwise."""
+    """Path of runs_dir()/<name>-<model digest>/model.pt: returned as is if that run finished, resumed
+    if it was interrupted, trained with `lego.train.fit` otherwise. The digest
+    (`lego.fingerprint.model_digest`) is the sweep's model identity: config, data and training code."""
     from lego.checkpoint import checkpoint_info
     from lego.train import fit
 
-    run = runs_dir() / f"{name}-{config_hash(cfg)}"
+    run = runs_dir() / f"{name}-{model_digest(cfg, data, 8)}"
     model_pt, last = run / "model.pt", run / "checkpoints" / "last.ckpt"
     if model_pt.is_file() and (cfg.max_steps < 0 or checkpoint_info(model_pt).get("global_step", 0) >= cfg.max_steps):
         print(f"loading the trained model from {model_pt}")

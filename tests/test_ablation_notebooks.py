@@ -16,7 +16,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from lego import sweep
+from lego import ablations, measure, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = {  # executed in this order
@@ -39,7 +39,7 @@ def executed(dataset, tmp_path_factory) -> dict[str, tuple[sweep.Run, dict]]:
     out_dir = tmp_path_factory.mktemp("sweep")
     runs = sweep.plan("tiny", str(dataset), out_dir / "results", only=list(SETTINGS), eval_views=EVAL_VIEWS,
                       max_steps=2, model_cache=str(out_dir / "models"))
-    picked = [r for r in runs if r.params[sweep.ABLATIONS[r.ablation].param] == SETTINGS[r.ablation]]
+    picked = [r for r in runs if r.params[ablations.ABLATIONS[r.ablation].param] == SETTINGS[r.ablation]]
     summary = sweep.run_sweep(picked, workers=2, threads=1, timeout=300, progress=False, log=lambda *_: None)
     by_id = {s["run_id"]: s for s in summary["runs"]}
     return {r.ablation: (r, by_id[r.run_id]) for r in picked}
@@ -55,10 +55,10 @@ def _metrics(executed, name) -> dict:
 def test_notebook_writes_its_run_folder(executed, name):
     run, _ = executed[name]
     m = _metrics(executed, name)
-    assert m["format"] == sweep.METRICS_FORMAT and m["ablation"] == name
+    assert m["format"] == measure.METRICS_FORMAT and m["ablation"] == name
     assert m["run_id"] == run.run_id and m["params_hash"] == run.params_hash  # the sweep recognises it as done
     assert sweep.run_status(run) == "done"
-    assert m["setting"] == {sweep.ABLATIONS[name].param: SETTINGS[name]}
+    assert m["setting"] == {ablations.ABLATIONS[name].param: SETTINGS[name]}
     views = [1] if name == "main_results" else [1, 2]
     assert m["views"] == views and m["n_test_objects"] == 13
     for k in views:
@@ -109,7 +109,7 @@ def test_tables_from_the_executed_runs(executed):
     from lego import collect
 
     results = executed["query_count"][0].run_dir.parent.parent
-    collect.collect(results, paper_dir=ROOT / "results" / "paper")
+    collect.collect(results)
     md = (results / "query_count.md").read_text()
     q = _metrics(executed, "query_count")
     assert f"{q['overall']['1']['iou']:.3f} (0.617)" in md  # 12 queries at 1 view, beside the paper's
@@ -117,9 +117,9 @@ def test_tables_from_the_executed_runs(executed):
 
 
 # ------------------------------------------------------------------------------------ static checks
-@pytest.mark.parametrize("name", list(sweep.ABLATIONS))
+@pytest.mark.parametrize("name", list(ablations.ABLATIONS))
 def test_parameters_cell(name):
-    nb = nbformat.read(ROOT / sweep.ABLATIONS[name].notebook, as_version=4)
+    nb = nbformat.read(ROOT / ablations.ABLATIONS[name].notebook, as_version=4)
     tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
     assert len(tagged) == 1, "expected exactly one cell tagged `parameters`"
     i = tagged[0]
@@ -134,9 +134,9 @@ def test_parameters_cell(name):
         assert isinstance(value, (bool, int, float, str)), f"{line}: expected a scalar"
         assert "  # " in line, f"{line}: expected a comment listing the allowed values"
         names.append(target)
-    assert {"PRESET", "DATA_DIR", "SEED", "EVAL_VIEWS", "RUN_DIR", "MODEL_CACHE", sweep.ABLATIONS[name].param} <= set(names)
+    assert {"PRESET", "DATA_DIR", "SEED", "EVAL_VIEWS", "RUN_DIR", "MODEL_CACHE", ablations.ABLATIONS[name].param} <= set(names)
     config_cell = nb.cells[i + 1].source
-    assert f'sweep.ablation_config("{name}", PRESET, {sweep.ABLATIONS[name].param}' in config_cell
+    assert f'ablations.ablation_config("{name}", PRESET, {ablations.ABLATIONS[name].param}' in config_cell
     code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
     assert "from lego import" in code and "LEGO_TINY" in code and "\nclass " not in code
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")

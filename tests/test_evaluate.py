@@ -13,7 +13,8 @@ from PIL import Image
 from data_fixtures import make_r2n2_dataset
 from lego.checkpoint import load_model, save_model
 from lego.config import resolve
-from lego.evaluate import evaluate, parse_views, volumes_for_views, write_results
+from lego.evaluate import evaluate, volumes_for_views, write_results
+from lego.views import parse_views
 from lego.model import build_model
 
 

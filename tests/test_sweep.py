@@ -16,12 +16,12 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_notebook
 
-from lego import collect, sweep
+from lego import ablations, atomic, collect, fingerprint, measure, model_cache, sweep, views
 from lego.cli import main
 from lego.errors import DataError, UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
-PAPER = ROOT / "results" / "paper"
+PAPER = collect.PAPER_DIR
 
 
 @pytest.fixture()
@@ -35,55 +35,55 @@ def fake_data(tmp_path) -> Path:
 
 # ------------------------------------------------------------------------------------ grids and ids
 def test_grids_are_the_papers():
-    assert sweep.ABLATIONS["query_count"].values == (2, 3, 4, 6, 8, 12, 16)
-    assert sweep.ABLATIONS["train_views"].values == (2, 4, 8, 0)
-    assert sweep.ABLATIONS["decoding_schemes"].values == ("naive", "naive_nar", "naive_full", "lego")
-    assert sweep.parse_eval_views(sweep.EVAL_VIEWS) == [1, 2, 3, 4, 5, 8, 12, 16, 20]
-    for abl in sweep.ABLATIONS.values():
+    assert ablations.ABLATIONS["query_count"].values == (2, 3, 4, 6, 8, 12, 16)
+    assert ablations.ABLATIONS["train_views"].values == (2, 4, 8, 0)
+    assert ablations.ABLATIONS["decoding_schemes"].values == ("naive", "naive_nar", "naive_full", "lego")
+    assert views.parse_views(ablations.EVAL_VIEWS) == [1, 2, 3, 4, 5, 8, 12, 16, 20]
+    for abl in ablations.ABLATIONS.values():
         assert (ROOT / abl.notebook).is_file(), abl.notebook
         assert (PAPER / f"{abl.paper_table}.csv").is_file()
 
 
 def test_run_id_and_hash():
     p = dict(PRESET="tiny", DATA_DIR="data/x", SEED=0, EVAL_VIEWS="1,2", MAX_STEPS=-1, N_QUERIES=6)
-    a = sweep.describe_run("query_count", **p)
-    assert a == sweep.describe_run("query_count", **p, RUN_DIR="/else", MODEL_CACHE="/where")  # not in the hash
+    a = ablations.describe_run("query_count", **p)
+    assert a == ablations.describe_run("query_count", **p, RUN_DIR="/else", MODEL_CACHE="/where")  # not in the hash
     assert a["run_id"] == f"q6-seed0-{a['params_hash']}" and len(a["params_hash"]) == 8
-    assert sweep.describe_run("query_count", **{**p, "DATA_DIR": "data/x/"})["params_hash"] == a["params_hash"]
+    assert ablations.describe_run("query_count", **{**p, "DATA_DIR": "data/x/"})["params_hash"] == a["params_hash"]
     for change in ({"SEED": 1}, {"PRESET": "small"}, {"N_QUERIES": 8}, {"EVAL_VIEWS": "1"}, {"MAX_STEPS": 5}):
-        assert sweep.describe_run("query_count", **{**p, **change})["params_hash"] != a["params_hash"], change
-    assert sweep.describe_run("train_views", **{**p, "TRAIN_VIEWS": 0})["run_id"].startswith("tv1-10-seed0-")
+        assert ablations.describe_run("query_count", **{**p, **change})["params_hash"] != a["params_hash"], change
+    assert ablations.describe_run("train_views", **{**p, "TRAIN_VIEWS": 0})["run_id"].startswith("tv1-10-seed0-")
     with pytest.raises(UsageError, match="N_QUERIES"):
-        sweep.describe_run("query_count", PRESET="tiny")
+        ablations.describe_run("query_count", PRESET="tiny")
     with pytest.raises(UsageError, match="unknown ablation"):
-        sweep.describe_run("nope", PRESET="tiny")
+        ablations.describe_run("nope", PRESET="tiny")
 
 
 def test_configs_share_the_base_model(fake_data):
-    key = lambda abl, v: sweep.model_key(sweep.ablation_config(abl, "tiny", v), fake_data)  # noqa: E731
+    key = lambda abl, v: fingerprint.model_key(ablations.ablation_config(abl, "tiny", v), fake_data)  # noqa: E731
     base = key("query_count", 12)
     assert key("train_views", 4) == key("weight_sharing", False) == key("decoding_schemes", "lego") == base
     assert key("main_results", "m") == key("train_views", 8) != base
     assert len({base, key("query_count", 2), key("weight_sharing", True), key("decoding_schemes", "naive")}) == 4
-    s = sweep.ablation_config("main_results", "tiny", "s")
+    s = ablations.ablation_config("main_results", "tiny", "s")
     assert (s.variant, s.train_views, s.n_queries) == ("s", 1, 12)
-    assert sweep.eval_views_for(s, "1,2,4") == [1]
-    cfg = sweep.ablation_config("train_views", "tiny", 0, seed=3, max_steps=7)
+    assert ablations.eval_views_for(s, "1,2,4") == [1]
+    cfg = ablations.ablation_config("train_views", "tiny", 0, seed=3, max_steps=7)
     assert (cfg.train_views, cfg.seed, cfg.max_steps) == (0, 3, 7)
     # the test-time threshold does not change the trained weights, the data does
     import dataclasses
 
-    assert sweep.model_key(dataclasses.replace(cfg, threshold=0.5), fake_data) == sweep.model_key(cfg, fake_data)
+    assert fingerprint.model_key(dataclasses.replace(cfg, threshold=0.5), fake_data) == fingerprint.model_key(cfg, fake_data)
     (fake_data / "ShapeNet.json").write_text("[]")
-    assert sweep.model_key(cfg, fake_data) != key("train_views", 0)
+    assert fingerprint.model_key(cfg, fake_data) != key("train_views", 0)
 
 
 def test_a_change_of_the_training_code_retrains(fake_data, monkeypatch):
-    cfg = sweep.ablation_config("query_count", "tiny", 12)
-    before = sweep.model_key(cfg, fake_data)
-    assert sweep.code_fingerprint() == sweep.code_fingerprint(sweep.TRAINING_CODE) != sweep.code_fingerprint(("sweep.py",))
-    monkeypatch.setattr(sweep, "code_fingerprint", lambda patterns=sweep.TRAINING_CODE: "edited")
-    assert sweep.model_key(cfg, fake_data) != before
+    cfg = ablations.ablation_config("query_count", "tiny", 12)
+    before = fingerprint.model_key(cfg, fake_data)
+    assert fingerprint.code_fingerprint() == fingerprint.code_fingerprint(fingerprint.TRAINING_CODE) != fingerprint.code_fingerprint(("sweep.py",))
+    monkeypatch.setattr(fingerprint, "code_fingerprint", lambda patterns=fingerprint.TRAINING_CODE: "edited")
+    assert fingerprint.model_key(cfg, fake_data) != before
 
 
 def test_plan_trains_each_unique_model_once(fake_data, tmp_path):
@@ -120,8 +120,8 @@ def test_tiny_settings_shrink(tmp_path):
     tiny = tmp_path / "tiny"
     tiny.mkdir()
     (tiny / "lego_synth.json").write_text(json.dumps({"objects_per_category": 3}))
-    assert sweep.tiny_settings(str(tiny), "1,2,3,4,5,8", -1) == ("tiny", str(tiny), "1,2,3,4", sweep.TINY_MAX_STEPS)
-    assert sweep.tiny_settings(str(tiny), "8,12", 3)[2:] == ("1", 3)
+    assert ablations.tiny_settings(str(tiny), "1,2,3,4,5,8", -1) == ("tiny", str(tiny), "1,2,3,4", ablations.TINY_MAX_STEPS)
+    assert ablations.tiny_settings(str(tiny), "8,12", 3)[2:] == ("1", 3)
 
 
 # ------------------------------------------------------------------------------------ the model cache
@@ -141,38 +141,38 @@ def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch)
     monkeypatch.setattr(lego.train, "fit", fake_fit)
     monkeypatch.setattr(lego.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
     monkeypatch.setattr(lego.checkpoint, "checkpoint_info", lambda path: {"global_step": 7})
-    cfg = sweep.ablation_config("query_count", "tiny", 12)
+    cfg = ablations.ablation_config("query_count", "tiny", 12)
     cache = tmp_path / "models"
-    model, info = sweep.train_or_load(cfg, fake_data, cache)
+    model, info = model_cache.train_or_load(cfg, fake_data, cache)
     assert model == "model" and info["reused"] is False and calls == [False]
-    model, again = sweep.train_or_load(cfg, fake_data, cache)
+    model, again = model_cache.train_or_load(cfg, fake_data, cache)
     assert again["reused"] is True and again["key"] == info["key"] and calls == [False]
     # killed mid-training: a checkpoint but no cache.json -> resume; no checkpoint -> start over
     folder = cache / info["key"]
     (folder / "cache.json").unlink()
     (folder / "checkpoints").mkdir()
     (folder / "checkpoints" / "last.ckpt").write_text("state")
-    sweep.train_or_load(cfg, fake_data, cache)
+    model_cache.train_or_load(cfg, fake_data, cache)
     assert calls == [False, True]
     assert json.loads((folder / "cache.json").read_text())["resumed"] is True
-    assert sweep.cached_model_path(cfg, fake_data, cache) == folder / "model.pt"
+    assert model_cache.cached_model_path(cfg, fake_data, cache) == folder / "model.pt"
 
 
 def test_data_fingerprint_names_a_missing_dataset(tmp_path):
     with pytest.raises(DataError, match="ShapeNet.json is missing"):
-        sweep.data_fingerprint(tmp_path / "nope")
+        fingerprint.data_fingerprint(tmp_path / "nope")
 
 
 # ------------------------------------------------------------------------------------ papermill runs
 FAKE = '''import json, os
-from lego import sweep
-RUN = sweep.describe_run("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED, EVAL_VIEWS=EVAL_VIEWS,
+from lego import ablations, atomic, fingerprint
+RUN = ablations.describe_run("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED, EVAL_VIEWS=EVAL_VIEWS,
                          MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
 if SHARE_LAYERS:
     raise ValueError("deliberate failure for the test")
-CFG = sweep.ablation_config("weight_sharing", PRESET, SHARE_LAYERS, seed=SEED, max_steps=MAX_STEPS)
-MODEL = {"key": sweep.model_key(CFG, DATA_DIR)}
-sweep.write_json_atomic(os.path.join(RUN_DIR, "metrics.json"), {**RUN, "overall": {}, "model": MODEL})'''
+CFG = ablations.ablation_config("weight_sharing", PRESET, SHARE_LAYERS, seed=SEED, max_steps=MAX_STEPS)
+MODEL = {"key": fingerprint.model_key(CFG, DATA_DIR)}
+atomic.write_json(os.path.join(RUN_DIR, "metrics.json"), {**RUN, "overall": {}, "model": MODEL})'''
 
 
 @pytest.fixture()
@@ -200,12 +200,12 @@ def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_no
     assert (vanilla.run_dir / "notebook.ipynb").is_file()
     # a finished run whose model changed since (another preset definition, dataset or training code) is pending
     metrics = json.loads((vanilla.run_dir / "metrics.json").read_text())
-    sweep.write_json_atomic(vanilla.run_dir / "metrics.json", {**metrics, "model": {"key": "m-lego-older-config"}})
+    atomic.write_json(vanilla.run_dir / "metrics.json", {**metrics, "model": {"key": "m-lego-older-config"}})
     assert sweep.run_status(vanilla) == "pending"
-    sweep.write_json_atomic(vanilla.run_dir / "metrics.json", metrics)
+    atomic.write_json(vanilla.run_dir / "metrics.json", metrics)
     assert sweep.run_status(vanilla) == "done"
     # a run killed mid-way (status "running", no metrics.json) is pending again
-    sweep.write_json_atomic(shared.run_dir / "status.json", {**status, "status": "running"})
+    atomic.write_json(shared.run_dir / "status.json", {**status, "status": "running"})
     assert sweep.run_status(shared) == "pending"
     # resume: the finished run is skipped, the failed one is tried again (and fails again) ...
     again = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None)
@@ -232,8 +232,8 @@ def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_no
 
 # ------------------------------------------------------------------------------------ the collector
 def _metrics(ablation: str, value, seed: int, iou: float, *, preset: str = "tiny", views=(1, 2, 4)) -> dict:
-    abl = sweep.ABLATIONS[ablation]
-    run = sweep.describe_run(ablation, PRESET=preset, DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
+    abl = ablations.ABLATIONS[ablation]
+    run = ablations.describe_run(ablation, PRESET=preset, DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
                              **{abl.param: value})
     overall = {str(k): {"iou": iou + 0.01 * k, "fscore": iou / 2, "n": 4} for k in views}
     per_cat = {str(k): {"chair": {"iou": iou, "fscore": iou / 2, "n": 2}, "car": {"iou": iou, "fscore": 0.1, "n": 2}}
@@ -241,13 +241,13 @@ def _metrics(ablation: str, value, seed: int, iou: float, *, preset: str = "tiny
     base = {"mean_grid": {"best_train": {"threshold": 0.25, "iou": 0.11, "fscore": 0.05,
                                          "per_category": {"chair": {"iou": 0.1, "fscore": 0.04, "n": 2}}}},
             "category_mean": {"best_train": {"threshold": 0.3, "iou": 0.22, "fscore": 0.07, "per_category": {}}}}
-    return {"format": sweep.METRICS_FORMAT, **run, "preset": preset, "seed": seed, "views": list(views),
+    return {"format": measure.METRICS_FORMAT, **run, "preset": preset, "seed": seed, "views": list(views),
             "overall": overall, "per_category": per_cat, "baselines": base, "n_test_objects": 4, "threshold": 0.3,
             "extra": {}, "finished": f"2026-01-01T00:00:0{seed}"}
 
 
 def _write(results: Path, m: dict) -> Path:
-    sweep.write_json_atomic(results / m["ablation"] / m["run_id"] / "metrics.json", m)
+    atomic.write_json(results / m["ablation"] / m["run_id"] / "metrics.json", m)
     return results / m["ablation"] / m["run_id"]
 
 
@@ -261,9 +261,9 @@ def test_collector_cells_mean_std_missing_failed(tmp_path):
     _write(results, _metrics("query_count", 2, 0, 0.5))
     _write(results, _metrics("query_count", 2, 1, 0.7))
     _write(results, _metrics("query_count", 12, 0, 0.6))
-    failed = sweep.describe_run("query_count", PRESET="tiny", DATA_DIR="d", SEED=0, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
+    failed = ablations.describe_run("query_count", PRESET="tiny", DATA_DIR="d", SEED=0, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
                                 N_QUERIES=4)
-    sweep.write_json_atomic(results / "query_count" / failed["run_id"] / "status.json",
+    atomic.write_json(results / "query_count" / failed["run_id"] / "status.json",
                             {**failed, "status": "failed", "error": "ValueError: boom"})
     written = collect.collect(results, only=["query_count"], paper_dir=PAPER)
     assert set(written["query_count"]) == {"csv", "md", "tex", "png"}
@@ -363,7 +363,7 @@ def test_paper_tables_agree_with_each_other():
     """The paper's ablations share one model, so its rows must agree across tables (a transcription check)."""
     paper = _paper()
     for metric in ("iou", "fscore"):
-        for k in collect.PAPER_VIEWS:
+        for k in views.DEFAULT_VIEWS:
             base = {_value(paper, "view_count_vs_query_count", "LegoFormer-M", "n_queries=12", k, metric),
                     _value(paper, "training_view_counts", "LegoFormer-M", "train_views=4", k, metric),
                     _value(paper, "weight_sharing", "LegoFormer-M", "share_layers=false", k, metric),
@@ -393,3 +393,38 @@ def test_cli(fake_data, tmp_path, capsys):
     _write(results, _metrics("train_views", 4, 0, 0.5))
     assert main(["collect", "--results", str(results), "--only", "train_views"]) == 0
     assert (results / "train_views.md").is_file() and (results / "train_views.tex").is_file()
+
+
+def test_collect_only_keeps_every_ablation_in_tables_md(tmp_path):
+    """`sweep/collect --only X` rewrites X's files, and tables.md still holds every ablation with run folders."""
+    results = tmp_path / "results"
+    _write(results, _metrics("query_count", 12, 0, 0.6))
+    _write(results, _metrics("train_views", 8, 0, 0.5))
+    collect.collect(results, paper_dir=PAPER, figures=False)
+    (results / "train_views.md").write_text("untouched")
+    written = collect.collect(results, only=["query_count"], paper_dir=PAPER, figures=False)
+    assert set(written) == {"query_count"}
+    tables = (results / "tables.md").read_text()
+    assert ablations.ABLATIONS["query_count"].title in tables and ablations.ABLATIONS["train_views"].title in tables
+    assert ablations.ABLATIONS["decoding_schemes"].title not in tables  # no run folders: no section
+    assert (results / "train_views.md").read_text() == "untouched"
+
+
+def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
+    results = tmp_path / "results"
+
+    def record(ablation: str, run_id: str) -> dict:
+        (results / ablation / run_id).mkdir(parents=True, exist_ok=True)
+        row = {"ablation": ablation, "run_id": run_id, "status": "done", "executed_now": True, "wall_seconds": 1.0,
+               "model_key": "k", "model_reused": False, "train_seconds": 1.0, "error": None}
+        return {"git_commit": "x", "command": "c", "preset": "tiny", "seeds": 1, "workers": 1, "data_dir": "d",
+                "torch": "t", "python": "p", "cores": 2, "platform": "l", "finished": "f", "wall_seconds_total": 1.0,
+                "runs_total": 1, "runs_ok": 1, "runs_failed": 0, "models_trained": 1, "runs": [row]}
+
+    sweep.write_run_record(record("train_views", "tv4-seed0-a"), results)
+    sweep.write_run_record(record("query_count", "q12-seed0-b"), results)  # as `sweep --only query_count`
+    saved = json.loads((results / "RUN_RECORD.json").read_text())
+    assert [(r["ablation"], r["executed_now"]) for r in saved["runs"]] == [("query_count", True), ("train_views", False)]
+    assert saved["runs_total"] == 2
+    md = (results / "RUN_RECORD.md").read_text()
+    assert "tv4-seed0-a" in md and "q12-seed0-b" in md

@@ -35,8 +35,12 @@ def register(sub) -> None:
 def run(args) -> int:
     import json
 
+    from lego.commands.preflight import check_device, writable_file
     from lego.errors import UsageError
 
+    # before any work: an hour of evaluation must not end in "cannot write --out"
+    writable_file(args.out, suffix=".json", what="the .csv and .md go next to it")
+    check_device(args.device)
     if args.baseline:
         return _run_baselines(args)
     if not args.ckpt:
@@ -44,7 +48,8 @@ def run(args) -> int:
     if args.threshold is not None and not 0 < args.threshold < 1:
         raise UsageError(f"--threshold {args.threshold}: expected a value in (0, 1)")
     from lego.checkpoint import checkpoint_info, load_model
-    from lego.evaluate import DEFAULT_VIEWS, evaluate, parse_views, write_results
+    from lego.evaluate import evaluate, write_results
+    from lego.views import DEFAULT_VIEWS, parse_views
     from lego.train import check_data_root
 
     preset, overrides = expected_config_from_args(args)

@@ -13,7 +13,7 @@ def _only(text: str | None) -> list[str] | None:
 
 
 def register(sub) -> None:
-    from lego.sweep import ABLATIONS, EVAL_VIEWS
+    from lego.ablations import ABLATIONS, EVAL_VIEWS
 
     p = sub.add_parser("sweep", help="execute the ablation notebooks over their grids with papermill, then collect "
                                      "the tables")
@@ -62,21 +62,24 @@ def run_sweep(args) -> int:
 
     from lego import sweep
     from lego.errors import UsageError
+    from lego.fingerprint import data_fingerprint
+    from lego.model_cache import default_data_dir
+    from lego.paths import project_path
 
     only = _only(args.only)
     if args.collect_only:
         return run_collect(args)
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: expected at least 1")
-    data = args.data or sweep.default_data_dir(args.preset)
-    sweep.data_fingerprint(data)  # a one-line DataError if it is not a dataset
+    data = args.data or default_data_dir(args.preset)
+    data_fingerprint(data)  # a one-line DataError if it is not a dataset
     runs = sweep.plan(args.preset, data, args.results, only=only, seeds=args.seeds, eval_views=args.eval_views,
                       max_steps=args.max_steps, model_cache=args.models)
     if args.dry_run:
         keys = {}
         for r in runs:
             state = sweep.run_status(r)
-            cached = sweep.project_path(args.models) / str(r.model_key) / "cache.json"
+            cached = project_path(args.models) / str(r.model_key) / "cache.json"
             keys.setdefault(r.model_key, cached.is_file())
             print(f"{state:8s} {r.name:50s} model {r.model_key}")
         todo = sum(not v for v in keys.values())

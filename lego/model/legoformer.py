@@ -18,7 +18,7 @@ class LegoFormer(nn.Module):
       "volume":    (b, n, n, n) occupancy probabilities in [0, 1]
       "factors":   {"z", "y", "x": (b, q, n)} the rank-1 parts (scheme "lego" only);
                    part q is z[:, q] (x) y[:, q] (x) x[:, q]
-      "patches":   (b, (n/4)^3, 4^3) the predicted 3D patches (naive schemes only)
+      "patches":   (b, (n/p)^3, p^3) the predicted 3D patches of side p = cfg.vox_patch (naive schemes only)
       "attention": only if return_attention: {"encoder": [(b, h, t, t)] per layer,
                    "decoder_self": [(b, h, q, q)], "decoder_cross": [(b, h, q, t)]}
     `target` (b, n, n, n) is used only by scheme "naive", for teacher forcing.
@@ -30,9 +30,10 @@ class LegoFormer(nn.Module):
         cfg.validate()
         self.cfg = cfg
         self.embedding = ViewEmbedding(cfg)
-        args = (cfg.d_model, cfg.n_heads, cfg.d_ff, cfg.dropout)
-        self.encoder = Encoder(*args, cfg.n_enc_layers, cfg.share_layers, cfg.pre_norm)
-        self.decoder = Decoder(*args, cfg.n_dec_layers, cfg.share_layers, cfg.pre_norm)
+        layer_args = dict(d_model=cfg.d_model, n_heads=cfg.n_heads, d_ff=cfg.d_ff, dropout=cfg.dropout,
+                          shared=cfg.share_layers, pre_norm=cfg.pre_norm)
+        self.encoder = Encoder(n_layers=cfg.n_enc_layers, **layer_args)
+        self.decoder = Decoder(n_layers=cfg.n_dec_layers, **layer_args)
         self.scheme = build_scheme(cfg)
 
     def embed_views(self, images: torch.Tensor) -> torch.Tensor:

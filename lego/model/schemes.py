@@ -1,13 +1,15 @@
 """Decoding schemes (§3.1 "Output" and §3.2): what the decoder is asked and how its outputs become a grid.
 
   lego        n learned queries -> three sigmoid vectors z, y, x each; P = min(1, sum_q z (x) y (x) x)
-  naive_nar   one learned query per 4^3 patch (512), all decoded in parallel -> sigmoid(Linear -> 64)
+  naive_nar   one learned query per 3D patch of side p = vox_patch ((n/p)^3 of them: 512 at the paper's p = 4),
+              all decoded in parallel -> sigmoid(Linear -> p^3)
   naive_full  a single learned query -> sigmoid(Linear -> 32^3)
-  naive       the 512 patches predicted one after another (causal mask, teacher forcing in training,
+  naive       the (n/p)^3 patches predicted one after another (causal mask, teacher forcing in training,
               a key/value cache at inference)
 
 Every scheme exposes `run(decoder, memory, target=None, need_weights=False)` and returns
-(outputs, decoder self-attention weights, decoder-to-encoder weights).
+(outputs, decoder self-attention weights, decoder-to-encoder weights). The decoder's output tokens
+are `h` (b, q, d); the paper's letters z, y, x are kept for the three factors.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from lego.config import LegoConfig
+from lego.config import SCHEMES, LegoConfig
 from lego.errors import ConfigError
 from lego.model.positional import sincos_1d
 from lego.model.transformer import Decoder
@@ -69,10 +71,11 @@ class ParallelScheme(nn.Module):
         return (self.queries + self.query_pos).expand(batch, -1, -1)  # (b, q, d)
 
     def run(self, decoder: Decoder, memory: torch.Tensor, target=None, need_weights: bool = False):
-        y, w_self, w_cross = decoder(self.decoder_inputs(memory.shape[0]), memory, self.allowed, need_weights)
-        return self.output(y), w_self, w_cross
+        h, w_self, w_cross = decoder(self.decoder_inputs(memory.shape[0]), memory, self.allowed, need_weights)
+        return self.output(h), w_self, w_cross
 
-    def output(self, y: torch.Tensor) -> dict:
+    def output(self, h: torch.Tensor) -> dict:
+        """Decoder output tokens h (b, q, d) -> the output dict."""
         raise NotImplementedError
 
 
@@ -90,9 +93,9 @@ class LegoScheme(ParallelScheme):
             if cfg.factor_bias_init:  # start with small parts, so that fewer voxels begin clipped (no gradient)
                 nn.init.constant_(lin.bias, cfg.factor_bias_init)
 
-    def output(self, y: torch.Tensor) -> dict:
-        z, yy, x = self.to_z(y).sigmoid(), self.to_y(y).sigmoid(), self.to_x(y).sigmoid()  # (b, q, n) each
-        return {"volume": compose_volume(z, yy, x, self.cfg.clip_output), "factors": {"z": z, "y": yy, "x": x}}
+    def output(self, h: torch.Tensor) -> dict:
+        z, y, x = self.to_z(h).sigmoid(), self.to_y(h).sigmoid(), self.to_x(h).sigmoid()  # (b, q, n) each, §3.1
+        return {"volume": compose_volume(z, y, x, self.cfg.clip_output), "factors": {"z": z, "y": y, "x": x}}
 
 
 class NaiveNARScheme(ParallelScheme):
@@ -102,8 +105,8 @@ class NaiveNARScheme(ParallelScheme):
         super().__init__(cfg, cfg.n_patches_3d, masked=cfg.decoder_mask == "no_self")
         self.to_patch = nn.Linear(cfg.d_model, cfg.vox_patch**3)
 
-    def output(self, y: torch.Tensor) -> dict:
-        patches = self.to_patch(y).sigmoid()  # (b, 512, 64)
+    def output(self, h: torch.Tensor) -> dict:
+        patches = self.to_patch(h).sigmoid()  # (b, (n/p)^3, p^3)
         return {"volume": patches_to_volume(patches, self.cfg.n_vox, self.cfg.vox_patch), "patches": patches}
 
 
@@ -114,9 +117,9 @@ class NaiveFullScheme(ParallelScheme):
         super().__init__(cfg, 1, masked=False)
         self.to_grid = nn.Linear(cfg.d_model, cfg.n_vox**3)
 
-    def output(self, y: torch.Tensor) -> dict:
+    def output(self, h: torch.Tensor) -> dict:
         n = self.cfg.n_vox
-        return {"volume": self.to_grid(y[:, 0]).sigmoid().view(-1, n, n, n)}
+        return {"volume": self.to_grid(h[:, 0]).sigmoid().view(-1, n, n, n)}  # (b, n, n, n)
 
 
 class NaiveARScheme(nn.Module):
@@ -144,8 +147,8 @@ class NaiveARScheme(nn.Module):
     def run(self, decoder: Decoder, memory: torch.Tensor, target=None, need_weights: bool = False):
         if target is not None:  # teacher forcing: all steps in one causal pass
             truth = volume_to_patches(target.to(memory.dtype), self.cfg.vox_patch)  # (b, n, p^3)
-            y, w_self, w_cross = decoder(self._inputs(truth[:, :-1]), memory, self.allowed, need_weights)
-            return self._output(self.to_patch(y).sigmoid()), w_self, w_cross
+            h, w_self, w_cross = decoder(self._inputs(truth[:, :-1]), memory, self.allowed, need_weights)
+            return self._output(self.to_patch(h).sigmoid()), w_self, w_cross
         if need_weights:
             raise ConfigError("scheme=naive: attention maps are only collected with teacher forcing (pass a target)")
         return self._output(self.generate(decoder, memory)), [], []
@@ -163,16 +166,18 @@ class NaiveARScheme(nn.Module):
         for i in range(n):
             if use_cache:
                 prev = self.start.expand(b, -1) if i == 0 else self.embed_patch(patches[:, -1])
-                y, _, _ = decoder((prev + self.pos[i])[:, None], memory, None, False, cache)  # (b, 1, d)
+                h, _, _ = decoder((prev + self.pos[i])[:, None], memory, None, False, cache)  # (b, 1, d)
             else:
-                y, _, _ = decoder(self._inputs(patches), memory, self.allowed[: i + 1, : i + 1])
-                y = y[:, -1:]
-            patches = torch.cat([patches, self.to_patch(y).sigmoid()], dim=1)
+                h, _, _ = decoder(self._inputs(patches), memory, self.allowed[: i + 1, : i + 1])
+                h = h[:, -1:]
+            patches = torch.cat([patches, self.to_patch(h).sigmoid()], dim=1)  # (b, i + 1, p^3)
         return patches
 
 
-SCHEMES = {"lego": LegoScheme, "naive": NaiveARScheme, "naive_nar": NaiveNARScheme, "naive_full": NaiveFullScheme}
+SCHEME_CLASSES = {"lego": LegoScheme, "naive": NaiveARScheme, "naive_nar": NaiveNARScheme,
+                  "naive_full": NaiveFullScheme}
+assert tuple(SCHEME_CLASSES) == SCHEMES  # the names live in lego.config.SCHEMES
 
 
 def build_scheme(cfg: LegoConfig) -> nn.Module:
-    return SCHEMES[cfg.scheme](cfg)
+    return SCHEME_CLASSES[cfg.scheme](cfg)

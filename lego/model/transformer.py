@@ -142,7 +142,8 @@ class _Stack(nn.Module):
 
 
 class Encoder(_Stack):
-    def __init__(self, d_model, n_heads, d_ff, dropout, n_layers, shared=False, pre_norm=True):
+    def __init__(self, *, d_model: int, n_heads: int, d_ff: int, dropout: float, n_layers: int, shared: bool = False,
+                 pre_norm: bool = True):
         super().__init__(lambda: EncoderLayer(d_model, n_heads, d_ff, dropout, pre_norm), n_layers, shared)
         # DETR/reference: the final LayerNorm exists only in pre-norm mode
         self.norm = nn.LayerNorm(d_model) if pre_norm else nn.Identity()
@@ -158,7 +159,8 @@ class Encoder(_Stack):
 
 
 class Decoder(_Stack):
-    def __init__(self, d_model, n_heads, d_ff, dropout, n_layers, shared=False, pre_norm=True):
+    def __init__(self, *, d_model: int, n_heads: int, d_ff: int, dropout: float, n_layers: int, shared: bool = False,
+                 pre_norm: bool = True):
         super().__init__(lambda: DecoderLayer(d_model, n_heads, d_ff, dropout, pre_norm), n_layers, shared)
         self.norm = nn.LayerNorm(d_model) if pre_norm else nn.Identity()
 

@@ -1,0 +1,144 @@
+"""The trained-model cache shared by the ablation notebooks: train each unique model once, evaluate it once.
+
+Trained models live under MODEL_CACHE (default runs/models/): <model-key>/ is the `lego.train.fit`
+run folder (model.pt, checkpoints/last.ckpt, ...), plus cache.json once training finished and
+eval-<hash>.json (its test results, shared by the tables that use it). The key
+(`lego.fingerprint.model_key`) hashes the config's model identity, the dataset's fingerprint and the
+training code's; the evaluation and baseline caches hash their own code too, so a fix there is
+never hidden by a cached result. A file lock (<model-key>.lock) makes concurrent runs that need the
+same model wait for one training; a training that was interrupted resumes from its last checkpoint.
+The trivial baselines are cached there too (baselines-<data>-<code>-<tau>.json).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from lego import atomic
+from lego.atomic import file_lock, read_json
+from lego.errors import UsageError
+from lego.fingerprint import BASELINE_CODE, EVAL_CODE, code_fingerprint, data_fingerprint, model_key, short_hash
+from lego.paths import project_path
+
+
+def default_data_dir(preset: str) -> str:
+    """data/synthetic-small for the small presets, data/synthetic-tiny for the tiny ones."""
+    for size in ("tiny", "small"):
+        if preset.startswith(size):
+            return f"data/synthetic-{size}"
+    raise UsageError(f"--preset {preset}: no default dataset for it; expected --data DIR")
+
+
+
+
+def cached_model_path(cfg, data_dir, cache_dir) -> Path | None:
+    """The trained model.pt for (cfg, data) if the cache holds a finished training, else None."""
+    folder = project_path(cache_dir) / model_key(cfg, data_dir)
+    if (folder / "cache.json").is_file() and (folder / "model.pt").is_file():
+        return folder / "model.pt"
+    return None
+
+
+def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike = "runs/models", *,
+                  preset: str = "custom", progress: bool = False):
+    """-> (model in eval mode, info). Trains `cfg` on `data_dir` once per cache; later calls load it.
+
+    info: {"key", "path", "reused" (bool), "train_seconds" (of the training that made it), "global_step"}.
+    Concurrent callers with the same key wait on the key's file lock while one trains. A training
+    interrupted midway (checkpoints/last.ckpt without cache.json) is resumed.
+    """
+    from lego.checkpoint import load_model
+    from lego.train import fit
+
+    cache = project_path(cache_dir)
+    key = model_key(cfg, data_dir)
+    folder = cache / key
+    reused = True
+    with file_lock(cache / f"{key}.lock"):
+        record = read_json(folder / "cache.json")
+        if record is None or not (folder / "model.pt").is_file():
+            reused = False
+            resume = (folder / "checkpoints" / "last.ckpt").is_file()
+            if folder.exists() and not resume:
+                shutil.rmtree(folder)  # a training that died before its first checkpoint
+            start = time.perf_counter()
+            fit(cfg, project_path(data_dir), folder, resume=resume, preset=preset, progress=progress,
+                model_summary=False)
+            record = {"key": key, "config": cfg.to_dict(), "data_dir": str(data_dir), "preset": preset,
+                      "data_fingerprint": data_fingerprint(data_dir), "resumed": resume,
+                      "train_seconds": round(time.perf_counter() - start, 2),
+                      "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            atomic.write_json(folder / "cache.json", record)
+    model, _ = load_model(folder / "model.pt", cfg)
+    from lego.checkpoint import checkpoint_info
+
+    step = checkpoint_info(folder / "model.pt").get("global_step")
+    return model, {"key": key, "path": str(folder / "model.pt"), "reused": reused,
+                   "train_seconds": record.get("train_seconds"), "global_step": step}
+
+
+
+
+def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int], *,
+                   cache_dir: str | os.PathLike | None = None, key: str | None = None) -> dict[str, Any]:
+    """`lego.evaluate.evaluate` on the test split (F-score included) -> its results dict.
+
+    With `cache_dir` and the model's cache `key` the results are kept next to the model
+    (<key>/eval-<hash>.json), so the runs of several tables that share a model evaluate it once.
+    """
+    from lego.evaluate import evaluate
+
+    if cache_dir is None or key is None:
+        return evaluate(model, cfg, project_path(data_dir), list(views), split="test")
+    folder = project_path(cache_dir) / key
+    spec = {"views": list(views), "threshold": cfg.threshold, "split": "test", "code": code_fingerprint(EVAL_CODE)}
+    path = folder / f"eval-{short_hash(spec, 8)}.json"
+    with file_lock(project_path(cache_dir) / f"{key}.lock"):
+        results = read_json(path)
+        if results is None:
+            results = evaluate(model, cfg, project_path(data_dir), list(views), split="test")
+            atomic.write_json(path, results)
+    return results
+
+
+def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> dict:
+    """The trivial baselines on the test split, {name: {"threshold", "rule", "iou", "fscore",
+    "per_category": {cat: {"iou", "fscore", "n"}}}} at the threshold fit on the training split
+    ("best_train") and at tau, computed once per dataset and cached next to the models."""
+    from lego.baselines import evaluate_baselines
+
+    cache = project_path(cache_dir)
+    path = cache / f"baselines-{data_fingerprint(data_dir)}-{code_fingerprint(BASELINE_CODE)[:8]}-tau{tau:g}.json"
+    with file_lock(cache / "baselines.lock"):
+        raw = read_json(path)
+        if raw is None:
+            raw = evaluate_baselines(project_path(data_dir), split="test", tau=tau)
+            atomic.write_json(path, raw)
+    out = {}
+    for name, rules in raw["baselines"].items():
+        for rule, r in rules.items():
+            overall = r["overall"]["all"]
+            out.setdefault(name, {})[rule] = {
+                "threshold": r["threshold"], "iou": overall["iou"], "fscore": overall.get("fscore"),
+                "iou_category_mean": overall.get("iou_category_mean"),
+                "fscore_category_mean": overall.get("fscore_category_mean"),
+                "per_category": {c: {"iou": v["iou"], "fscore": v.get("fscore"), "n": v["n"]}
+                                 for c, v in r["per_category"]["all"].items()},
+            }
+    return out
+
+
+def ensure_data(data_dir: str | os.PathLike) -> Path:
+    """The dataset root; data/synthetic-tiny and data/synthetic-small are made when missing (seed 0)."""
+    root = project_path(data_dir)
+    name = root.name
+    if not root.exists() and name.startswith("synthetic-") and name[len("synthetic-"):] in ("tiny", "small"):
+        from lego.data.synth import PRESETS, generate
+
+        generate(root, PRESETS[name[len("synthetic-"):]], 0, progress=False)
+    data_fingerprint(root)  # a one-line DataError unless it is a dataset
+    return root
