@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: venv test test-all bench tables clean-venv
+.PHONY: venv test test-all bench bench-fscore tables clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,19 +19,26 @@ venv: $(STAMP)
 # Unit tests (incl. papermill runs of the ablation notebooks and the browser test), then every
 # notebook top to bottom under nbval on the tiny configuration (LEGO_TINY=1), then a check that no
 # meshcat server or notebook kernel was left running.
+# PYTEST_MARKS picks the unit tests by marker (default: pyproject's "not slow").
 test: $(STAMP)
 	bash scripts/ensure-chromium.sh || true
 	$(PY) scripts/leftovers.py snapshot .test-processes
-	OMP_NUM_THREADS=1 $(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q $(if $(PYTEST_MARKS),-m '$(PYTEST_MARKS)')
 	LEGO_TINY=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider --nbval-lax notebooks
 	$(PY) scripts/leftovers.py check .test-processes
 
-# Everything, slow checks included.
+# Everything `test` runs, plus the tests marked slow.
 test-all: $(STAMP)
-	$(PY) -m pytest -q -m ''
+	$(MAKE) test PYTEST_MARKS='slow or not slow'
 
+# Every benchmark that needs nothing beyond .venv (see benchmarks/README.md); bench-fscore installs
+# Open3D into benchmarks/.venv-open3d (about 1.4 GB) for the public F-score protocol.
+BENCHMARKS := $(filter-out benchmarks/bench_fscore.py,$(wildcard benchmarks/bench_*.py))
 bench: $(STAMP)
-	$(PY) benchmarks/bench_model.py
+	for b in $(BENCHMARKS); do echo "== $$b"; $(PY) $$b || exit 1; done
+
+bench-fscore: $(STAMP)
+	$(PY) benchmarks/bench_fscore.py
 
 # The main job: the synthetic `small` dataset (made if missing), every ablation notebook at the `small`
 # preset with papermill (each unique model trained once, finished runs skipped), then the tables and

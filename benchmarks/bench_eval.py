@@ -1,4 +1,4 @@
-"""Evaluation at view counts 1..20 with backbone-feature reuse vs from scratch (issue 4).
+"""Evaluation at view counts 1..20 with backbone-feature reuse vs from scratch.
 
 Random-weight LegoFormer (backbone weights None, i.e. no download), random images and random
 ground truth; prints one JSON object: the time of the full 1..20 table each way, the speed-up,

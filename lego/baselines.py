@@ -1,4 +1,4 @@
-"""Trivial baselines a trained model must clearly beat (issue 4), scored with the same metrics.
+"""Trivial baselines a trained model must clearly beat, scored with the same metrics.
 
   mean_grid       the mean of all training voxel grids, thresholded, predicted for every test object;
   category_mean   the mean training grid of the object's own category (the global mean grid for a

@@ -18,6 +18,13 @@ def test_environment_yml_agrees_with_pyproject():
     assert set(pip) - {"-e .[dev]"} == wanted
 
 
-def test_ci_runs_the_readme_test_command():
-    assert "make test" in (ROOT / ".ci" / "run").read_text()
-    assert "make test" in (ROOT / "README.md").read_text()
+def test_python_versions_agree():
+    """requires-python, the conda environment and what the tests themselves need (tomllib: 3.11) agree."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    env = yaml.safe_load((ROOT / "environment.yml").read_text())
+    conda_python = next(d for d in env["dependencies"] if isinstance(d, str) and d.startswith("python="))
+    assert project["requires-python"] == ">=3.11" and conda_python == "python=3.11"
+
+
+def test_ci_runs_make_test():
+    assert (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1] == "make test"

@@ -1,11 +1,9 @@
 """Invariants of the model: shapes, parameter counts, rank-1 parts, masks, caching, sharing, errors."""
 
-import dataclasses
-
 import pytest
 import torch
 
-from lego.config import PRESETS, SCHEMES, resolve
+from lego.config import PRESETS, SCHEMES, LegoConfig, resolve
 from lego.errors import ConfigError
 from lego.model import build_model, compose_volume, count_parameters, part_volumes
 from lego.model.schemes import causal_mask, no_self_mask, patches_to_volume, volume_to_patches
@@ -259,11 +257,14 @@ def test_one_query_masked_from_itself_is_an_error():
     build_model(resolve("tiny", {"n_queries": 1, "decoder_mask": "none"}))  # fine without the mask
 
 
-def test_every_preset_validates_and_is_a_fresh_object():
-    for name in PRESETS:
+def test_a_preset_is_not_shared_state():
+    """Changing a resolved config must not leak into the next `resolve` of the same preset."""
+    first = resolve("tiny")
+    first.n_queries = 3
+    assert resolve("tiny").n_queries == 12
+    for name in PRESETS:  # and every preset round-trips through its saved form
         cfg = resolve(name)
-        assert dataclasses.replace(cfg) == cfg
-    assert resolve("tiny") is not resolve("tiny")
+        assert LegoConfig.from_dict(cfg.to_dict()) == cfg
 
 
 def test_overrides_parse_by_field_type_and_reject_bad_values():

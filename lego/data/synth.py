@@ -36,7 +36,7 @@ from lego.data.binvox import encode_binvox
 from lego.data.render import Part, box, cylinder, hull, rotation
 from lego.errors import UsageError
 
-# objects per category of each dataset preset (the lead tunes these)
+# objects per category of each dataset preset
 PRESETS = {
     "tiny": 3,  # tests and notebook CI: seconds
     "small": 160,  # CPU sweeps: 2,080 objects (1,456 train / 208 val / 416 test)
@@ -706,9 +706,6 @@ def make_object(taxonomy_id: str, index: int, seed: int = 0, n_views: int = taxo
     return SynthObject(taxonomy_id, model_id(seed, taxonomy_id, index), parts, grid, translate, scale, views)
 
 
-_write_atomic = atomic.write_bytes
-
-
 def write_object(root: Path, obj: SynthObject) -> None:
     """Write one object's renderings, metadata and binvox under root, in the R2N2 layout."""
     ids = {"taxonomy_id": obj.taxonomy_id, "model_id": obj.model_id}
@@ -719,13 +716,13 @@ def write_object(root: Path, obj: SynthObject) -> None:
     names = []
     for i, img in enumerate(images):
         path = root / taxonomy.RENDERING_TEMPLATE.format(view=i, **ids)
-        _write_atomic(path, render.encode_png(img))
+        atomic.write_bytes(path, render.encode_png(img))
         names.append(path.name)
-    _write_atomic(root / taxonomy.METADATA_TEMPLATE.format(**ids), camera.format_metadata(obj.views).encode("ascii"))
-    _write_atomic(root / taxonomy.RENDERINGS_LIST_TEMPLATE.format(**ids), "".join(n + "\n" for n in names).encode("ascii"))
+    atomic.write_bytes(root / taxonomy.METADATA_TEMPLATE.format(**ids), camera.format_metadata(obj.views).encode("ascii"))
+    atomic.write_bytes(root / taxonomy.RENDERINGS_LIST_TEMPLATE.format(**ids), "".join(n + "\n" for n in names).encode("ascii"))
     vox = root / taxonomy.VOXEL_TEMPLATE.format(**ids)
     vox.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(vox, encode_binvox(obj.grid, obj.translate, obj.scale))
+    atomic.write_bytes(vox, encode_binvox(obj.grid, obj.translate, obj.scale))
 
 
 def _job(args) -> str:

@@ -1,4 +1,4 @@
-"""`python -m lego data synth | check | silhouette-check`."""
+"""`python -m lego data synth | check | silhouette-check`: make, check and inspect datasets in the 3D-R2N2 layout."""
 
 from __future__ import annotations
 
@@ -13,13 +13,31 @@ def register(sub) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--objects-per-category", type=int, default=None, help="override the preset's count")
-    s.set_defaults(func=lambda a: __import__("lego.data.synth", fromlist=["run"]).run(a))
+    s.set_defaults(func=run_synth)
 
     c = dsub.add_parser("check", help="scan a dataset and report every problem (exit 1 if any)")
     c.add_argument("root")
-    c.set_defaults(func=lambda a: __import__("lego.data.check", fromlist=["run"]).run(a))
+    c.set_defaults(func=run_check)
 
     sc = dsub.add_parser("silhouette-check",
                          help="IoU of each object's projected voxels against its renderings' alpha masks")
     sc.add_argument("root")
-    sc.set_defaults(func=lambda a: __import__("lego.data.silhouette", fromlist=["run"]).run(a))
+    sc.set_defaults(func=run_silhouette_check)
+
+
+def run_synth(args) -> int:
+    from lego.data.synth import run
+
+    return run(args)
+
+
+def run_check(args) -> int:
+    from lego.data.check import run
+
+    return run(args)
+
+
+def run_silhouette_check(args) -> int:
+    from lego.data.silhouette import run
+
+    return run(args)
