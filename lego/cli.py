@@ -16,7 +16,7 @@ from lego.errors import LegoError
 
 COMMAND_MODULES = (
     "lego.commands.info",
-    "lego.data.cli",
+    "lego.commands.data",
     "lego.commands.train",
     "lego.commands.evaluate",
     "lego.commands.predict",
@@ -61,13 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m lego", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:  # a command whose module is not written yet
-            if err.name != name:
-                raise
-            continue
-        module.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 
