@@ -27,6 +27,7 @@ dependencies:
       - "ipykernel>=6.25"
       - "ipywidgets>=8.0"
       - "jupyterlab>=4.0"
+      - "psutil>=5.9"
       - "pytest>=8.0"
       - "nbval>=0.11"
       - "pyyaml>=6.0"

@@ -98,74 +98,124 @@ def _error_line(text: str) -> str:
 
 
 _CHILDREN: dict[int, subprocess.Popen] = {}  # papermill processes of this sweep, by pid
-
-
 _CHILDREN_LOCK = threading.Lock()
+_STOPPING = threading.Event()  # set by Ctrl-C: runs whose child is being stopped are "interrupted", not "failed"
+OWNER_LOCK = ".owner.lock"  # in a run folder: held (flock) by the process executing the run, released when it dies
+LOG_FILE = "papermill.log"  # in a run folder while it runs; kept after a failure
+
+
+@contextlib.contextmanager
+def run_owner(run: Run, log=print):
+    """Own the run folder for the block: an exclusive flock on RUN_DIR/.owner.lock. If another live
+    process owns it (a second sweep on the same results, or the papermill child of a killed sweep),
+    wait until it lets go. Yields the lock's file descriptor, which `execute` passes on to papermill so
+    that the folder stays owned as long as the run's own process lives, even if this sweep dies."""
+    import fcntl
+
+    run.run_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(run.run_dir / OWNER_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log(f"waiting   {run.name}: another process is executing it")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield fd
+    finally:
+        os.close(fd)
 
 
 def execute(run: Run, *, threads: int | None = None, timeout: float | None = None, kernel: str = "python3",
-            notebook_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+            notebook_dir: str | os.PathLike | None = None, log=print) -> dict[str, Any]:
     """Execute the run's notebook with papermill in a child process; write status.json; return it.
 
     The executed notebook is RUN_DIR/notebook.ipynb. A run succeeds when papermill exits 0 and the
     notebook wrote metrics.json with this run's params_hash; otherwise status.json records the error.
+    The run folder is owned (`run_owner`) while it runs; a run another process finished meanwhile is
+    not executed again (status "ok", "elsewhere": true). The child's output goes to RUN_DIR/papermill.log,
+    not a pipe, so processes it leaves behind can never block the sweep.
     """
     nb_dir = Path(notebook_dir) if notebook_dir else project_root() / NOTEBOOK_DIR
     source = nb_dir / f"{run.ablation}.ipynb"
-    run.run_dir.mkdir(parents=True, exist_ok=True)
-    (run.run_dir / "metrics.json").unlink(missing_ok=True)
-    started = time.strftime("%Y-%m-%dT%H:%M:%S")
-    base = {"ablation": run.ablation, "run_id": run.run_id, "params_hash": run.params_hash, "params": run.params,
-            "model_key": run.model_key, "started": started}
-    atomic.write_json(run.run_dir / "status.json", {**base, "status": "running"})
-    env = {**os.environ, "LEGO_SWEEP": "1", "PYTHONWARNINGS": "ignore::DeprecationWarning"}
-    env.pop("LEGO_TINY", None)  # a sweep runs what it was asked; tests ask for tiny explicitly
-    if threads:
-        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    cmd = [sys.executable, "-m", "papermill", str(source), str(run.run_dir / "notebook.ipynb"),
-           "-y", json.dumps(run.params), "-k", kernel, "--cwd", str(run.run_dir), "--no-progress-bar",
-           "--log-level", "WARNING"]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                            start_new_session=True)
-    with _CHILDREN_LOCK:
-        _CHILDREN[proc.pid] = proc
-    try:
-        output, _ = proc.communicate(timeout=timeout)
-        rc = proc.returncode
-    except subprocess.TimeoutExpired:
-        _terminate(proc)
-        output, rc = f"TimeoutError: run exceeded {timeout:g} s", -1
-    finally:
+    with run_owner(run, log) as owner_fd:
+        if run_status(run) == "done":
+            return {"ablation": run.ablation, "run_id": run.run_id, "params_hash": run.params_hash, "status": "ok",
+                    "elsewhere": True, "wall_seconds": 0.0}
+        (run.run_dir / "metrics.json").unlink(missing_ok=True)
+        started = time.strftime("%Y-%m-%dT%H:%M:%S")
+        base = {"ablation": run.ablation, "run_id": run.run_id, "params_hash": run.params_hash, "params": run.params,
+                "model_key": run.model_key, "started": started}
+        atomic.write_json(run.run_dir / "status.json", {**base, "status": "running", "pid": os.getpid()})
+        env = {**os.environ, "LEGO_SWEEP": "1", "PYTHONWARNINGS": "ignore::DeprecationWarning"}
+        env.pop("LEGO_TINY", None)  # a sweep runs what it was asked; tests ask for tiny explicitly
+        if threads:
+            env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+        cmd = [sys.executable, "-m", "papermill", str(source), str(run.run_dir / "notebook.ipynb"),
+               "-y", json.dumps(run.params), "-k", kernel, "--cwd", str(run.run_dir), "--no-progress-bar",
+               "--log-level", "WARNING"]
+        log_path = run.run_dir / LOG_FILE
+        t0 = time.perf_counter()
+        with open(log_path, "w") as log_file:
+            proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env=env, start_new_session=True, pass_fds=(owner_fd,))
         with _CHILDREN_LOCK:
-            _CHILDREN.pop(proc.pid, None)
-    wall = round(time.perf_counter() - t0, 2)
-    metrics = read_json(run.run_dir / "metrics.json")
-    ok = rc == 0 and metrics is not None and metrics.get("params_hash") == run.params_hash
-    status = {**base, "wall_seconds": wall, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "returncode": rc}
-    if ok:
-        status.update(status="ok", model_reused=metrics.get("model", {}).get("reused"),
-                      train_seconds=metrics.get("model", {}).get("train_seconds"))
-    else:
-        if rc == 0:
-            output += "\nRuntimeError: the notebook finished without writing metrics.json for these parameters"
-        status.update(status="failed", error=_error_line(output), log_tail=output[-4000:])
-    atomic.write_json(run.run_dir / "status.json", status)
-    return status
+            _CHILDREN[proc.pid] = proc
+        try:
+            rc = proc.wait(timeout=timeout)
+            timed_out = ""
+        except subprocess.TimeoutExpired:
+            terminate_tree(proc)
+            rc, timed_out = -1, f"\nTimeoutError: run exceeded {timeout:g} s"
+        finally:
+            with _CHILDREN_LOCK:
+                _CHILDREN.pop(proc.pid, None)
+        output = log_path.read_text(errors="replace") + timed_out
+        wall = round(time.perf_counter() - t0, 2)
+        metrics = read_json(run.run_dir / "metrics.json")
+        ok = rc == 0 and metrics is not None and metrics.get("params_hash") == run.params_hash
+        status = {**base, "wall_seconds": wall, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "returncode": rc}
+        if ok:
+            status.update(status="ok", model_reused=metrics.get("model", {}).get("reused"),
+                          train_seconds=metrics.get("model", {}).get("train_seconds"))
+            log_path.unlink(missing_ok=True)
+        elif _STOPPING.is_set():
+            status.update(status="interrupted")
+        else:
+            if rc == 0:
+                output += "\nRuntimeError: the notebook finished without writing metrics.json for these parameters"
+            status.update(status="failed", error=_error_line(output), log_tail=output[-4000:])
+        atomic.write_json(run.run_dir / "status.json", status)
+        return status
 
 
-def _terminate(proc: subprocess.Popen) -> None:
-    """Stop one papermill child and its kernel (its own process group, started by us)."""
-    import signal
+def terminate_tree(proc: subprocess.Popen, grace: float = 5.0) -> None:
+    """Stop a papermill child and every process under it (its kernel, in a session of its own, and the
+    kernel's F-score workers): SIGTERM to all, then SIGKILL to whatever is left after `grace` seconds."""
+    import psutil
 
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(proc.pid, signal.SIGTERM)
     try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+        root = psutil.Process(proc.pid)
+        family = [root, *root.children(recursive=True)]
+    except psutil.NoSuchProcess:
+        family = []
+    for p in family:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.terminate()
+    _, alive = psutil.wait_procs(family, timeout=grace)
+    for p in alive:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.kill()
+    psutil.wait_procs(alive, timeout=grace)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=grace)
+
+
+def mark_interrupted(run: Run) -> None:
+    """status.json of a run stopped by Ctrl-C: "interrupted" (pending again for the next sweep)."""
+    status = read_json(run.run_dir / "status.json") or {}
+    if status.get("status") == "running":
+        atomic.write_json(run.run_dir / "status.json", {**status, "status": "interrupted",
+                                                        "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
 
 
 def model_cached(run: Run) -> bool:
@@ -208,6 +258,7 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
     if workers < 1:
         raise UsageError(f"--workers {workers}: expected at least 1")
     start = time.perf_counter()
+    _STOPPING.clear()
     states = {r.name: run_status(r) for r in runs}
     todo = [r for r in runs if states[r.name] == "pending" or (retry_failed and states[r.name] == "failed")]
     todo.sort(key=relative_cost, reverse=True)  # longest first (stable: ties keep the plan's order)
@@ -228,7 +279,7 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
                 if pick.model_key and not model_cached(pick):
                     training.add(pick.model_key)
                 inflight[pool.submit(execute, pick, threads=threads, timeout=timeout,
-                                     notebook_dir=notebook_dir)] = pick
+                                     notebook_dir=notebook_dir, log=bar.write if progress else log)] = pick
             done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
             for fut in done:
                 run = inflight.pop(fut)
@@ -240,7 +291,9 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
                               "status": "failed", "error": f"{type(err).__name__}: {err}"}
                     atomic.write_json(run.run_dir / "status.json", status)
                 executed.append(status)
-                if status["status"] == "ok":
+                if status["status"] == "ok" and status.get("elsewhere"):
+                    msg = f"ok      {run.name} (finished by another process)"
+                elif status["status"] == "ok":
                     how = "reused model" if status.get("model_reused") else "trained model"
                     msg = f"ok      {run.name} ({status['wall_seconds']:.0f} s, {how})"
                 else:
@@ -250,10 +303,13 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
                 bar.set_postfix(ok=ok, failed=len(executed) - ok, skipped=skipped, refresh=False)
                 bar.update()
     except KeyboardInterrupt:
+        _STOPPING.set()
         with _CHILDREN_LOCK:
             children = list(_CHILDREN.values())
         for proc in children:
-            _terminate(proc)
+            terminate_tree(proc)
+        for run in inflight.values():
+            mark_interrupted(run)
         raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
