@@ -41,13 +41,17 @@ bench-fscore: $(STAMP)
 	$(PY) benchmarks/bench_fscore.py
 
 # The main job: the synthetic `small` dataset (made if missing), every ablation notebook at the `small`
-# preset with papermill (each unique model trained once, finished runs skipped), then the tables and
-# figures under results/ and results/RUN_RECORD.md. `make tables` again resumes an interrupted sweep.
+# preset with papermill (each unique model trained once, finished runs skipped; SEEDS seeds per setting),
+# then the tables and figures under results/, the six tutorials executed at their defaults into
+# results/tutorials/ (.ipynb and .html; their models come from the same cache) and results/RUN_RECORD.md.
+# `make tables` again resumes an interrupted sweep.
 SMALL_DATA := data/synthetic-small
+SEEDS ?= 1
 tables: $(STAMP)
 	start=$$(date +%s) && \
 	$(PY) -m lego data synth --out $(SMALL_DATA) --preset small --seed 0 && \
-	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --results results --workers 2 --since $$start
+	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --results results --workers 2 --seeds $(SEEDS) \
+		--since $$start --tutorials results/tutorials
 
 clean-venv:
 	rm -rf $(VENV)

@@ -64,6 +64,8 @@ class Ablation:
     setting: Callable[[Any], str]  # grid value -> short slug for run ids: q12, tv1-10, shared, naive_nar, m
     label: Callable[[Any], str]  # grid value -> readable series name in tables and figures
     paper_series: Callable[[Any], tuple[str, str]]  # grid value -> (model, setting) of its series in the paper table
+    reference: Any = None  # the grid value the others are compared with in the discussion (the paper's choice)
+    compare_views: tuple[int, ...] = (1, 4)  # view counts at which the discussion compares settings
     views_as_rows: bool = False  # the paper's layout: evaluation views as rows (else as columns)
     figure: str = "views"  # "views": metrics against evaluation views; "grid": against the grid value at a few views
 
@@ -76,23 +78,25 @@ ABLATIONS: dict[str, Ablation] = {a.name: a for a in (
     Ablation("query_count", "N_QUERIES", (2, 3, 4, 6, 8, 12, 16), "Number of queries (decomposition factors)",
              "view_count_vs_query_count", overrides=lambda v: {**BASE, "n_queries": int(v)},
              setting=lambda v: f"q{v}", label=lambda v: f"{v} queries",
-             paper_series=lambda v: ("LegoFormer-M", f"n_queries={v}"), views_as_rows=True, figure="grid"),
+             paper_series=lambda v: ("LegoFormer-M", f"n_queries={v}"), reference=12, views_as_rows=True,
+             figure="grid"),
     Ablation("train_views", "TRAIN_VIEWS", (2, 4, 8, 0), "Training view count", "training_view_counts",
              overrides=lambda v: {**BASE, "train_views": int(v)},
              setting=lambda v: "tv1-10" if v == 0 else f"tv{v}",
              label=lambda v: "trained on [1, 10)" if v == 0 else f"trained on {v}",
-             paper_series=lambda v: ("LegoFormer-M", f"train_views={v}")),
+             paper_series=lambda v: ("LegoFormer-M", f"train_views={v}"), reference=4, compare_views=(1, 4, 20)),
     Ablation("weight_sharing", "SHARE_LAYERS", (False, True), "ALBERT-style weight sharing", "weight_sharing",
              overrides=lambda v: {**BASE, "share_layers": bool(v)},
              setting=lambda v: "shared" if v else "vanilla", label=lambda v: "parameter sharing" if v else "vanilla",
-             paper_series=lambda v: ("LegoFormer-M", f"share_layers={'true' if v else 'false'}"), views_as_rows=True),
+             paper_series=lambda v: ("LegoFormer-M", f"share_layers={'true' if v else 'false'}"), reference=False,
+             views_as_rows=True),
     Ablation("decoding_schemes", "SCHEME", (*(s for s in SCHEMES if s != "lego"), "lego"), "Decoding schemes",
              "comparison_decoding_schemes", overrides=lambda v: {**BASE, "scheme": str(v)},
              setting=str, label=lambda v: SCHEME_LABELS[v],
-             paper_series=lambda v: ("LegoFormer-M", f"scheme={v}"), views_as_rows=True),
+             paper_series=lambda v: ("LegoFormer-M", f"scheme={v}"), reference="lego", views_as_rows=True),
     Ablation("main_results", "VARIANT", ("m", "s"), "Main results: LegoFormer-M and -S", "multi_view_comparison",
              overrides=_main_overrides, setting=str, label=lambda v: f"LegoFormer-{str(v).upper()}",
-             paper_series=lambda v: (f"LegoFormer-{str(v).upper()}", "")),
+             paper_series=lambda v: (f"LegoFormer-{str(v).upper()}", ""), reference="m", compare_views=(1,)),
 )}
 assert set(SCHEME_LABELS) == set(SCHEMES)
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from lego import atomic
+from lego import atomic, discussion
 from lego.ablations import ABLATIONS, parse_names
 from lego.atomic import read_json
 from lego.data.taxonomy import CATEGORIES
@@ -30,7 +30,7 @@ from lego.errors import UsageError
 from lego.fingerprint import short_hash
 from lego.views import DEFAULT_VIEWS
 
-METRICS = (("iou", "IoU"), ("fscore", "F-score@1%"))
+METRICS = (("iou", "IoU"), ("fscore", "F-score@1%"), ("block_coverage", "block coverage"))  # block coverage: ours only
 BASELINE_RULE = "best_train"  # the baselines' threshold: the one that scores best on the training split
 BASELINE_LABELS = {"mean_grid": "mean training grid", "category_mean": "per-category mean grid"}
 CATEGORY_ORDER = tuple(CATEGORIES.values())
@@ -415,9 +415,13 @@ def to_markdown(t: Table) -> str:
              "Baselines use the threshold that scores best on the training split.", ""]
     for metric, label in METRICS:
         header, rows = _grid(t, metric)
+        if metric == "block_coverage":
+            label += (" (share of the predicted occupied voxels inside a part that is itself ≥ τ; ours only, "
+                      "the paper reports none; — for the naive schemes, which have no parts)")
         lines += [f"**{label}**", "", *_md_table(header, rows), ""]
     for caption, header, rows in t.extras:
         lines += [f"**{caption}**", "", *_md_table(header, rows), ""]
+    lines += [discussion.markdown(t)]
     lines += [f"![{t.title}](figures/{t.ablation}.png)", ""]
     if t.ablation == "main_results":
         lines += ["![per category](figures/main_results_categories.png)", ""]
@@ -471,12 +475,16 @@ def _axes_views(ax, views: Iterable[int]) -> None:
 
 
 def table_figure(t: Table):
-    """IoU and F-score against evaluation views: ours solid (± std shaded), the paper's curve dashed in
-    the same colour, the baselines dotted grey."""
+    """One panel per metric against evaluation views: ours solid (± std shaded), the paper's curve dashed in
+    the same colour, the baselines dotted grey. Ablations whose figure is "grid" plot against the grid value
+    instead (`grid_figure`)."""
     import matplotlib.pyplot as plt
 
+    if ABLATIONS[t.ablation].figure == "grid":
+        return grid_figure(t)
     extra_panel = t.ablation == "decoding_schemes"
-    fig, axes = plt.subplots(1, 3 if extra_panel else 2, figsize=(15 if extra_panel else 10.5, 4))
+    n = len(METRICS) + extra_panel
+    fig, axes = plt.subplots(1, n, figsize=(5 * n, 4))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     ours = [s for s in t.series if s.kind == "ours"]
     for ax, (metric, label) in zip(axes, METRICS):
@@ -503,10 +511,10 @@ def table_figure(t: Table):
                 ax.axhline(vals[0], color="grey", ls=":" if j == 0 else "-.", lw=1.2, label=s.label)
         _axes_views(ax, all_views)
         ax.set_ylabel(label)
-        ax.set_title(f"{t.title}: {label}", fontsize=10)
+        ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
     axes[0].legend(fontsize=7, loc="best")
     if extra_panel:
-        ax = axes[2]
+        ax = axes[-1]
         names, times, mems = [], [], []
         for value, g in t.groups.items():
             names.append(ABLATIONS[t.ablation].label(value))
@@ -523,6 +531,49 @@ def table_figure(t: Table):
         ax.set_ylabel("forward time, ms (peak memory on the bars)")
         ax.set_title("inference cost per scheme (ours)", fontsize=10)
         ax.tick_params(axis="x", labelsize=8)
+    fig.tight_layout()
+    return fig
+
+
+GRID_VIEWS = (1, 4, 20)  # the view counts a "grid" figure draws
+
+
+def grid_figure(t: Table):
+    """Each metric against the grid value (e.g. the number of queries) at a few view counts: ours with
+    seed error bars (solid), the paper's (dashed, same colour), the category prior (grey)."""
+    import matplotlib.pyplot as plt
+
+    abl = ABLATIONS[t.ablation]
+    ours = {s.setting: s for s in t.series if s.kind == "ours"}
+    xs = list(abl.values)
+    views = [k for k in GRID_VIEWS if k in t.views]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4))
+    for ax, (metric, label) in zip(axes, METRICS):
+        for i, k in enumerate(views):
+            col = colours[i % len(colours)]
+            cells = [ours[abl.setting(v)].cells[metric].get(k) for v in xs]
+            pts = [(x, c.mean, c.std or 0.0) for x, c in zip(xs, cells) if c is not None and c.mean is not None]
+            if pts:
+                px, py, pe = zip(*pts)
+                ax.errorbar(px, py, yerr=pe, fmt="-o", ms=4, capsize=3, color=col,
+                            label=f"{k} view{'s' * (k > 1)} (ours)")
+            pp = [(x, c.paper) for x, c in zip(xs, cells) if c is not None and c.paper is not None]
+            if pp:
+                ax.plot(*zip(*pp), "--", color=col, alpha=0.8, label=f"{k} view{'s' * (k > 1)} (paper)")
+        prior = next((s for s in t.series if s.kind == "baseline" and s.setting == "category_mean"), None)
+        value = next((c.mean for c in (prior.cells[metric].values() if prior else []) if c.mean is not None), None)
+        if value is not None:
+            ax.axhline(value, color="grey", ls=":", lw=1.2, label=BASELINE_LABELS["category_mean"])
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(xs)
+        ax.set_xticklabels([str(x) for x in xs])
+        ax.minorticks_off()
+        ax.set_xlabel(abl.param.lower().replace("_", " "))
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
+    axes[0].legend(fontsize=7, loc="best")
     fig.tight_layout()
     return fig
 
@@ -564,11 +615,11 @@ def categories_figure(t: Table):
 
 # ------------------------------------------------------------------------------------ one run (notebooks)
 def run_frame(results: dict[str, Any], baselines: dict[str, Any] | None = None):
-    """pandas DataFrame of one evaluation: one row per view count (IoU, F-score), baselines below."""
+    """pandas DataFrame of one evaluation: one row per view count (IoU, F-score, block coverage), baselines below."""
     import pandas as pd
 
-    rows = [{"views": int(k), "iou": results["overall"][str(k)]["iou"],
-             "fscore": results["overall"][str(k)].get("fscore")} for k in results["views"]]
+    rows = [{"views": int(k), **{metric: results["overall"][str(k)].get(metric) for metric, _ in METRICS}}
+            for k in results["views"]]
     for name, rules in (baselines or {}).items():
         b = rules.get(BASELINE_RULE, {})
         rows.append({"views": BASELINE_LABELS.get(name, name), "iou": b.get("iou"), "fscore": b.get("fscore")})
@@ -577,16 +628,20 @@ def run_frame(results: dict[str, Any], baselines: dict[str, Any] | None = None):
 
 def run_figure(ablation: str, value: Any, results: dict[str, Any], baselines: dict[str, Any] | None = None,
                paper_dir: str | os.PathLike | None = None):
-    """One run's IoU and F-score against views, the paper's curve for the same setting dashed."""
+    """One run's IoU, F-score and block coverage against views, the paper's curve for the same setting dashed."""
     import matplotlib.pyplot as plt
 
     abl = ABLATIONS[ablation]
     paper = load_paper(paper_dir or PAPER_DIR)
     model, setting = ABLATIONS[ablation].paper_series(value)
     views = [int(k) for k in results["views"]]
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(4.5 * len(METRICS), 3.5))
     for ax, (metric, label) in zip(axes, METRICS):
         ys = [results["overall"][str(k)].get(metric) for k in views]
+        if all(y is None for y in ys):  # e.g. block coverage of a naive scheme (no parts)
+            ax.text(0.5, 0.5, f"no {label} for this model", ha="center", va="center", transform=ax.transAxes)
+            ax.set_axis_off()
+            continue
         ax.plot(views, ys, "-o", ms=4, label=f"{ABLATIONS[ablation].label(value)} (ours)")
         pv = paper_values(paper, abl.paper_table, model, setting, metric)
         if pv:

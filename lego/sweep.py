@@ -382,6 +382,11 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
              f"({record['wall_seconds_total'] / 60:.1f} min)",
              f"- {record['runs_ok']}/{record['runs_total']} runs finished, {record['runs_failed']} failed, "
              f"{record['models_trained']} models trained", ""]
+    tutorials = record.get("tutorials")
+    if tutorials:
+        times = ", ".join(f"{k} {v:.0f} s" for k, v in tutorials["seconds"].items())
+        lines += [f"- tutorials executed at their defaults into `results/tutorials/`: {len(tutorials['ok'])} ok"
+                  f"{', failed: ' + ', '.join(tutorials['failed']) if tutorials['failed'] else ''} ({times})", ""]
     if len(record["invocations"]) > 1:
         lines += ["Every invocation into this results folder, oldest first:", "",
                   "| finished | command | commit | seeds | runs executed | models trained | wall s |",
@@ -399,3 +404,65 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
         lines.append(f"| {r['ablation']} | `{r['run_id']}` | {status} | {wall} | {model} | {train} |")
     text = "\n".join(lines) + "\n"
     return atomic.write_text(results / "RUN_RECORD.md", text)
+
+
+# ------------------------------------------------------------------------------------ the tutorials
+TUTORIAL_DIR = Path("notebooks")
+
+
+def tutorial_notebooks(only: Iterable[str] | None = None) -> list[Path]:
+    """notebooks/0*.ipynb (the tutorials, in order), or those whose name starts with one of `only` ("01", ...)."""
+    found = sorted((project_root() / TUTORIAL_DIR).glob("[0-9][0-9]_*.ipynb"))
+    if only:
+        want = list(only)
+        found = [p for p in found if any(p.name.startswith(w) for w in want)]
+        if not found:
+            raise UsageError(f"--only {','.join(want)}: no tutorial matches (expected prefixes such as 01,04)")
+    return found
+
+
+def execute_tutorials(out_dir: str | os.PathLike = "results/tutorials", *, only: Iterable[str] | None = None,
+                      timeout: float | None = None, log=print, env: dict[str, str] | None = None) -> dict[str, Any]:
+    """Execute each tutorial at its default settings (the `small` preset; models come from the shared
+    cache, so after the ablation sweep most of them are already trained) with papermill, into
+    OUT_DIR/<name>.ipynb and OUT_DIR/<name>.html, so a student can read the expected outputs first.
+    A tutorial that fails is reported (OUT_DIR/<name>.log) and the others go on. `env`: extra environment
+    variables of the kernels (tests pass LEGO_TINY=1)."""
+    out = project_path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {"ok": [], "failed": [], "seconds": {}}
+    base_env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning"}
+    base_env.pop("LEGO_TINY", None)
+    env = {**base_env, **(env or {})}
+    for source in tutorial_notebooks(only):
+        executed, log_path = out / source.name, out / f"{source.stem}.log"
+        t0 = time.perf_counter()
+        cmd = [sys.executable, "-m", "papermill", str(source), str(executed), "--cwd", str(source.parent),
+               "--no-progress-bar", "--log-level", "WARNING"]
+        with open(log_path, "w") as log_file:
+            proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                    start_new_session=True)
+        try:
+            rc = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            terminate_tree(proc)
+            rc = -1
+        except KeyboardInterrupt:
+            terminate_tree(proc)
+            raise
+        seconds = round(time.perf_counter() - t0, 1)
+        summary["seconds"][source.stem] = seconds
+        if rc == 0:
+            html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],
+                                  capture_output=True, text=True)
+            if html.returncode == 0:
+                log_path.unlink(missing_ok=True)
+                summary["ok"].append(source.stem)
+                log(f"ok      tutorial {source.stem} ({seconds:.0f} s)")
+                continue
+            log_path.write_text(html.stdout + html.stderr)
+        summary["failed"].append(source.stem)
+        log(f"FAILED  tutorial {source.stem} ({seconds:.0f} s): {_error_line(log_path.read_text(errors='replace'))}"
+            f" (log: {log_path})")
+    atomic.write_json(out / "summary.json", summary)
+    return summary

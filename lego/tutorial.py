@@ -1,5 +1,6 @@
 """Small helpers that keep the tutorial notebooks short: where data and runs live, the LEGO_TINY
-switch, "make the dataset if it is missing" and "load the checkpoint if present, else train".
+switch, "make the dataset if it is missing" and "load the trained model if present, else train" (from the
+model cache the ablation sweep shares, so a tutorial reuses a model `make tables` trained).
 
 Environment variables (all optional):
     LEGO_TINY=1     tests/CI: the notebooks switch to the tiny dataset, tiny presets and step counts
@@ -13,7 +14,6 @@ import os
 from pathlib import Path
 
 from lego.config import LegoConfig
-from lego.fingerprint import model_digest
 from lego.paths import data_dir, runs_dir
 
 _TRUE = ("1", "true", "yes", "on")
@@ -38,16 +38,18 @@ def ensure_dataset(preset: str, seed: int = 0) -> Path:
 
 def ensure_checkpoint(name: str, cfg: LegoConfig, data: str | os.PathLike, *, preset: str = "custom",
                       progress: bool = True) -> Path:
-    """Path of runs_dir()/<name>-<model digest>/model.pt: returned as is if that run finished, resumed
-    if it was interrupted, trained with `lego.train.fit` otherwise. The digest
-    (`lego.fingerprint.model_digest`) is the sweep's model identity: config, data and training code."""
-    from lego.checkpoint import checkpoint_info
-    from lego.train import fit
+    """model.pt of `cfg` trained on `data`, from the shared model cache runs_dir()/models (the one the
+    ablation sweep fills, `lego.model_cache`): returned at once if that model was trained before (by a
+    tutorial or by `make tables`), resumed if its training was interrupted, trained otherwise. The
+    cache key (`lego.fingerprint.model_key`) is the model identity: config, data and training code;
+    `name` only labels the message."""
+    from lego.fingerprint import model_key
+    from lego.model_cache import train_or_load
 
-    run = runs_dir() / f"{name}-{model_digest(cfg, data, 8)}"
-    model_pt, last = run / "model.pt", run / "checkpoints" / "last.ckpt"
-    if model_pt.is_file() and (cfg.max_steps < 0 or checkpoint_info(model_pt).get("global_step", 0) >= cfg.max_steps):
-        print(f"loading the trained model from {model_pt}")
-        return model_pt
-    print(f"training {name} into {run} ({cfg.max_steps} steps)")
-    return fit(cfg, data, run, resume=last.is_file(), preset=preset, progress=progress, model_summary=False)
+    folder = runs_dir() / "models" / model_key(cfg, data)
+    if (folder / "cache.json").is_file():
+        print(f"{name}: loading the trained model from {folder / 'model.pt'}")
+    else:
+        print(f"{name}: training into {folder} ({cfg.max_steps} steps)")
+    _, info = train_or_load(cfg, data, runs_dir() / "models", preset=preset, progress=progress)
+    return Path(info["path"])

@@ -73,8 +73,11 @@ def test_notebook_writes_its_run_folder(executed, name):
     assert cfg["preset"] == "tiny" and cfg["config"] == m["config"]
     assert (run.run_dir / "notebook.ipynb").is_file()
     assert (run.run_dir / "figures" / "iou_fscore.png").stat().st_size > 1000
-    scene = (run.run_dir / "scene.html").read_text()
+    scenes = sorted(run.run_dir.glob("scene-*.html"))
+    assert len(scenes) == 3 and len({p.name for p in scenes}) == 3  # three objects of different categories
+    scene = scenes[0].read_text()
     assert 'src="../../assets/meshcat-viewer.min.js"' in scene and "legoCommands" in scene
+    assert (run.run_dir / "figures" / "reconstructions.png").stat().st_size > 5000
     from lego.viz.scene import VIEWER_JS
 
     assert VIEWER_JS.read_text(encoding="utf-8")[:300] not in scene  # the 2.3 MB viewer is not inlined
@@ -103,6 +106,14 @@ def test_ablation_specific_measurements(executed):
     assert main["config"]["variant"] == "s" and main["config"]["train_views"] == 1
     run, _ = executed["query_count"]
     assert (run.run_dir / "figures" / "parts.png").is_file()
+
+
+def test_each_notebook_ends_with_a_discussion_of_its_numbers(executed):
+    for name, (run, _) in executed.items():
+        nb = json.loads((run.run_dir / "notebook.ipynb").read_text())
+        shown = "".join("".join(o.get("data", {}).get("text/markdown", "")) for c in nb["cells"]
+                        for o in c.get("outputs", []))
+        assert "What this sweep shows" in shown, name
 
 
 def test_tables_from_the_executed_runs(executed):

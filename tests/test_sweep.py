@@ -158,6 +158,32 @@ def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch)
     assert model_cache.cached_model_path(cfg, fake_data, cache) == folder / "model.pt"
 
 
+def test_a_tutorial_reuses_the_model_the_sweep_trained(fake_data, tmp_path, monkeypatch):
+    """notebook 04's `resolve("small")` is the ablations' shared model: one training serves both."""
+    import lego.checkpoint
+    import lego.train
+    from lego.config import resolve
+    from lego.tutorial import ensure_checkpoint
+
+    calls = []
+
+    def fake_fit(cfg, data_root, out_dir, resume=False, **kw):
+        calls.append(cfg)
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / "model.pt").write_text("weights")
+
+    monkeypatch.setattr(lego.train, "fit", fake_fit)
+    monkeypatch.setattr(lego.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
+    monkeypatch.setattr(lego.checkpoint, "checkpoint_info", lambda path: {"global_step": 1})
+    monkeypatch.setenv("LEGO_RUNS_DIR", str(tmp_path / "runs"))
+    _, info = model_cache.train_or_load(ablations.ablation_config("query_count", "small", 12), fake_data,
+                                        tmp_path / "runs" / "models")
+    path = ensure_checkpoint("legoformer-m", resolve("small"), fake_data, preset="small")
+    assert path == Path(info["path"]) and len(calls) == 1
+    ensure_checkpoint("legoformer-m-6q", resolve("small", {"n_queries": 6}), fake_data, preset="small")
+    assert len(calls) == 2  # another model identity: trained
+
+
 def test_data_fingerprint_names_a_missing_dataset(tmp_path):
     with pytest.raises(DataError, match="ShapeNet.json is missing"):
         fingerprint.data_fingerprint(tmp_path / "nope")
@@ -428,3 +454,13 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
     assert saved["runs_total"] == 2
     md = (results / "RUN_RECORD.md").read_text()
     assert "tv4-seed0-a" in md and "q12-seed0-b" in md
+
+
+def test_tutorials_are_executed_into_notebook_and_html(tmp_path):
+    summary = sweep.execute_tutorials(tmp_path / "tutorials", only=["02"], env={"LEGO_TINY": "1"}, log=lambda *_: None)
+    assert summary["ok"] == ["02_blocks"] and summary["failed"] == []
+    executed = nbformat.read(tmp_path / "tutorials" / "02_blocks.ipynb", as_version=4)
+    assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")
+    assert (tmp_path / "tutorials" / "02_blocks.html").stat().st_size > 10_000
+    with pytest.raises(UsageError, match="no tutorial matches"):
+        sweep.tutorial_notebooks(["99"])

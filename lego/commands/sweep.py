@@ -1,8 +1,9 @@
-"""`python -m lego sweep` (run the ablation notebooks over their grids) and `python -m lego collect` (tables).
+"""`python -m lego sweep` (run the ablation notebooks over their grids), `collect` (tables), `tutorials` (executed copies).
 
     python -m lego sweep --preset small [--only query_count,train_views] [--seeds N] [--workers K]
                          [--data DIR] [--results DIR] [--models DIR] [--dry-run] [--collect-only]
     python -m lego collect [--results DIR] [--preset NAME] [--only ABLATION,...]
+    python -m lego tutorials [--out results/tutorials] [--only 01,04]
 """
 
 from __future__ import annotations
@@ -39,13 +40,30 @@ def register(sub) -> None:
                    help="count the run record's total wall time from this Unix time (`make tables` passes its start)")
     p.add_argument("--collect-only", action="store_true", help="only rebuild the tables from the run folders")
     p.add_argument("--no-collect", dest="collect", action="store_false", help="do not build the tables afterwards")
+    p.add_argument("--tutorials", default=None, metavar="DIR",
+                   help="afterwards, also execute the tutorials at their defaults into DIR (see `tutorials`)")
     p.set_defaults(func=run_sweep)
+
+    t = sub.add_parser("tutorials", help="execute the tutorial notebooks at their defaults into results/tutorials "
+                                         "(.ipynb and .html)")
+    t.add_argument("--out", default="results/tutorials", metavar="DIR")
+    t.add_argument("--only", metavar="PREFIX[,...]", help="e.g. 01,04 (default: every notebooks/0*.ipynb)")
+    t.add_argument("--timeout", type=float, default=None, metavar="S", help="stop a tutorial after S seconds")
+    t.set_defaults(func=run_tutorials)
 
     c = sub.add_parser("collect", help="build results/<ablation>.csv/.md/.tex and figures from the run folders")
     c.add_argument("--results", default="results", metavar="DIR")
     c.add_argument("--preset", default=None, metavar="NAME", help="use the runs of this preset (needed if several)")
     c.add_argument("--only", metavar="ABLATION[,...]")
     c.set_defaults(func=run_collect)
+
+
+def run_tutorials(args) -> int:
+    from lego.sweep import execute_tutorials
+
+    summary = execute_tutorials(args.out, only=_only(args.only), timeout=args.timeout)
+    print(f"tutorials: {len(summary['ok'])} ok, {len(summary['failed'])} failed; {args.out}")
+    return 1 if summary["failed"] else 0
 
 
 def run_collect(args) -> int:
@@ -93,6 +111,13 @@ def run_sweep(args) -> int:
         from lego.collect import collect
 
         collect(args.results, preset=args.preset, only=only)
+    failed_tutorials = []
+    if args.tutorials:
+        from lego.sweep import execute_tutorials
+
+        tut = execute_tutorials(args.tutorials)
+        record["tutorials"] = tut
+        failed_tutorials = tut["failed"]
     record["wall_seconds_total"] = round(time.perf_counter() - t0, 1)
     if args.since is not None:  # the whole job, dataset generation included
         record["wall_seconds_total"] = round(time.time() - args.since, 1)
@@ -100,4 +125,6 @@ def run_sweep(args) -> int:
     path = sweep.write_run_record(record, args.results)
     print(f"sweep: {summary['ok']} ok, {summary['failed']} failed, {summary['skipped']} already done; "
           f"{record['wall_seconds_total']:.0f} s; run record {path}")
-    return 1 if summary["failed"] else 0
+    if failed_tutorials:
+        print(f"tutorials that failed: {', '.join(failed_tutorials)} (logs in {args.tutorials})")
+    return 1 if summary["failed"] or failed_tutorials else 0
