@@ -137,3 +137,18 @@ def make_pix3d_dataset(root, *, items=PIX3D_DEFAULT, voxel_dim: int = 128, seed:
         })
     (root / "pix3d.json").write_text(json.dumps(entries))
     return root
+
+
+def write_fake_ablation_notebook(folder, code: str, ablation: str = "weight_sharing") -> Path:
+    """A stand-in ablation notebook for sweep tests: the ablation's parameters cell, then `code`."""
+    import nbformat
+    from nbformat.v4 import new_code_cell, new_notebook
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    params = ('PRESET = "tiny"\nDATA_DIR = ""\nSEED = 0\nEVAL_VIEWS = "1"\nMAX_STEPS = -1\nSHARE_LAYERS = False\n'
+              'RUN_DIR = ""\nMODEL_CACHE = ""')
+    nb = new_notebook(cells=[new_code_cell(params, metadata={"tags": ["parameters"]}), new_code_cell(code)])
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, folder / f"{ablation}.ipynb")
+    return folder

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import nbformat
 import pytest
-from nbformat.v4 import new_code_cell, new_notebook
 
+from data_fixtures import write_fake_ablation_notebook
 from lego import ablations, atomic, collect, fingerprint, measure, model_cache, sweep, views
 from lego.cli import main
 from lego.errors import DataError, UsageError
@@ -204,14 +204,7 @@ atomic.write_json(os.path.join(RUN_DIR, "metrics.json"), {**RUN, "overall": {}, 
 @pytest.fixture()
 def fake_notebooks(tmp_path) -> Path:
     """A stand-in weight_sharing notebook: writes metrics.json for vanilla, raises for shared."""
-    folder = tmp_path / "notebooks"
-    folder.mkdir()
-    params = ('PRESET = "tiny"\nDATA_DIR = ""\nSEED = 0\nEVAL_VIEWS = "1"\nMAX_STEPS = -1\nSHARE_LAYERS = False\n'
-              'RUN_DIR = ""\nMODEL_CACHE = ""')
-    nb = new_notebook(cells=[new_code_cell(params, metadata={"tags": ["parameters"]}), new_code_cell(FAKE)])
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    nbformat.write(nb, folder / "weight_sharing.ipynb")
-    return folder
+    return write_fake_ablation_notebook(tmp_path / "notebooks", FAKE)
 
 
 def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_notebooks, tmp_path):

@@ -17,10 +17,10 @@ import textwrap
 import time
 from pathlib import Path
 
-import nbformat
 import psutil
 import pytest
-from nbformat.v4 import new_code_cell, new_notebook
+
+from data_fixtures import write_fake_ablation_notebook
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals and /proc")
 
@@ -55,13 +55,7 @@ def setup(tmp_path):
     data = tmp_path / "data"
     data.mkdir()
     (data / "ShapeNet.json").write_text(json.dumps([{"taxonomy_id": "03001627", "train": ["a"], "test": ["b"]}]))
-    notebooks = tmp_path / "notebooks"
-    notebooks.mkdir()
-    params = ('PRESET = "tiny"\nDATA_DIR = ""\nSEED = 0\nEVAL_VIEWS = "1"\nMAX_STEPS = -1\nSHARE_LAYERS = False\n'
-              'RUN_DIR = ""\nMODEL_CACHE = ""')
-    nb = new_notebook(cells=[new_code_cell(params, metadata={"tags": ["parameters"]}), new_code_cell(WORK)])
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    nbformat.write(nb, notebooks / "weight_sharing.ipynb")
+    notebooks = write_fake_ablation_notebook(tmp_path / "notebooks", WORK)
     models = tmp_path / "models"
     models.mkdir()
     started: list[subprocess.Popen] = []
