@@ -27,6 +27,7 @@ from lego.errors import ConfigError, UsageError
 SCHEMES = ("lego", "naive", "naive_nar", "naive_full")
 VARIANTS = ("m", "s")
 BACKBONES = ("vgg16", "cnn")
+STEMS = ("trained", "pretrained")
 LR_SCHEDULES = ("constant", "cosine")
 
 MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION = "model", "training", "hardware", "logging", "evaluation"
@@ -49,6 +50,9 @@ class LegoConfig:
     backbone: str = _f("vgg16", MODEL)  # "vgg16": ImageNet VGG16 features[:18] (paper); "cnn": a small CNN trained from scratch (CPU presets)
     pretrained_backbone: bool = _f(False, TRAINING)  # load torchvision's ImageNet VGG16 weights (downloads once; off in tests, on for real training)
     freeze_backbone: bool = _f(True, TRAINING)  # the paper freezes VGG16; only the conv blocks after it train (ignored for "cnn", which always trains)
+    stem: str = _f("trained", TRAINING)  # "cnn" backbone: "trained" with the model (from scratch); "pretrained": the dataset's
+    #   pretrained stem (lego.stem), frozen, and training runs on its cached features: our counterpart of the frozen ImageNet VGG16
+    stem_steps: int = _f(2500, TRAINING)  # stem="pretrained": training steps of the one full-model run that pretrains the stem
     image_size: int = _f(224, MODEL)  # input side in pixels (the paper resizes the 128px crop to 224)
     cnn_width: int = _f(32, MODEL)  # "cnn" backbone: channels of the first stage, doubled at every further stage
     cnn_stages: int = _f(3, MODEL)  # "cnn" backbone: stages of conv-BN-ReLU + stride 2; feature map side = image_size / 2**cnn_stages
@@ -162,6 +166,13 @@ class LegoConfig:
             raise bad("scheme", f"one of {', '.join(SCHEMES)}")
         if self.backbone not in BACKBONES:
             raise bad("backbone", f"one of {', '.join(BACKBONES)}")
+        if self.stem not in STEMS:
+            raise bad("stem", f"one of {', '.join(STEMS)}")
+        if self.stem == "pretrained" and self.backbone != "cnn":
+            raise bad("stem", 'trained with backbone="vgg16" (it has its own frozen ImageNet stem: pretrained_backbone, '
+                              'freeze_backbone); "pretrained" needs backbone="cnn"')
+        if self.stem_steps < 1:
+            raise bad("stem_steps", "a positive step count")
         if self.query_init not in ("normal", "uniform"):
             raise bad("query_init", "normal or uniform")
         if self.optimizer not in ("adagrad", "adamw"):

@@ -13,7 +13,11 @@ Results (`evaluate(...)` returns, `write_results` writes FILE.json + FILE.csv + 
      "overall": {"1": {"n": int, "iou": sample-weighted mean (Pix2Vox's number),
                        "iou_category_mean": mean of the category means, "fscore": ..., "fscore_category_mean": ...}},
      "per_category": {"1": {"chair": {"taxonomy_id": "03001627", "n": int, "iou": ..., "fscore": ...}, ...}},
-     "per_object": [{"taxonomy_id", "model_id", "category", "iou": {"1": ...}, "fscore": {"1": ...}}]  (optional)}
+     "per_object": [{"taxonomy_id", "model_id", "category", "iou": {"1": ...}, "fscore": {"1": ...},
+                     "block_coverage": {"1": ...}}]  (optional)}
+"block_coverage" (overall and per category): the mean over objects of `lego.metrics.block_coverage` at tau,
+the share of predicted occupied voxels inside a part that is itself >= tau; objects with nothing predicted
+are left out of the mean; None for the naive schemes (they have no parts).
 """
 
 from __future__ import annotations
@@ -60,10 +64,29 @@ def volumes_for_views(model, images: torch.Tensor, views: Sequence[int], *, reus
     """
     if max(views) > images.shape[1]:
         raise UsageError(f"view count {max(views)}: the batch holds only {images.shape[1]} views")
+    return {k: out["volume"] for k, out in outputs_for_views(model, images, views, reuse_features=reuse_features).items()}
+
+
+@torch.no_grad()
+def outputs_for_views(model, images: torch.Tensor, views: Sequence[int], *, reuse_features: bool = True
+                      ) -> dict[int, dict]:
+    """As `volumes_for_views`, but {k: the model's whole output dict (volume, factors, ...)}."""
+    if max(views) > images.shape[1]:
+        raise UsageError(f"view count {max(views)}: the batch holds only {images.shape[1]} views")
     if reuse_features:
         tokens = model.embed_views(images[:, : max(views)])  # (b, V, t, d)
-        return {k: model.decode(tokens[:, :k])["volume"] for k in views}
-    return {k: model(images[:, :k])["volume"] for k in views}
+        return {k: model.decode(tokens[:, :k]) for k in views}
+    return {k: model(images[:, :k]) for k in views}
+
+
+def coverage(out: dict, threshold: float) -> torch.Tensor | None:
+    """Block coverage (b,) of one output dict (`lego.metrics.block_coverage`); None without factors (naive schemes)."""
+    from lego.metrics import block_coverage
+
+    factors = out.get("factors")
+    if not factors:
+        return None
+    return block_coverage(factors["z"], factors["y"], factors["x"], threshold).cpu()
 
 
 def score(volume: torch.Tensor, gt: torch.Tensor, threshold: float, *, with_fscore: bool = True
@@ -82,6 +105,14 @@ def _mean(values: Iterable[float]) -> float:
     return float(sum(values) / len(values)) if values else float("nan")
 
 
+def _coverage_mean(records: list[dict[str, Any]], key: str) -> float | None:
+    """Mean block coverage over the records that predicted something (None without factors)."""
+    if not records or not all(r.get("block_coverage") for r in records):
+        return None
+    values = [r["block_coverage"][key] for r in records if not math.isnan(r["block_coverage"][key])]
+    return _mean(values)
+
+
 def summarize(records: list[dict[str, Any]], views: Sequence[int]) -> dict[str, Any]:
     """Per-object records {"taxonomy_id", "category", "iou": {k: v}, "fscore": {k: v} or None} ->
     {"overall": {k: ...}, "per_category": {k: {category: ...}}} (keys k as strings, for JSON)."""
@@ -98,6 +129,7 @@ def summarize(records: list[dict[str, Any]], views: Sequence[int]) -> dict[str, 
             entry = {"taxonomy_id": tid, "n": len(mine), "iou": _mean(r["iou"][key] for r in mine)}
             if all(r.get("fscore") for r in mine):
                 entry["fscore"] = _mean(r["fscore"][key] for r in mine)
+            entry["block_coverage"] = _coverage_mean(mine, key)
             cats[name] = entry
         per_category[key] = cats
         row = {"n": len(records), "iou": _mean(r["iou"][key] for r in records),
@@ -105,6 +137,7 @@ def summarize(records: list[dict[str, Any]], views: Sequence[int]) -> dict[str, 
         if records and all(r.get("fscore") for r in records):
             row["fscore"] = _mean(r["fscore"][key] for r in records)
             row["fscore_category_mean"] = _mean(c["fscore"] for c in cats.values())
+        row["block_coverage"] = _coverage_mean(records, key)
         overall[key] = row
     return {"overall": overall, "per_category": per_category}
 
@@ -122,14 +155,17 @@ def evaluate_batches(model, cfg: LegoConfig, batches: Iterable[dict], views: Seq
     records: list[dict[str, Any]] = []
     for batch in tqdm(batches, total=total, disable=not progress, desc="eval", unit="batch"):
         images = batch["images"].to(device)  # (b, V, 3, S, S)
-        vols = volumes_for_views(model, images, views, reuse_features=reuse_features)
-        scores = {k: score(v, batch["volume"], tau, with_fscore=with_fscore) for k, v in vols.items()}
+        outs = outputs_for_views(model, images, views, reuse_features=reuse_features)
+        scores = {k: score(o["volume"], batch["volume"], tau, with_fscore=with_fscore) for k, o in outs.items()}
+        cover = {k: coverage(o, tau) for k, o in outs.items()}
         for i in range(images.shape[0]):
             records.append({
                 "taxonomy_id": batch["taxonomy_id"][i], "model_id": batch["model_id"][i],
                 "category": batch["category"][i],
                 "iou": {str(k): float(s[0][i]) for k, s in scores.items()},
                 "fscore": {str(k): float(s[1][i]) for k, s in scores.items()} if with_fscore else None,
+                "block_coverage": ({str(k): float(c[i]) for k, c in cover.items()}
+                                   if all(c is not None for c in cover.values()) else None),
             })
     return records
 

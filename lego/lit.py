@@ -10,7 +10,8 @@
 Scheme "naive" is trained with teacher forcing (target = the ground truth) and validated
 autoregressively, as §3.2 describes.
 
-Also here: `LegoDataModule` (the LightningDataModule over `lego.data`'s pure-torch loaders) and `CSVLogger`, which appends one row per logged step to RUN_DIR/metrics.csv and survives
+Also here: `LegoDataModule` (the LightningDataModule over `lego.data`'s pure-torch loaders),
+`FeatureDataModule` (the same over a pretrained stem's cached features, `lego.stem`) and `CSVLogger`, which appends one row per logged step to RUN_DIR/metrics.csv and survives
 `--resume` (Lightning's own CSV logger deletes an existing metrics.csv).
 """
 
@@ -80,15 +81,21 @@ class LitLegoFormer(pl.LightningModule):
 
     # ------------------------------------------------------------------ steps
     def _shared_step(self, batch: dict, mode: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """-> (loss scalar, per-sample squared error (b,), per-sample IoU (b,)) for mode "train" or "val"."""
+        """-> (loss scalar, per-sample squared error (b,) (None in mode "train"), per-sample IoU (b,)) for mode
+        "train" or "val"."""
         from lego.metrics import iou
 
-        images, volume = batch["images"], batch["volume"]  # (b, v, 3, S, S), (b, n, n, n)
+        volume = batch["volume"]  # (b, n, n, n)
         teacher = self.cfg.scheme == "naive" and mode == "train"  # §3.2: teacher forcing only in training
-        out = self.model(images, target=volume if teacher else None)
+        target = volume if teacher else None
+        if "features" in batch:  # stem="pretrained": cached stem features (b, v, c, h, w), the frozen stem's output
+            out = self.model.decode(self.model.embedding.from_features(batch["features"]), target=target)
+        else:
+            out = self.model(batch["images"], target=target)  # images (b, v, 3, S, S)
         pred = out["volume"]  # (b, n, n, n), already clipped to [0, 1]
         loss = mse_loss(pred, volume)
-        per_sample_mse = ((pred.detach() - volume) ** 2).flatten(1).mean(1)  # (b,)
+        # (b,), for validation; training logs the batch loss only (a volume-sized op less per step)
+        per_sample_mse = ((pred.detach() - volume) ** 2).flatten(1).mean(1) if mode != "train" else None
         per_sample_iou = iou(pred.detach() >= self.cfg.threshold, volume > 0.5).to(pred.dtype)  # (b,)
         return loss, per_sample_mse, per_sample_iou
 
@@ -127,7 +134,11 @@ class LitLegoFormer(pl.LightningModule):
         if self.cfg.optimizer == "adagrad":  # the paper (§4.1)
             optimizer = torch.optim.Adagrad(params, lr=self.cfg.lr)
         else:  # "adamw": faster progress in the few hundred steps a CPU sweep can afford
-            optimizer = torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
+            # fused: one kernel for all parameters (on one CPU core 4 ms a step instead of 9-15 for the
+            # small preset's ~1M parameters; benchmarks/bench_train_speed.py)
+            fused = all(p.device.type in ("cpu", "cuda") and p.dtype == torch.float32 for p in params)
+            optimizer = torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay,
+                                          fused=fused or None)
         cfg = self.cfg
         scheduler = torch.optim.lr_scheduler.LambdaLR(
             optimizer, lambda step: lr_factor(step, cfg.warmup_steps, cfg.lr_schedule, cfg.max_steps))
@@ -301,6 +312,43 @@ class LegoDataModule(pl.LightningDataModule):
         cfg = self.cfg
         return make_loader(self.dataset("test"), cfg.batch_size, self.test_views or self.eval_views,
                            seed=cfg.seed, num_workers=cfg.num_workers)
+
+
+class FeatureDataModule(pl.LightningDataModule):
+    """Training and validation on a pretrained stem's cached features (cfg.stem == "pretrained").
+
+    `stem` is a `lego.stem.PretrainedStem`. Batches are {"features" (b, v, c, h, w), "volume", "views",
+    ids}, drawn by the same `ViewCountBatchSampler` with the same seeds as `LegoDataModule`'s, and
+    with the same views per sample (see `lego.stem.FeatureDataset`). The test split is evaluated on
+    images (`lego.evaluate`), through the model's own frozen stem.
+    """
+
+    def __init__(self, cfg, stem):
+        super().__init__()
+        self.cfg, self.stem = cfg, stem
+        self._datasets: dict[str, Any] = {}
+
+    train_views = LegoDataModule.train_views
+    eval_views = LegoDataModule.eval_views
+
+    def dataset(self, split: str):
+        if split not in self._datasets:
+            self._datasets[split] = self.stem.features(split)
+        return self._datasets[split]
+
+    def setup(self, stage: str | None = None) -> None:
+        for split in ("train", "val") if stage in (None, "fit") else ("val",):
+            self.dataset(split)
+
+    def train_dataloader(self) -> LegoLoader:
+        cfg = self.cfg
+        return make_loader(self.dataset("train"), cfg.batch_size, self.train_views, seed=cfg.seed,
+                           shuffle=True, drop_last=True, num_workers=cfg.num_workers)
+
+    def val_dataloader(self) -> LegoLoader:
+        cfg = self.cfg
+        return make_loader(self.dataset("val"), cfg.batch_size, self.eval_views, seed=cfg.seed,
+                           num_workers=cfg.num_workers)
 
 
 # ---------------------------------------------------------------------- exact resume of the data order

@@ -1,6 +1,7 @@
-"""The paper's metrics: voxel IoU and F-score@1% (§4.1).
+"""The paper's metrics: voxel IoU and F-score@1% (§4.1), and our block coverage.
 
-IoU is |P ∩ G| / |P ∪ G| of two boolean grids.
+IoU is |P ∩ G| / |P ∪ G| of two boolean grids. Block coverage (`block_coverage`, scheme "lego")
+is the share of the predicted occupied voxels that lie inside some part that is itself >= tau.
 
 F-score follows Tatarchenko et al. 2019 ("What do single-view 3D reconstruction networks
 learn?") as Pix2Vox++ and the public LegoFormer code evaluate it:
@@ -120,6 +121,34 @@ def iou(pred: Any, gt: Any) -> torch.Tensor:
         union = torch.from_numpy((p | g).reshape(len(p), -1).sum(1))  # (b,)
     out = torch.where(union > 0, inter.float() / union.clamp(min=1).float(), torch.ones_like(union, dtype=torch.float32))
     return out.to(_device_of(pred, gt))
+
+
+# ------------------------------------------------------------------------------------------- block coverage
+
+
+def block_coverage(z: torch.Tensor, y: torch.Tensor, x: torch.Tensor, threshold: float) -> torch.Tensor:
+    """Share of the predicted occupied voxels that lie inside a part which is itself occupied.
+
+    z, y, x: (b, q, n) factors of scheme "lego"; part q is z_q (x) y_q (x) x_q and the volume is
+    min(1, sum_q part_q) (§3.1). A voxel is predicted occupied where the volume is >= threshold,
+    covered where some part alone is >= threshold there. Returns float32 (b,): covered / predicted,
+    NaN where nothing is predicted (the share of an empty set). 1 means every occupied voxel is
+    explained by a visible block; near 0, by faint parts that only cross tau together.
+    Never materialises (b, q, n, n, n): one part at a time.
+    """
+    if not (z.ndim == y.ndim == x.ndim == 3 and z.shape[:2] == y.shape[:2] == x.shape[:2]):
+        raise UsageError(f"z, y, x: expected factors of shape (b, q, n), got {tuple(z.shape)}, {tuple(y.shape)}, "
+                         f"{tuple(x.shape)}")
+    z, y, x = z.float(), y.float(), x.float()
+    volume = torch.einsum("bqi,bqj,bqk->bijk", z, y, x)  # unclipped: clipping at 1 keeps >= tau (tau < 1)
+    strongest = torch.zeros_like(volume)
+    for q in range(z.shape[1]):
+        part = torch.einsum("bi,bj,bk->bijk", z[:, q], y[:, q], x[:, q])
+        strongest = torch.maximum(strongest, part)
+    predicted = volume >= threshold
+    covered = (predicted & (strongest >= threshold)).flatten(1).sum(1).float()
+    n_pred = predicted.flatten(1).sum(1).float()
+    return torch.where(n_pred > 0, covered / n_pred.clamp(min=1), torch.full_like(n_pred, float("nan")))
 
 
 # ------------------------------------------------------------------------------------------- surface

@@ -140,13 +140,17 @@ def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), p
 
 def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
         preset: str = "custom", datamodule=None, callbacks: Iterable = (), progress: bool = True,
-        model_summary: bool = True) -> Path:
+        model_summary: bool = True, stem_cache: str | os.PathLike | None = None) -> Path:
     """Train LegoFormer on the dataset at `data_root`, writing the run folder `out_dir` (see the module
     docstring). Returns the path of the plain model checkpoint (out_dir/model.pt).
 
     resume=True continues from out_dir/checkpoints/last.ckpt with the same config (max_steps/max_epochs
     may be raised). `datamodule` replaces `LegoDataModule(cfg, data_root)` (tests); `callbacks` are added
     to the Trainer's. Raises NonFiniteLossError when the loss turns NaN/inf, UsageError/DataError on bad input.
+
+    cfg.stem == "pretrained": the dataset's pretrained stem is made or reused first (`lego.stem.ensure_stem`,
+    cached under `stem_cache`, default runs/stems), loaded into the model and frozen, and training runs on
+    its cached features (`lego.lit.FeatureDataModule`); model.pt holds the stem, so it evaluates on images.
     """
     import pytorch_lightning as pl
     import torch
@@ -165,23 +169,32 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
                          "expected --resume to continue it, or a new --out folder")
     if resume:
         _check_resume(run_dir, cfg)
+    stem = None
+    if cfg.stem == "pretrained":
+        from lego.stem import ensure_stem
+
+        stem = ensure_stem(cfg, data_root, stem_cache, preset=preset, progress=progress)
     if datamodule is None:
-        from lego.lit import LegoDataModule
+        from lego.lit import FeatureDataModule, LegoDataModule
 
         check_data_root(data_root)
-        datamodule = LegoDataModule(cfg, data_root)
+        datamodule = LegoDataModule(cfg, data_root) if stem is None else FeatureDataModule(cfg, stem)
 
     commit = git_commit()
     with quiet_lightning():
         pl.seed_everything(cfg.seed, workers=True)
         if rank_zero_only.rank == 0:
             run_dir.mkdir(parents=True, exist_ok=True)
-            write_json_atomic(run_dir / "config.json", {"preset": preset, "git_commit": commit,
-                                                        "data_root": str(data_root), "config": cfg.to_dict()})
+            record = {"preset": preset, "git_commit": commit, "data_root": str(data_root), "config": cfg.to_dict()}
+            if stem is not None:
+                record["stem"] = {"key": stem.key, "folder": str(stem.folder), "stem_hash": stem.stem_hash}
+            write_json_atomic(run_dir / "config.json", record)
         export = ExportModel(run_dir / "model.pt", cfg, preset, commit)
         trainer, logger = build_trainer(cfg, run_dir, callbacks=[export, *callbacks], progress=progress,
                                         model_summary=model_summary)
         lit = LitLegoFormer(cfg, preset=preset)
+        if stem is not None:
+            lit.model.embedding.load_stem(stem.state_dict())  # frozen (requires_grad False, eval mode)
         if resume:
             step = torch.load(last, map_location="cpu", weights_only=True).get("global_step", 0)
             logger.truncate_from(int(step))

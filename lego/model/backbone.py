@@ -1,7 +1,8 @@
 """Image -> tokens: the CNN backbone and the embedding of §3.1 ("Backbone and Embedding").
 
 The stem is ImageNet VGG16 `features[:18]` (through conv4_1: 512 x 28 x 28 for a 224 x 224
-input), frozen, or a small trainable CNN for the CPU presets. After it:
+input), frozen, or a small CNN for the CPU presets: trained with the model (stem="trained"), or
+pretrained once per dataset and frozen (stem="pretrained", see lego.stem). After it:
   -M: conv blocks, flatten, one Linear -> one token per view;
   -S: a 1x1 conv block, square patches, a Linear per patch (+ 2D sin-cos encoding) -> tokens.
 Every conv block is conv + BatchNorm + ReLU.
@@ -73,7 +74,10 @@ class ViewEmbedding(nn.Module):
         else:
             self.stem, c_stem = cnn_stem(cfg.cnn_width, cfg.cnn_stages)
             self.stem.apply(init_conv_weights)
-            self.stem_frozen = False
+            # stem="pretrained": the weights come from lego.stem's pretraining (`load_stem`), frozen like VGG16
+            self.stem_frozen = cfg.stem == "pretrained"
+            if self.stem_frozen:
+                self.stem.requires_grad_(False)
 
         if cfg.variant == "m":
             if cfg.backbone == "vgg16":  # the paper's c = 3 blocks: 28 -> 26 -> 24 -pool(3)-> 8 -> 8
@@ -98,7 +102,12 @@ class ViewEmbedding(nn.Module):
             self.stem.eval()  # a frozen backbone never updates its statistics
         return self
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def load_stem(self, state: dict[str, torch.Tensor]) -> None:
+        """Load the stem's weights (`self.stem.state_dict()` keys), e.g. lego.stem's pretrained stem.pt."""
+        self.stem.load_state_dict(state)
+
+    def stem_features(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (b, v, 3, H, W) -> stem features (b, v, c, h, w); no gradient through a frozen stem."""
         b = images.shape[0]
         x = rearrange(images, "b v c h w -> (b v) c h w")
         if self.stem_frozen:
@@ -106,10 +115,21 @@ class ViewEmbedding(nn.Module):
                 x = self.stem(x)
         else:
             x = self.stem(x)  # (b v, c, h', w')
-        x = self.neck(x)
+        return rearrange(x, "(b v) c h w -> b v c h w", b=b)
+
+    def from_features(self, features: torch.Tensor) -> torch.Tensor:
+        """Stem features (b, v, c, h, w) -> tokens (b, v, t, d): the neck and the projection.
+
+        Training on cached features (stem="pretrained") and evaluating on images run this same code."""
+        b = features.shape[0]
+        x = self.neck(rearrange(features, "b v c h w -> (b v) c h w"))
         if self.variant == "m":
             tokens = self.proj(x.flatten(1))[:, None]  # (b v, 1, d)
         else:
             patches = rearrange(x, "n c (h p1) (w p2) -> n (h w) (p1 p2 c)", p1=self.patch, p2=self.patch)
             tokens = self.proj(patches) + self.pos_2d  # (b v, t, d)
         return rearrange(tokens, "(b v) t d -> b v t d", b=b)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (b, v, 3, H, W) -> tokens (b, v, t, d)."""
+        return self.from_features(self.stem_features(images))

@@ -1,0 +1,32 @@
+"""`python -m lego stem --preset NAME --data DIR [--set key=value ...] [--cache DIR]`: make the pretrained stem.
+
+Trains the dataset's stem once (lego.stem: the shared ablation model, train split only,
+cfg.stem_steps steps) and caches its features; prints {"key", "folder", "stem_hash", "reused"}.
+`train --set stem=pretrained` does the same on its own when the cache lacks it.
+"""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    from lego.cli import add_config_args
+
+    p = sub.add_parser("stem", help="pretrain the CNN stem of a preset on a dataset and cache its features")
+    add_config_args(p)
+    p.add_argument("--data", required=True, metavar="DIR", help="dataset root (3D-R2N2 layout)")
+    p.add_argument("--cache", default=None, metavar="DIR", help="stem cache folder (default runs/stems)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (e.g. in log files)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+
+    from lego.cli import config_from_args
+    from lego.stem import ensure_stem
+
+    cfg = config_from_args(args)
+    stem = ensure_stem(cfg, args.data, args.cache, preset=args.preset, progress=not args.no_progress)
+    print(json.dumps({"key": stem.key, "folder": str(stem.folder), "stem_hash": stem.stem_hash,
+                      "reused": stem.reused}))
+    return 0
