@@ -31,4 +31,6 @@ dependencies:
       - "pytest>=8.0"
       - "nbval>=0.11"
       - "pyyaml>=6.0"
+      - "selenium>=4.20"
+      - "psutil>=5.9"
       - "-e .[dev]"

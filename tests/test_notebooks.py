@@ -1,13 +1,17 @@
 """Static checks of every notebook under notebooks/ (tutorials and ablations).
 
 Executing them is the job of nbval: `LEGO_TINY=1 pytest --nbval-lax notebooks/` (see notebooks/README.md).
-Here: committed without outputs or execution counts; tutorials open with what the student will learn and end
-with what they saw; no class definitions in the ablation notebooks; no `sys.path` tricks or `!pip` anywhere.
+Here: committed without outputs or execution counts; tutorials open with what the student will learn, end with
+exercises (collapsed solutions) and what they saw; no class definitions in the ablation notebooks; no `sys.path`
+tricks or `!pip` anywhere. And the statements of fact a tutorial makes with a number (the F-score threshold, the
+paper's numbers, step counts, the authors) are checked against their one source: lego.metrics, the transcribed
+paper tables, the presets.
 """
 
 from __future__ import annotations
 
 import re
+from importlib.resources import files
 from pathlib import Path
 
 import nbformat
@@ -121,3 +125,134 @@ def test_checks_catch_bad_notebooks():
         v4.new_markdown_cell("## What you saw"),
     ])
     assert stored_problems(good) == tutorial_problems(good) == ablation_problems(good) == []
+
+
+# ------------------------------------------------------------------------------------------ exercises
+EXERCISE = re.compile(r"\*\*Exercise (\d+)\.\*\*")
+
+
+def is_solution(cell) -> bool:
+    """A collapsed check cell: tagged `solution`, its source hidden in JupyterLab."""
+    return (cell.cell_type == "code" and "solution" in cell.metadata.get("tags", [])
+            and cell.metadata.get("jupyter", {}).get("source_hidden") is True)
+
+
+def exercise_problems(nb) -> list[str]:
+    """2-4 numbered exercises after an "## Exercises" heading, each followed by a collapsed check cell and a
+    folded explanation (<details>) before the next exercise."""
+    heads = [i for i, c in enumerate(nb.cells) if c.cell_type == "markdown" and re.search(r"^## Exercises", c.source, re.M)]
+    if len(heads) != 1:
+        return [f"expected one '## Exercises' section, found {len(heads)}"]
+    found = [(i, int(m)) for i, c in enumerate(nb.cells) if c.cell_type == "markdown"
+             for m in EXERCISE.findall(c.source)]
+    out = []
+    numbers = [n for _, n in found]
+    if not 2 <= len(numbers) <= 4 or numbers != list(range(1, len(numbers) + 1)):
+        out.append(f"expected exercises numbered 1..n with 2 <= n <= 4, found {numbers}")
+    if found and found[0][0] < heads[0]:
+        out.append("an exercise comes before the '## Exercises' heading")
+    for n, (i, number) in enumerate(found):
+        end = found[n + 1][0] if n + 1 < len(found) else len(nb.cells)
+        after = nb.cells[i + 1:end + 1]
+        if not any(is_solution(c) for c in after):
+            out.append(f"exercise {number}: no check cell tagged 'solution' with hidden source after it")
+        if not any(c.cell_type == "markdown" and "<details>" in c.source and "</details>" in c.source for c in after):
+            out.append(f"exercise {number}: no folded explanation (<details>...</details>) after its check")
+    return out
+
+
+@pytest.mark.parametrize("name", TUTORIALS)
+def test_tutorial_ends_with_exercises(name):
+    assert exercise_problems(_read(ROOT / f"{name}.ipynb")) == []
+
+
+def test_exercise_check_catches_missing_solutions():
+    v4 = nbformat.v4
+    hidden = lambda: v4.new_code_cell("print(1)", metadata={"tags": ["solution"], "jupyter": {"source_hidden": True}})  # noqa: E731
+    good = v4.new_notebook(cells=[
+        v4.new_markdown_cell("## Exercises\n\n**Exercise 1.** a"), hidden(),
+        v4.new_markdown_cell("<details>why</details>\n\n**Exercise 2.** b"), hidden(),
+        v4.new_markdown_cell("<details>why</details>"),
+    ])
+    assert exercise_problems(good) == []
+    bad = v4.new_notebook(cells=[v4.new_markdown_cell("## Exercises\n\n**Exercise 1.** a"), v4.new_code_cell("print(1)")])
+    problems = exercise_problems(bad)
+    assert any("numbered" in p for p in problems) and any("hidden source" in p for p in problems)
+    assert any("<details>" in p for p in problems)
+
+
+# ------------------------------------------------------------------------------------------ stated facts
+def _markdown(name: str) -> str:
+    return "\n".join(c.source for c in _read(ROOT / f"{name}.ipynb").cells if c.cell_type == "markdown")
+
+
+def test_fscore_threshold_stated_as_lego_metrics_uses_it():
+    """The F-score threshold is 0.01 of the unit cube (about a third of a 32^3 voxel), not '1% of the object size'."""
+    from lego.metrics import FSCORE_THRESHOLD
+
+    stated = {}
+    for name in TUTORIALS:
+        text = _markdown(name)
+        assert "of the object size" not in text, f"{name}: the F-score threshold is not relative to the object size"
+        stated[name] = [float(v) for v in re.findall(r"within (?:a distance of )?\**(0\.\d+)\** of", text)]
+    assert stated["01_quickstart"] and stated["04_legoformer_m"], f"01 and 04 must state the threshold: {stated}"
+    assert {v for vs in stated.values() for v in vs} == {FSCORE_THRESHOLD}, stated
+    voxel = FSCORE_THRESHOLD * 33  # the grid of 32 + 2 padding voxels spans the unit cube in 33 voxel widths
+    assert 0.3 < voxel < 0.35 and "a third of a voxel" in _markdown("04_legoformer_m")
+
+
+def _paper_row(setting: str) -> dict:
+    import pandas as pd
+
+    table = pd.read_csv(files("lego") / "paper_tables" / "training_view_counts.csv")
+    rows = table[table["setting"] == setting]
+    return {(m, int(v)): float(x) for m, v, x in zip(rows["metric"], rows["views"], rows["value"])}
+
+
+def test_04_compares_with_the_papers_model_trained_on_as_many_views():
+    """04 trains on cfg.train_views views; the paper numbers it quotes must be that row of the training-view table."""
+    from lego.config import resolve
+
+    train_views = resolve("small").train_views
+    row = _paper_row(f"train_views={train_views}")
+    text = _markdown("04_legoformer_m")
+    m = re.search(r"IoU\s+([0-9.]+) at 1 view,? (?:to )?([0-9.]+) at 4 and ([0-9.]+) at 20\s+\(F-score ([0-9.]+), "
+                  r"([0-9.]+), ([0-9.]+)", text)
+    assert m, "04 should quote the paper's row as 'IoU a at 1 view to b at 4 and c at 20 (F-score d, e, f'"
+    quoted = [float(v) for v in m.groups()]
+    expected = [row[("iou", 1)], row[("iou", 4)], row[("iou", 20)],
+                row[("fscore", 1)], row[("fscore", 4)], row[("fscore", 20)]]
+    assert quoted == expected, f"04 quotes {quoted}; the paper's train_views={train_views} row says {expected}"
+    code = "\n".join(_code(_read(ROOT / "04_legoformer_m.ipynb")))
+    assert 'f"train_views={cfg.train_views}"' in code, "04's table must pick the paper's row from the model's config"
+
+
+def test_readme_step_counts_are_the_notebooks():
+    from lego.config import resolve
+
+    rows = {name: line for line in (ROOT / "README.md").read_text().splitlines()
+            for name in TUTORIALS if line.startswith(f"| [{name}.ipynb]")}
+    for name, preset in (("04_legoformer_m", "small"), ("05_legoformer_s", "small-s")):
+        assert f"`{preset}`, {resolve(preset).max_steps:,} steps" in rows[name], rows[name]
+    code = "\n".join(_code(_read(ROOT / "01_quickstart.ipynb")))
+    m = re.search(r"MAX_STEPS\s*=\s*\d+\s+if\s+TINY\s+else\s+([\d_]+)", code)
+    if m:
+        assert f"{int(m.group(1)):,} steps" in rows["01_quickstart"], rows["01_quickstart"]
+    assert "a few minutes" not in rows["01_quickstart"]
+
+
+def test_tutorials_name_all_four_authors():
+    for name in TUTORIALS:
+        text = _markdown(name)
+        for cite in re.findall(r"F\. Yagubbayli[^*]*\*", text) + re.findall(r"Yagubbayli[^()]*\(?[^)]*2021", text):
+            assert all(a in cite for a in ("Wang", "Tonioni", "Tombari")), f"{name}: {cite!r}"
+        assert "Yagubbayli et al" not in text, f"{name}: name the four authors"
+
+
+def test_03_says_where_each_augmentation_comes_from():
+    from lego.config import resolve
+
+    text = _markdown("03_data")
+    assert "Pix2Vox" in text and "public" in text
+    assert not re.search(r"paper's pipeline \(§4\.1\)", text)
+    assert resolve("small").augment is False and "augment=False" in text

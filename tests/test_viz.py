@@ -22,8 +22,9 @@ from matplotlib.figure import Figure
 
 from lego.model import part_volumes
 from lego.viz import (PALETTE, aggregate, chair_boxes, denormalize, draw_voxels, factors_from_boxes,
-                      offline_scene, part_labels, part_values, plot_aggregation, plot_parts, plot_patch_attention,
-                      plot_query_attention, plot_reconstruction, plot_view_attention, plot_views, plot_voxels,
+                      offline_scene, part_labels, part_summary, part_values, plot_aggregation, plot_parts,
+                      plot_patch_attention, plot_query_attention, plot_reconstruction, plot_training,
+                      plot_view_attention, plot_views, plot_voxels,
                       reconstruction_scene, save_aggregation_html, save_figure, save_scene_html, scene_html,
                       smooth_mesh, to_world, voxel_faces, voxel_scene)
 from lego.viz.scene import CAMERA_FOV, _view_axes
@@ -233,7 +234,8 @@ def test_figures_return_figures_with_expected_axes(tmp_path):
         "views": (plot_views(images, ncols=3), 6),
         "voxels": (plot_voxels([aggregate(f), aggregate(f, 2)], threshold=0.3), 2),
         "reconstruction": (plot_reconstruction(aggregate(f) >= 0.3, factors=f), 2),
-        "parts": (plot_parts(f, ncols=3), 6),
+        "parts": (plot_parts(f, ncols=3), 1 + 6),  # the sum, then the 6 parts
+        "parts_with_gt": (plot_parts(f, gt=aggregate(f) >= 0.3, category="chair"), 2 + 6),
         "aggregation": (plot_aggregation(f, ks=[1, 3, 6]), 3),
         "view_attention_last": (plot_view_attention(fake_attention()), 2),  # heat map + colour bar
         "view_attention_all": (plot_view_attention(fake_attention(), layer="all"), 4),
@@ -245,6 +247,52 @@ def test_figures_return_figures_with_expected_axes(tmp_path):
         assert len(fig.axes) == n_axes, name
     out = save_figure(cases["reconstruction"][0], tmp_path / "rec.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_faint_parts_are_drawn_relative_to_their_own_maximum():
+    """Trained models make parts that never reach tau alone (only their sum does): the figure must still
+    show each of them, and say by which rule."""
+    f = {k: v * 0.6 for k, v in factors_from_boxes(chair_boxes(16), 16).items()}  # each part peaks at 0.216
+    summary = part_summary(f, threshold=0.3)
+    assert summary["n_faint"] == 6 and summary["sum_voxels"] == 0
+    np.testing.assert_allclose(summary["max"], 0.216, rtol=1e-5)
+    fig = plot_parts(f, threshold=0.3, gt=aggregate(factors_from_boxes(chair_boxes(16), 16)), category="chair")
+    assert "chair" in fig._suptitle.get_text() and "of its own maximum" in fig._suptitle.get_text()
+    part_axes = fig.axes[2:]
+    assert all(len(ax.collections) == 1 for ax in part_axes), "every faint part is drawn"
+    assert all("0 vox" in ax.get_title() and "max 0.22" in ax.get_title() for ax in part_axes)
+    absolute = plot_parts(f, threshold=0.3, relative=None)
+    assert all(len(ax.collections) == 0 for ax in absolute.axes[1:]), "at tau the faint parts are empty"
+    assert "like the sum" in absolute._suptitle.get_text()
+    with pytest.raises(ValueError, match="relative"):
+        plot_parts(f, relative=1.5)
+
+
+def test_aggregation_strip_wraps_into_balanced_rows():
+    f = factors_from_boxes(chair_boxes(16), 16)
+    ks = [1, 2, 3, 4, 5, 6] * 2 + [1, 2, 3, 4]  # 16 panels
+    fig = plot_aggregation(f, ks=ks)
+    rows = {round(ax.get_position().y0, 3) for ax in fig.axes}
+    cols = {round(ax.get_position().x0, 3) for ax in fig.axes}
+    assert len(fig.axes) == 16 and len(rows) == 2 and len(cols) == 8
+    assert len({round(ax.get_position().y0, 3) for ax in plot_aggregation(f, ks=range(1, 7)).axes}) == 1
+
+
+def test_training_curves_raw_faint_and_smoothed():
+    import pandas as pd
+
+    rng = np.random.default_rng(0)
+    steps = np.arange(0, 200, 2)
+    log = pd.DataFrame({"step": steps, "train_loss": 1 / (1 + steps / 20) + 0.1 * rng.random(len(steps)),
+                        "val_loss": np.where(steps % 50 == 0, 1 / (1 + steps / 20), np.nan)})
+    fig = plot_training(log, metrics=("loss", "iou"))  # no iou columns: that panel is left out
+    (ax,) = fig.axes
+    raw, smooth, val = ax.lines
+    assert raw.get_alpha() < 0.5 and smooth.get_alpha() in (None, 1.0)
+    assert np.abs(np.diff(smooth.get_ydata())).sum() < np.abs(np.diff(raw.get_ydata())).sum() / 2
+    assert len(val.get_xdata()) == 4
+    with pytest.raises(ValueError, match="no train_/val_ columns"):
+        plot_training(log, metrics=("fscore",))
 
 
 def test_view_attention_sums_patches_per_view():

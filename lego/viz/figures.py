@@ -17,7 +17,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from lego.atomic import atomic_path
 from lego.viz.meshes import GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, to_world, voxel_faces
-from lego.viz.parts import aggregate, n_parts, part_grids, part_labels
+from lego.viz.parts import aggregate, n_parts, part_labels, part_values
 
 # Flat shading: a light from above, front-left in the display frame (Z up), plus ambient.
 _LIGHT = np.array([0.45, 0.25, 0.86]) / np.linalg.norm([0.45, 0.25, 0.86])
@@ -155,33 +155,119 @@ def plot_reconstruction(gt=None, pred=None, factors: dict | None = None, thresho
     return fig
 
 
-def plot_parts(factors: dict, threshold: float = 0.3, index: int = 0, ncols: int = 6, size: float = 1.8,
-               **view) -> Figure:
-    """One thumbnail per query: its rank-1 part thresholded on its own, in the part's palette colour."""
-    parts = part_grids(factors, threshold, index)  # (q, n, n, n)
-    q = len(parts)
-    frame = world_bounds(aggregate(factors, None, index) >= threshold, *parts)  # every part where it sits
-    ncols = min(ncols, q)
-    fig, axes = _grid(math.ceil(q / ncols), ncols, size, projection="3d")
-    for i, ax in enumerate(axes):
-        if i < q:
-            draw_voxels_mpl(ax, parts[i], part_color(i), title=f"part {i + 1} ({int(parts[i].sum())} vox)",
-                            frame=frame, **view)
-        else:
-            ax.set_axis_off()
-    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.93, wspace=0, hspace=0.1)
+def part_summary(factors: dict, threshold: float = 0.3, index: int = 0) -> dict:
+    """Numbers behind `plot_parts`: each part's maximum, its voxels at tau, and the sum's voxels at tau.
+
+    Returns {"max": (q,) array, "voxels_at_tau": (q,) int array, "n_parts": q, "n_faint": parts with no voxel
+    >= threshold on their own, "sum_voxels": voxels of min(1, sum of all parts) >= threshold}.
+    """
+    values = part_values(factors, index)  # (q, n, n, n)
+    flat = values.reshape(len(values), -1)
+    at_tau = (flat >= threshold).sum(1)
+    return {"max": flat.max(1), "voxels_at_tau": at_tau, "n_parts": len(values), "n_faint": int((at_tau == 0).sum()),
+            "sum_voxels": int((aggregate(factors, None, index) >= threshold).sum())}
+
+
+def plot_parts(factors: dict, threshold: float = 0.3, index: int = 0, ncols: int = 6, size: float = 2.2,
+               relative: float | None = 0.5, gt=None, category: str | None = None, **view) -> Figure:
+    """One thumbnail per query (its rank-1 part on its own), after the sum of all parts at `threshold`.
+
+    relative: draw part q where it reaches `relative` x its own maximum (default half of it), so a faint
+        part is still seen; None draws every part at the absolute `threshold`, like the sum. With trained
+        models most parts never reach tau = 0.3 on their own: only their sum does. Each title gives the
+        part's maximum and its voxels at tau; the figure's title says which rule drew the parts.
+    gt: the ground truth (n, n, n) or (b, n, n, n) (sample `index`), drawn first in grey; category: its name.
+    """
+    values = part_values(factors, index)  # (q, n, n, n)
+    summary = part_summary(factors, threshold, index)
+    q = summary["n_parts"]
+    if relative is None:
+        cuts = np.full(q, float(threshold))
+        rule = f"each part drawn at \u03c4 = {threshold:g}, like the sum"
+    else:
+        if not 0 < relative <= 1:
+            raise ValueError(f"relative={relative}: expected a fraction of each part's maximum in (0, 1], or None")
+        cuts = np.maximum(relative * summary["max"], 1e-6)
+        rule = (f"each part drawn where it reaches {relative:.0%} of its own maximum; "
+                f"the sum at \u03c4 = {threshold:g}")
+    parts = values >= cuts[:, None, None, None]  # (q, n, n, n)
+    labels = part_labels(factors, None, threshold, index)
+    panels = []  # (title, draw_voxels_mpl keywords)
+    if gt is not None:
+        g = _np(gt)
+        panels.append(("ground truth", dict(volume=g[index] if g.ndim == 4 else g, color=GT_COLOR, threshold=0.5)))
+    panels.append((f"sum of {q} parts \u2265 \u03c4 ({summary['sum_voxels']} vox)", dict(labels=labels)))
+    n_lead = len(panels)
+    for i in range(q):
+        title = f"part {i + 1}: max {summary['max'][i]:.2f}\n{int(summary['voxels_at_tau'][i])} vox \u2265 \u03c4"
+        panels.append((title, dict(volume=parts[i], color=part_color(i), threshold=0.5)))
+    frame = world_bounds(labels >= 0, *parts, *([panels[0][1]["volume"] >= 0.5] if gt is not None else []))
+    ncols = max(1, min(ncols, q))
+    width, rows = max(ncols, n_lead), 1 + math.ceil(q / ncols)  # row 1: ground truth and sum; then the parts
+    fig = plt.figure(figsize=(size * width, size * rows * 1.08 + 0.5))
+    for j, (title, kw) in enumerate(panels):
+        p = j - n_lead  # part number, < 0 for the lead panels
+        slot = j + 1 if p < 0 else width * (1 + p // ncols) + p % ncols + 1
+        ax = fig.add_subplot(rows, width, slot, projection="3d")
+        draw_voxels_mpl(ax, title=title, frame=frame, **kw, **view)
+        ax.title.set_fontsize(8)
+    head = f"{category}: " if category else ""
+    fig.suptitle(f"{head}{rule}", fontsize=9)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=1 - 0.6 / fig.get_figheight(), wspace=0, hspace=0.25)
     return fig
 
 
 def plot_aggregation(factors: dict, threshold: float = 0.3, index: int = 0, ks=None, size: float = 1.8,
-                     **view) -> Figure:
-    """The progressive aggregation strip: parts 1..k accumulated, min(1, sum), for each k in ks (default 1..q)."""
+                     ncols: int = 8, **view) -> Figure:
+    """The progressive aggregation strip: parts 1..k accumulated, min(1, sum), for each k in ks (default 1..q),
+    wrapped into rows of at most `ncols` panels (balanced: 12 panels make 2 rows of 6, 16 make 2 of 8)."""
     ks = list(ks) if ks is not None else list(range(1, n_parts(factors) + 1))
     frame = world_bounds(aggregate(factors, None, index) >= threshold)  # one frame: the object grows in place
-    fig, axes = _grid(1, len(ks), size, projection="3d")
-    for ax, k in zip(axes, ks):
+    nrows = math.ceil(len(ks) / max(1, ncols))
+    ncols = math.ceil(len(ks) / nrows)
+    fig = plt.figure(figsize=(size * ncols, size * nrows))
+    for i, k in enumerate(ks):
+        ax = fig.add_subplot(nrows, ncols, i + 1, projection="3d")
         draw_voxels_mpl(ax, labels=part_labels(factors, k, threshold, index), title=f"k = {k}", frame=frame, **view)
-    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.9, wspace=0)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=1 - 0.3 / fig.get_figheight(), wspace=0, hspace=0.15)
+    return fig
+
+
+# ------------------------------------------------------------------------------------------ training
+def _ema(y: np.ndarray, span: float) -> np.ndarray:
+    """Exponential moving average with the usual span (alpha = 2 / (span + 1)), bias-corrected at the start."""
+    alpha, out, s, w = 2.0 / (span + 1.0), np.empty(len(y)), 0.0, 0.0
+    for i, v in enumerate(y):
+        s, w = (1 - alpha) * s + alpha * v, (1 - alpha) * w + alpha
+        out[i] = s / w
+    return out
+
+
+def plot_training(log, metrics=("loss", "iou"), span: float | None = None, size: float = 3.2) -> Figure:
+    """Training curves from a run's metrics.csv (a path or a pandas DataFrame with `step` and
+    `train_<metric>` / `val_<metric>` columns): the raw training values faint, their exponential moving
+    average (span: default a tenth of the points) drawn over them, the validation values as dots."""
+    if not hasattr(log, "columns"):
+        import pandas as pd
+
+        log = pd.read_csv(log)
+    metrics = [m for m in metrics if f"train_{m}" in log.columns or f"val_{m}" in log.columns]
+    if not metrics:
+        raise ValueError(f"training log: no train_/val_ columns for the metrics asked; it has {list(log.columns)}")
+    fig, axes = plt.subplots(1, len(metrics), figsize=(size * 1.55 * len(metrics), size), squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        if f"train_{metric}" in log.columns:
+            rows = log.dropna(subset=[f"train_{metric}"])
+            x, y = rows["step"].to_numpy(), rows[f"train_{metric}"].to_numpy(dtype=float)
+            s = span or max(2.0, len(y) / 10)
+            line, = ax.plot(x, y, lw=0.8, alpha=0.3, label="train (raw)")
+            ax.plot(x, _ema(y, s), color=line.get_color(), lw=2, label=f"train (moving average, span {s:.0f})")
+        if f"val_{metric}" in log.columns:
+            rows = log.dropna(subset=[f"val_{metric}"])
+            ax.plot(rows["step"], rows[f"val_{metric}"], "o-", color="C1", label="validation")
+        ax.set(xlabel="step", ylabel={"loss": "MSE", "iou": "IoU at \u03c4"}.get(metric, metric))
+        ax.legend(fontsize=8)
+    fig.tight_layout()
     return fig
 
 
