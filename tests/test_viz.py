@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from lego.model import part_volumes
 from lego.viz import (PALETTE, aggregate, chair_boxes, denormalize, draw_voxels, factors_from_boxes,
-                      offline_scene, part_labels, part_summary, part_values, plot_aggregation, plot_parts,
+                      offline_scene, part_labels, part_summary, part_values, plot_aggregation, plot_gallery, plot_parts,
                       plot_patch_attention, plot_query_attention, plot_reconstruction, plot_training,
                       plot_view_attention, plot_views, plot_voxels,
                       reconstruction_scene, save_aggregation_html, save_figure, save_scene_html, scene_html,
@@ -276,6 +276,20 @@ def test_aggregation_strip_wraps_into_balanced_rows():
     cols = {round(ax.get_position().x0, 3) for ax in fig.axes}
     assert len(fig.axes) == 16 and len(rows) == 2 and len(cols) == 8
     assert len({round(ax.get_position().y0, 3) for ax in plot_aggregation(f, ks=range(1, 7)).axes}) == 1
+
+
+def test_gallery_shows_several_objects_ground_truth_over_prediction():
+    f = factors_from_boxes(chair_boxes(16), 16)
+    batch = {k: v.expand(3, -1, -1) for k, v in f.items()}  # three samples
+    gts = torch.from_numpy(np.stack([aggregate(f) >= 0.3] * 3))
+    fig = plot_gallery(gts, factors=batch, categories=["chair", "table", "lamp"], indices=[0, 2])
+    titles = [ax.get_title() for ax in fig.axes]  # per object: its ground truth, then its prediction
+    assert titles == ["chair: ground truth", "prediction at \u03c4 = 0.3", "lamp: ground truth", "prediction at \u03c4 = 0.3"]
+    above, below = fig.axes[0].get_position(), fig.axes[1].get_position()
+    assert above.y0 > below.y0 and abs(above.x0 - below.x0) < 1e-6  # ground truth above its prediction
+    assert len(plot_gallery(gts, preds=gts.float()).axes) == 6
+    with pytest.raises(ValueError, match="exactly one"):
+        plot_gallery(gts)
 
 
 def test_training_curves_raw_faint_and_smoothed():

@@ -8,9 +8,9 @@
     widgets  notebook display and the ipywidgets slider over k
 """
 
-from lego.viz.figures import (denormalize, part_summary, plot_aggregation, plot_parts, plot_patch_attention,
-                              plot_query_attention, plot_reconstruction, plot_training, plot_view_attention,
-                              plot_views, plot_voxels, save_figure, world_bounds)
+from lego.viz.figures import (denormalize, part_summary, plot_aggregation, plot_gallery, plot_parts,
+                              plot_patch_attention, plot_query_attention, plot_reconstruction, plot_training,
+                              plot_view_attention, plot_views, plot_voxels, save_figure, world_bounds)
 from lego.viz.meshes import GT_COLOR, PALETTE, PRED_COLOR, QuadMesh, part_color, smooth_mesh, to_world, voxel_faces
 from lego.viz.parts import (aggregate, chair_boxes, factors_from_boxes, n_parts, part_grids, part_labels,
                             part_values)
@@ -23,7 +23,8 @@ __all__ = [
     "GT_COLOR", "PALETTE", "PRED_COLOR", "QuadMesh", "RecordingWindow", "aggregate", "aggregation_scene",
     "aggregation_slider", "chair_boxes", "denormalize", "draw_voxels", "factors_from_boxes", "frame_camera",
     "get_visualizer", "n_parts", "offline_scene", "part_color", "part_grids", "part_labels", "part_summary",
-    "part_values", "plot_aggregation", "plot_parts", "plot_patch_attention", "plot_query_attention",
+    "part_values", "plot_aggregation", "plot_gallery", "plot_parts", "plot_patch_attention",
+    "plot_query_attention",
     "plot_reconstruction", "plot_training", "plot_view_attention", "plot_views", "plot_voxels",
     "reconstruction_scene", "save_aggregation_html", "save_figure", "save_scene_html", "scene_html",
     "server_process", "show", "shutdown_visualizer", "smooth_mesh", "to_world", "voxel_faces", "voxel_scene",

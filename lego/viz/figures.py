@@ -155,6 +155,39 @@ def plot_reconstruction(gt=None, pred=None, factors: dict | None = None, thresho
     return fig
 
 
+def plot_gallery(gts, factors: dict | None = None, preds=None, categories=None, threshold: float = 0.3,
+                 indices=None, size: float = 2.2, **view) -> Figure:
+    """Several objects at once, one column each: the ground truth above, the prediction below (coloured by
+    part with `factors`, else the thresholded `preds`). A static image of the 3D views, for ablation notebooks
+    and reports, so a run is not judged on one object.
+
+    gts: (b, n, n, n); factors: the model's output["factors"] (b, q, n) each, or preds: (b, n, n, n)
+    probabilities; categories: b names for the titles; indices: which samples (default all).
+    """
+    g = _np(gts)
+    if g.ndim != 4:
+        raise ValueError(f"gts of shape {g.shape}: expected (b, n, n, n)")
+    if (factors is None) == (preds is None):
+        raise ValueError("plot_gallery: give exactly one of factors (coloured by part) or preds")
+    indices = list(range(len(g))) if indices is None else list(indices)
+    p = None if preds is None else _np(preds)
+    fig = plt.figure(figsize=(size * len(indices), size * 2 + 0.3))
+    for col, i in enumerate(indices):
+        pred_kw = dict(labels=part_labels(factors, None, threshold, i)) if factors is not None else \
+            dict(volume=p[i], threshold=threshold)
+        pred_occ = pred_kw["labels"] >= 0 if "labels" in pred_kw else p[i] >= threshold
+        frame = world_bounds(g[i] >= 0.5, pred_occ)
+        name = categories[i] if categories is not None else f"sample {i}"
+        ax = fig.add_subplot(2, len(indices), col + 1, projection="3d")
+        draw_voxels_mpl(ax, g[i], GT_COLOR, threshold=0.5, title=f"{name}: ground truth", frame=frame, **view)
+        ax = fig.add_subplot(2, len(indices), len(indices) + col + 1, projection="3d")
+        draw_voxels_mpl(ax, title=f"prediction at \u03c4 = {threshold:g}", frame=frame, **pred_kw, **view)
+    for ax in fig.axes:
+        ax.title.set_fontsize(8)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=1 - 0.3 / fig.get_figheight(), wspace=0, hspace=0.1)
+    return fig
+
+
 def part_summary(factors: dict, threshold: float = 0.3, index: int = 0) -> dict:
     """Numbers behind `plot_parts`: each part's maximum, its voxels at tau, and the sum's voxels at tau.
 
