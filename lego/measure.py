@@ -17,8 +17,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from lego import atomic
 from lego.atomic import atomic_path
 from lego.paths import project_path
@@ -224,36 +222,25 @@ def example_indices(data_dir: str | os.PathLike, n: int = 3) -> list[int]:
 
 
 def save_gallery(model, cfg, data_dir: str | os.PathLike, path: str | os.PathLike, *, views: int = 4,
-                 indices: list[int] | None = None, size: float = 2.6) -> Path:
-    """A PNG with one row per test object: ground truth (grey) | reconstruction at cfg.threshold, coloured
-    by part for scheme "lego". The static image beside each run's interactive scene-*.html pages."""
-    import matplotlib.pyplot as plt
+                 indices: list[int] | None = None) -> Path:
+    """A PNG of several test objects (`lego.viz.plot_gallery`: ground truth above, the reconstruction at
+    cfg.threshold below, coloured by part for scheme "lego"): the static image beside a run's scene-*.html."""
+    import torch
 
-    from lego.viz.figures import GT_COLOR, draw_voxels_mpl, part_labels, world_bounds
+    from lego.viz import plot_gallery
 
     indices = example_indices(data_dir) if indices is None else indices
-    fig = plt.figure(figsize=(2 * size, size * len(indices)))
-    for row, index in enumerate(indices):
-        item, out = reconstruct_example(model, cfg, data_dir, views=views, index=index)
-        gt = item["volume"].numpy() > 0.5
-        pred = out["volume"][0].numpy()
-        factors = out.get("factors")
-        labels = part_labels(factors, None, cfg.threshold, 0) if factors is not None else None
-        frame = world_bounds(gt, pred >= cfg.threshold)
-        n = item["images"].shape[0]
-        ax = fig.add_subplot(len(indices), 2, 2 * row + 1, projection="3d")
-        draw_voxels_mpl(ax, gt.astype(np.float32), GT_COLOR, threshold=0.5, frame=frame,
-                        title=f"{item['category']}: ground truth")
-        ax = fig.add_subplot(len(indices), 2, 2 * row + 2, projection="3d")
-        kind = "parts" if labels is not None else "prediction"
-        title = f"from {n} view{'s' * (n > 1)} ({kind}, τ={cfg.threshold:g})"
-        if labels is not None:
-            draw_voxels_mpl(ax, labels=labels, frame=frame, title=title)
-        else:
-            draw_voxels_mpl(ax, pred, threshold=cfg.threshold, frame=frame, title=title)
-    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.95, wspace=0, hspace=0.12)
+    items, outs = zip(*(reconstruct_example(model, cfg, data_dir, views=views, index=i) for i in indices))
+    gts = torch.stack([it["volume"] for it in items])  # (b, n, n, n)
+    if all("factors" in o for o in outs):
+        kw = {"factors": {k: torch.cat([o["factors"][k] for o in outs]) for k in ("z", "y", "x")}}
+    else:
+        kw = {"preds": torch.cat([o["volume"] for o in outs])}
+    fig = plot_gallery(gts, categories=[it["category"] for it in items], threshold=cfg.threshold, **kw)
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90)
+    import matplotlib.pyplot as plt
+
     plt.close(fig)
     return path
