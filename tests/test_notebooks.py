@@ -256,3 +256,37 @@ def test_03_says_where_each_augmentation_comes_from():
     assert "Pix2Vox" in text and "public" in text
     assert not re.search(r"paper's pipeline \(§4\.1\)", text)
     assert resolve("small").augment is False and "augment=False" in text
+
+
+def test_step_counts_in_04_and_05_are_the_presets():
+    from lego.config import resolve
+
+    small, small_s = resolve("small").max_steps, resolve("small-s").max_steps
+    assert f"{small:,} steps" in _markdown("04_legoformer_m")
+    text = _markdown("05_legoformer_s")
+    assert f"`small-s` preset for {small_s:,}" in text and f"`small`'s {small:,}" in text, "05: stale step counts"
+
+
+@pytest.mark.parametrize("overrides", [{}, {"share_layers": True}, {"n_queries": 6}], ids=["small", "shared", "6q"])
+def test_04_inline_legoformer_is_the_package_beyond_tiny(overrides):
+    """nbval checks 04's 50-line LegoFormer on `tiny`; here its cells run against `small` (wider, 8^3 patches),
+    ALBERT-style sharing and another query count: same volume, loss and optimiser step as lego.model."""
+    import copy
+
+    import torch
+    import torch.nn.functional as F
+    from einops import rearrange
+
+    from lego.config import resolve
+    from lego.losses import mse_loss
+    from lego.model import build_model
+
+    cells = {c.get("id"): c.source for c in _read(ROOT / "04_legoformer_m.ipynb").cells}
+    cfg = resolve("small", overrides)
+    torch.manual_seed(0)
+    fresh = build_model(cfg).eval()
+    target = (torch.rand(32, 32, 32) > 0.8).float()
+    scope = dict(torch=torch, F=F, rearrange=rearrange, copy=copy, mse_loss=mse_loss, cfg=cfg, fresh=fresh,
+                 images=torch.randn(1, 3, 3, cfg.image_size, cfg.image_size), test_set=[{"volume": target}])
+    exec(cells["cell-b1"], scope)  # the inline model, checked with assert_close inside the cell
+    exec(cells["cell-b3"], scope)  # the loss and one optimiser step, checked likewise
