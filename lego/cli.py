@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "lego.commands.evaluate",
     "lego.commands.predict",
     "lego.commands.sweep",
+    "lego.commands.import_official",
     "lego.commands.stem",
 )
 

@@ -29,6 +29,8 @@ VARIANTS = ("m", "s")
 BACKBONES = ("vgg16", "cnn")
 STEMS = ("trained", "pretrained")
 LR_SCHEDULES = ("constant", "cosine")
+S_TOKEN_LAYOUTS = ("paper", "public")
+EVAL_PIPELINES = ("lego", "public")
 
 MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION = "model", "training", "hardware", "logging", "evaluation"
 ROLES = (MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION)
@@ -60,6 +62,8 @@ class LegoConfig:
     s_channels: int = _f(48, MODEL)  # -S: channels of the 1x1 conv block (28x28x48 in the paper)
     s_patch: int = _f(4, MODEL)  # -S: side of the square feature patch that becomes one token (7x7 = 49 tokens in the paper)
     s_patch_projection: bool = _f(True, MODEL)  # -S: project each patch with a Linear (paper); False feeds the raw values (public code)
+    s_token_layout: str = _f("paper", MODEL)  # -S: "paper": patch (h, w) flattened (p1 p2 c) gets the 2D encoding of (h, w); "public":
+    #   the public code's layout, flattened (c p1 p2) and given the encoding of (w, h) (lego.model.positional.patch_tokens)
 
     # ---------------------------------------------------------------- transformer (pre-norm, §3.1)
     d_model: int = _f(768, MODEL)  # token width
@@ -83,6 +87,8 @@ class LegoConfig:
     #   with small parts (sigmoid(b)^3 each), so fewer voxels start above 1, where the clip passes no gradient
     clip_output: bool = _f(True, MODEL)  # P = min(1, sum of parts): clipping acts as boolean OR (§3.1)
     threshold: float = _f(0.3, EVALUATION)  # occupancy threshold tau at test time (§4.1)
+    eval_pipeline: str = _f("lego", EVALUATION)  # test-time protocol: "lego": fixed nested views per object, our resize
+    #   (lego.data.transforms); "public": the public eval.py's random views, 128 px crop + bilinear resize, BGR (lego.official)
 
     # ---------------------------------------------------------------- training (§4.1)
     seed: int = _f(0, TRAINING)
@@ -179,6 +185,10 @@ class LegoConfig:
             raise bad("optimizer", "adagrad or adamw")
         if self.decoder_mask not in ("no_self", "none"):
             raise bad("decoder_mask", "no_self or none")
+        if self.s_token_layout not in S_TOKEN_LAYOUTS:
+            raise bad("s_token_layout", " or ".join(S_TOKEN_LAYOUTS))
+        if self.eval_pipeline not in EVAL_PIPELINES:
+            raise bad("eval_pipeline", " or ".join(EVAL_PIPELINES))
         for name in ("d_model", "n_heads", "d_ff", "n_enc_layers", "n_dec_layers", "n_queries", "n_vox", "vox_patch",
                      "image_size", "m_channels", "s_channels", "s_patch", "cnn_width", "batch_size", "val_views"):
             if getattr(self, name) < 1:

@@ -15,7 +15,7 @@ from einops import rearrange
 from torch import nn
 
 from lego.config import LegoConfig
-from lego.model.positional import sincos_2d
+from lego.model.positional import patch_encoding, patch_tokens
 
 
 def conv_block(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int = 0) -> list[nn.Module]:
@@ -69,6 +69,8 @@ class ViewEmbedding(nn.Module):
             self.stem = vgg16_stem(cfg.pretrained_backbone)
             c_stem = 512
             self.stem_frozen = cfg.freeze_backbone
+            # on a CPU oneDNN runs VGG16's convolutions faster channels-last (benchmarks/bench_official_speed.py)
+            self.channels_last = True
             if self.stem_frozen:
                 self.stem.requires_grad_(False)
         else:
@@ -76,6 +78,7 @@ class ViewEmbedding(nn.Module):
             self.stem.apply(init_conv_weights)
             # stem="pretrained": the weights come from lego.stem's pretraining (`load_stem`), frozen like VGG16
             self.stem_frozen = cfg.stem == "pretrained"
+            self.channels_last = False  # not measured for the small CPU presets: left as it was
             if self.stem_frozen:
                 self.stem.requires_grad_(False)
 
@@ -93,7 +96,8 @@ class ViewEmbedding(nn.Module):
             patch_dim = cfg.s_patch**2 * cfg.s_channels
             self.proj = nn.Linear(patch_dim, cfg.d_model) if cfg.s_patch_projection else nn.Identity()
             side = cfg.feature_side // cfg.s_patch
-            self.register_buffer("pos_2d", sincos_2d(side, side, cfg.d_model), persistent=False)  # (t, d)
+            self.layout = cfg.s_token_layout  # "paper" or the public code's (lego.model.positional.patch_tokens)
+            self.register_buffer("pos_2d", patch_encoding(side, cfg.d_model, self.layout), persistent=False)  # (t, d)
         self.neck.apply(init_conv_weights)
 
     def train(self, mode: bool = True):
@@ -110,6 +114,8 @@ class ViewEmbedding(nn.Module):
         """Images (b, v, 3, H, W) -> stem features (b, v, c, h, w); no gradient through a frozen stem."""
         b = images.shape[0]
         x = rearrange(images, "b v c h w -> (b v) c h w")
+        if self.channels_last and x.device.type == "cpu":
+            x = x.contiguous(memory_format=torch.channels_last)
         if self.stem_frozen:
             with torch.no_grad():
                 x = self.stem(x)
@@ -126,7 +132,7 @@ class ViewEmbedding(nn.Module):
         if self.variant == "m":
             tokens = self.proj(x.flatten(1))[:, None]  # (b v, 1, d)
         else:
-            patches = rearrange(x, "n c (h p1) (w p2) -> n (h w) (p1 p2 c)", p1=self.patch, p2=self.patch)
+            patches = patch_tokens(x, self.patch, self.layout)  # (b v, t, p*p*c)
             tokens = self.proj(patches) + self.pos_2d  # (b v, t, d)
         return rearrange(tokens, "(b v) t d -> b v t d", b=b)
 
