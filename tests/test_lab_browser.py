@@ -221,7 +221,7 @@ def _shot(driver, element, name: str | None = None) -> np.ndarray:
     return _png(data)
 
 
-def test_tutorial_runs_and_draws_in_jupyterlab(lab, tmp_path):
+def test_tutorial_runs_and_draws_in_jupyterlab(lab, tmp_path, monkeypatch):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.by import By
@@ -234,7 +234,7 @@ def test_tutorial_runs_and_draws_in_jupyterlab(lab, tmp_path):
     options.binary_location = chromium
     for flag in CHROMIUM_FLAGS + [f"--user-data-dir={tmp_path / 'chromium-profile'}"]:
         options.add_argument(flag)
-    os.environ.setdefault("SE_OFFLINE", "true")  # Selenium Manager must not look for (or fetch) a browser
+    monkeypatch.setenv("SE_OFFLINE", "true")  # Selenium Manager must not look for (or fetch) a browser
     service = Service(executable_path=chromedriver, log_output=str(tmp_path / "chromedriver.log"))
     driver = webdriver.Chrome(service=service, options=options)
     pids |= _tree(service.process.pid)
