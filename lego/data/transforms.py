@@ -1,4 +1,8 @@
-"""The paper's image pipeline (Pix2Vox / LegoFormer), on batches of tensors.
+"""The image pipeline of the public LegoFormer code (taken from Pix2Vox), on batches of tensors.
+
+The paper itself (§4.1) only says that the 128 px crop is resized to 224 and composited on a uniform
+background; the train-time augmentations below (colour jitter, lighting noise, flip, RGB permutation)
+come from the public code / Pix2Vox. The CPU presets (`small`) train without them (`augment=False`).
 
 The reference (Pix2Vox `utils/data_transforms.py`, copied by LegoFormer) works image by image in
 numpy; here every step takes a whole batch `(b, v, ...)` and draws its randomness from a
