@@ -12,7 +12,9 @@ A checkpoint can be checked against a requested preset: only the fields whose ro
 from __future__ import annotations
 
 import os
+import pickle
 import subprocess
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -55,11 +57,18 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     if not path.is_file():
         raise DataError(f"{path}: checkpoint not found (expected a model.pt or a Lightning .ckpt file)")
     try:
-        raw = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # a plain pickle warns about its protocol before failing: one line only
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            raw = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # unpickling errors come in many types
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise DataError(f"{path}: cannot load checkpoint with weights_only=True ({first[:200]}); "
-                        "expected a file written by `python -m lego train`") from None
+        # torch's own text may advise weights_only=False, i.e. running the file's code: never pass that on
+        first = str(err).strip().split(". ")[0].splitlines()[0][:160] if str(err).strip() else ""
+        if isinstance(err, pickle.UnpicklingError) or "weights" in first.lower() or not first:
+            why = "not a PyTorch file of tensors and plain data; lego never unpickles anything else"
+        else:
+            why = f"{first}; truncated or corrupt?"
+        raise DataError(f"{path}: not a lego checkpoint ({why}); expected a model.pt or .ckpt written by "
+                        "`python -m lego train`") from None
     if not isinstance(raw, dict):
         raise DataError(f"{path}: checkpoint holds a {type(raw).__name__}, expected a dict with config and state_dict")
     if "hyper_parameters" in raw and "config" in raw.get("hyper_parameters", {}):  # Lightning checkpoint

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Iterable
 
@@ -29,6 +30,19 @@ VARIANTS = ("m", "s")
 BACKBONES = ("vgg16", "cnn")
 STEMS = ("trained", "pretrained")
 LR_SCHEDULES = ("constant", "cosine")
+# The values Lightning's Trainer accepts (pytorch-lightning 2.6; tests/test_failure_paths.py compares them with
+# Lightning's own lists), so a typo is a one-line error at `info` time rather than a traceback inside `train`.
+PRECISIONS = ("32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64-true", "transformer-engine",
+              "transformer-engine-float16", "32", "16", "bf16", "64")
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
+STRATEGIES = ("auto", "ddp", "ddp_spawn", "ddp_fork", "ddp_notebook", "ddp_find_unused_parameters_false",
+              "ddp_find_unused_parameters_true", "ddp_spawn_find_unused_parameters_false",
+              "ddp_spawn_find_unused_parameters_true", "ddp_fork_find_unused_parameters_false",
+              "ddp_fork_find_unused_parameters_true", "ddp_notebook_find_unused_parameters_false",
+              "ddp_notebook_find_unused_parameters_true", "fsdp", "fsdp_cpu_offload", "deepspeed", "deepspeed_stage_1",
+              "deepspeed_stage_2", "deepspeed_stage_2_offload", "deepspeed_stage_3", "deepspeed_stage_3_offload",
+              "deepspeed_stage_3_offload_nvme", "single_device", "single_tpu", "single_xla", "xla", "xla_debug")
+MAX_SEED = 2**32 - 1  # numpy's (and so Lightning's seed_everything's) upper bound
 S_TOKEN_LAYOUTS = ("paper", "public")
 EVAL_PIPELINES = ("lego", "public")
 
@@ -229,7 +243,54 @@ class LegoConfig:
             raise bad("train_views", "0 (drawn per batch) or a positive view count")
         if self.train_views == 0 and not 1 <= self.train_views_low < self.train_views_high:
             raise bad("train_views_high", f"greater than train_views_low={self.train_views_low} >= 1")
+        self._validate_run_fields(bad)
         return self
+
+    def _validate_run_fields(self, bad) -> None:
+        """The numbers of the training loop and the Lightning Trainer's settings (part of `validate`)."""
+        for name in ("lr", "weight_decay", "factor_bias_init", "dropout", "threshold"):
+            if not math.isfinite(getattr(self, name)):
+                raise bad(name, "a finite number")
+        if self.weight_decay < 0:
+            raise bad("weight_decay", "0 or more")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise bad("seed", f"an integer in 0..{MAX_SEED}")
+        for name in ("max_steps", "max_epochs"):
+            if getattr(self, name) != -1 and getattr(self, name) < 1:
+                raise bad(name, "a positive count, or -1 for no limit")
+        if self.max_steps == -1 and self.max_epochs == -1:
+            raise bad("max_steps", "a step limit, or a max_epochs limit (with both -1 training never stops)")
+        for name in ("val_every_steps", "log_every_steps", "num_nodes"):
+            if getattr(self, name) < 1:
+                raise bad(name, "a positive integer")
+        if self.num_workers < 0:
+            raise bad("num_workers", "0 (load in the main process) or a positive number of worker processes")
+        if self.precision not in PRECISIONS:
+            raise bad("precision", f"one of Lightning's precisions {', '.join(PRECISIONS)}")
+        if self.accelerator not in ACCELERATORS:
+            raise bad("accelerator", f"one of {', '.join(ACCELERATORS)}")
+        if self.strategy not in STRATEGIES:
+            raise bad("strategy", "a Lightning strategy: auto, ddp, ddp_spawn, fsdp, deepspeed, ... "
+                                  "(the full list is lego.config.STRATEGIES)")
+        try:
+            device_count(self.devices)
+        except ValueError:
+            raise bad("devices", 'auto, a device count such as 2, -1 (all) or a list of device ids such as 0,1') from None
+
+
+def device_count(devices: str) -> int | None:
+    """Devices per node that the `devices` field asks for: a count ("4") or a list of ids ("0,1" or "3,");
+    None for "auto" and "-1" (all), which Lightning decides at run time. ValueError for anything else."""
+    text = str(devices).strip()
+    if text in ("auto", "-1"):
+        return None
+    if text.isdigit() and int(text) >= 1:
+        return int(text)
+    ids = [part.strip() for part in text.split(",")] if "," in text else []
+    ids = ids[:-1] if ids and ids[-1] == "" else ids  # Lightning reads "3," as the list [3]
+    if ids and all(part.isdigit() for part in ids) and len(set(ids)) == len(ids):
+        return len(ids)
+    raise ValueError(devices)
 
 
 # -------------------------------------------------------------------- what each field is for

@@ -24,3 +24,9 @@ class DataError(LegoError):
     """A data file or folder is missing, unreadable or malformed (exit status 1)."""
 
     exit_code = 1
+
+
+class Interrupted(LegoError):
+    """The user stopped the command (SIGINT, Ctrl-C); the message says what was kept and how to go on."""
+
+    exit_code = 130  # 128 + SIGINT, what a shell reports for a process ended by Ctrl-C

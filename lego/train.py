@@ -140,13 +140,16 @@ def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), p
 
 def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
         preset: str = "custom", datamodule=None, callbacks: Iterable = (), progress: bool = True,
-        model_summary: bool = True, stem_cache: str | os.PathLike | None = None) -> Path:
+        model_summary: bool = True, stem_cache: str | os.PathLike | None = None, overwrite: bool = False) -> Path:
     """Train LegoFormer on the dataset at `data_root`, writing the run folder `out_dir` (see the module
     docstring). Returns the path of the plain model checkpoint (out_dir/model.pt).
 
     resume=True continues from out_dir/checkpoints/last.ckpt with the same config (max_steps/max_epochs
-    may be raised). `datamodule` replaces `LegoDataModule(cfg, data_root)` (tests); `callbacks` are added
-    to the Trainer's. Raises NonFiniteLossError when the loss turns NaN/inf, UsageError/DataError on bad input.
+    may be raised). A folder holding a run (model.pt, config.json, metrics.csv or checkpoints/) is refused
+    unless resume=True, or overwrite=True, which removes those files once every check has passed.
+    `datamodule` replaces `LegoDataModule(cfg, data_root)` (tests); `callbacks` are added to the Trainer's.
+    Raises NonFiniteLossError when the loss turns NaN/inf, UsageError/DataError on bad input (a train split
+    that gives some process no batch included), before anything is written.
 
     cfg.stem == "pretrained": the dataset's pretrained stem is made or reused first (`lego.stem.ensure_stem`,
     cached under `stem_cache`, default runs/stems), loaded into the model and frozen, and training runs on
@@ -162,13 +165,31 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     cfg.validate()
     run_dir = Path(out_dir)
     last = run_dir / "checkpoints" / "last.ckpt"
+    if resume and overwrite:
+        raise UsageError("--resume with --overwrite: expected one of them (continue the run, or replace it)")
     if resume and not last.is_file():
         raise UsageError(f"--resume: {last} not found (expected the run folder of an earlier `train`)")
-    if not resume and last.is_file():
-        raise UsageError(f"{run_dir}: already holds a run ({last.relative_to(run_dir)}); "
-                         "expected --resume to continue it, or a new --out folder")
+    # a run's files (rank zero only: under DDP the other ranks start once rank zero has written config.json)
+    held = [name for name in ("model.pt", "config.json", "metrics.csv", "checkpoints")
+            if (run_dir / name).exists()] if rank_zero_only.rank == 0 else []
+    if not resume and held and not overwrite:
+        raise UsageError(f"{run_dir}: already holds a run ({', '.join(held)}); expected --resume to continue it, "
+                         "--overwrite to replace it, or a new --out folder")
     if resume:
+        from lego.checkpoint import read_checkpoint
+
+        read_checkpoint(last)  # a corrupt last.ckpt is one line naming it, not a traceback
         _check_resume(run_dir, cfg)
+    if datamodule is None:  # an epoch without a batch would "train" 0 steps and save an untrained model
+        from lego.config import device_count
+        from lego.data.shapenet import check_train_batches
+
+        check_data_root(data_root)
+        devices = device_count(cfg.devices)
+        if devices is None:  # "auto" or "-1": every GPU when training runs on GPUs, else one process
+            on_gpu = cfg.accelerator in ("auto", "gpu", "cuda") and torch.cuda.is_available()
+            devices = torch.cuda.device_count() if on_gpu else 1
+        check_train_batches(data_root, cfg.batch_size, devices * cfg.num_nodes)
     stem = None
     if cfg.stem == "pretrained":
         from lego.stem import ensure_stem
@@ -179,6 +200,14 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
 
         check_data_root(data_root)
         datamodule = LegoDataModule(cfg, data_root) if stem is None else FeatureDataModule(cfg, stem)
+    if overwrite and held:  # every check has passed: only now remove the old run, so nothing is appended to it
+        import shutil
+
+        for name in held:
+            if (run_dir / name).is_dir():
+                shutil.rmtree(run_dir / name)
+            else:
+                (run_dir / name).unlink()
 
     commit = git_commit()
     with quiet_lightning():

@@ -52,7 +52,8 @@ def test_missing_and_unsafe_checkpoints(capsys, data, tmp_path):
     evil.write_bytes(pickle.dumps({"config": object()}))  # not loadable with weights_only=True
     code, err = run(capsys, "eval", "--ckpt", evil, "--data", data, "--out", tmp_path / "r.json")
     assert code == 1
-    assert_one_line(err, "evil.pt", "weights_only=True")
+    assert_one_line(err, "evil.pt", "not a lego checkpoint")
+    assert "weights_only=False" not in err[0]  # never advise loading it unsafely
 
 
 def test_not_a_dataset(capsys, ckpt, tmp_path):

@@ -128,10 +128,11 @@ def test_bad_png_names_the_file(tmp_path):
     assert str(bad) in str(pytest.raises(DataError, read_rendering, bad).value)
 
 
-def test_rgb_rendering_counts_as_opaque(tmp_path):
+def test_rgb_rendering_is_refused(tmp_path):
+    """Renderings must be RGBA: alpha marks the background (the rule `data check` applies too)."""
     from PIL import Image
 
     p = tmp_path / "x.png"
     Image.fromarray(np.full((5, 5, 3), 7, np.uint8)).save(p)
-    t = read_rendering(p)
-    assert t.shape == (4, 5, 5) and t[3].min() == 255 and t[0].max() == 7
+    with pytest.raises(DataError, match="image mode RGB, expected RGBA"):
+        read_rendering(p)

@@ -26,8 +26,10 @@ def register(sub) -> None:
 
 
 def run_synth(args) -> int:
+    from lego.commands.preflight import writable_folder
     from lego.data.synth import run
 
+    writable_folder(args.out)  # before generating anything
     return run(args)
 
 

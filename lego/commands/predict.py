@@ -6,6 +6,8 @@ composited on the test background, normalised; `lego.data.transforms.eval_pipeli
   - RGBA images: the alpha channel marks the object (transparent = background), as in ShapeNet.
   - RGB images: opaque; with `--background R,G,B`, pixels within `--tolerance` of that colour
     (e.g. a white or green-screen backdrop) count as background and get the test background.
+  - 16-bit images (e.g. 16-bit grayscale PNGs, mode I;16): scaled from their 0..65535 range to 8 bits
+    (values above 65535 or floating-point images are refused, as are images over MAX_PIXELS pixels).
 All images are views of one object: -M attends over all of them; -S is meant for one.
 
 Writes into DIR:
@@ -54,8 +56,33 @@ def parse_background(text: str | None) -> tuple[int, int, int] | None:
     return values  # type: ignore[return-value]
 
 
+MAX_PIXELS = 8192 * 8192  # larger images are refused before they are decoded (a 30000^2 header is a decompression bomb)
+
+
+def _to_rgba(im, path: str):
+    """A PIL image -> uint8 (H, W, 4). 16-bit and 32-bit integer grey levels are scaled from 0..65535
+    (PIL's own convert would clip them at 255, turning most pixels white); other high-bit images are refused."""
+    import numpy as np
+
+    from lego.errors import DataError
+
+    if im.mode.startswith("I;16") or (im.mode == "I" and im.format == "PNG"):  # a 16-bit PNG is "I" in older PIL
+        grey = np.asarray(im).astype(np.int64)
+        if grey.size and (grey.min() < 0 or grey.max() > 65535):
+            raise DataError(f"{path}: image mode {im.mode} with values {grey.min()}..{grey.max()}, expected 8-bit or "
+                            "16-bit (0..65535) pixel values")
+        grey = np.round(grey * (255 / 65535)).astype(np.uint8)
+        return np.stack([grey, grey, grey, np.full_like(grey, 255)], -1)
+    if im.mode in ("I", "F"):
+        raise DataError(f"{path}: image mode {im.mode} (32-bit pixels of unknown range), expected an 8-bit or 16-bit "
+                        "PNG or a JPEG")
+    return np.asarray(im.convert("RGBA")).copy()
+
+
 def read_image(path: str | os.PathLike, background: tuple[int, int, int] | None = None, tolerance: int = 12):
     """An image file -> uint8 RGBA (4, H, W) square (padded with transparent pixels). DataError if unreadable."""
+    import warnings
+
     import numpy as np
     import torch
     from PIL import Image, UnidentifiedImageError
@@ -64,12 +91,23 @@ def read_image(path: str | os.PathLike, background: tuple[int, int, int] | None 
 
     path = str(path)
     try:
-        with Image.open(path) as im:
-            im.load()
-            has_alpha = im.mode in ("RGBA", "LA", "PA") or (im.mode == "P" and "transparency" in im.info)
-            arr = np.asarray(im.convert("RGBA")).copy()  # (H, W, 4)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as im:
+                w, h = im.size
+                if w * h > MAX_PIXELS:
+                    raise DataError(f"{path}: image is {w}x{h} pixels, expected at most 8192x8192 ({MAX_PIXELS} "
+                                    "pixels); resize it first")
+                im.load()
+                has_alpha = im.mode in ("RGBA", "LA", "PA") or (im.mode == "P" and "transparency" in im.info)
+                arr = _to_rgba(im, path)  # (H, W, 4)
+    except DataError:
+        raise
     except FileNotFoundError:
         raise DataError(f"{path}: image not found (expected a PNG or JPEG file)") from None
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
+        raise DataError(f"{path}: image too large to decode safely ({err}); expected at most 8192x8192 "
+                        f"({MAX_PIXELS} pixels)") from None
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as err:
         raise DataError(f"{path}: cannot read image ({type(err).__name__}); expected a PNG or JPEG file") from None
     if background is not None and not has_alpha:
@@ -140,9 +178,13 @@ def run(args) -> int:
     from lego.errors import UsageError
     from lego.train import write_json_atomic
 
+    from lego.commands.preflight import check_device, writable_folder
+
     background = parse_background(args.background)
     if args.threshold is not None and not 0 < args.threshold < 1:
         raise UsageError(f"--threshold {args.threshold}: expected a value in (0, 1)")
+    writable_folder(args.out)  # before any work: also refuses an --out that is an existing file
+    check_device(args.device)
     preset, overrides = expected_config_from_args(args)
     model, cfg = load_model(args.ckpt, preset, overrides=overrides, map_location=args.device)
     images = images_to_input(args.images, cfg.image_size, background, args.tolerance).to(args.device)

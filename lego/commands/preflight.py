@@ -27,16 +27,7 @@ def writable_folder(path: str | os.PathLike, option: str = "--out") -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UsageError(f"{option} {path}: is a file, expected a folder (to create, or to write into)")
-    base = _nearest_existing(path)
-    if not base.is_dir():
-        raise UsageError(f"{option} {path}: {base} is a file, so no folder can be made under it; expected a "
-                         "folder path")
-    try:
-        with tempfile.TemporaryFile(dir=base):
-            pass
-    except OSError as err:
-        raise UsageError(f"{option} {path}: cannot write in {base} ({err.strerror or err}); expected a writable "
-                         "folder") from None
+    _check_can_write(path, path, option)
     return path
 
 
@@ -48,8 +39,22 @@ def writable_file(path: str | os.PathLike, option: str = "--out", *, suffix: str
         raise UsageError(f"{option} {path}: expected a {suffix} file name ({what})")
     if path.is_dir():
         raise UsageError(f"{option} {path}: is a folder, expected a file name" + (f" ending in {suffix}" if suffix else ""))
-    writable_folder(path.parent, option=f"{option} {path}: its folder")
+    _check_can_write(path, path.parent, option)
     return path
+
+
+def _check_can_write(named: Path, folder: Path, option: str) -> None:
+    """`folder` (where `named` goes) exists and takes a new file, or can be created under its nearest existing folder."""
+    base = _nearest_existing(folder)
+    if not base.is_dir():
+        raise UsageError(f"{option} {named}: {base} is a file, so no folder can be made under it; expected a "
+                         "path in a folder")
+    try:
+        with tempfile.TemporaryFile(dir=base):
+            pass
+    except OSError as err:
+        raise UsageError(f"{option} {named}: cannot write in {base} ({err.strerror or err}); expected a writable "
+                         "folder") from None
 
 
 def check_device(text: str | None, option: str = "--device") -> str | None:

@@ -3,8 +3,9 @@
 One line per problem, each starting with the path it concerns, then a summary line. Checked:
 the taxonomy file (readable, well-formed, no model listed twice), for every listed object its
 rendering folder and voxel folder (taxonomy entries without files), the 24 PNGs (missing,
-unreadable, size 137x137, mode RGBA), rendering_metadata.txt (24 lines of 5 numbers),
-renderings.txt (24 lines) and model.binvox (readable, not truncated, 32^3).
+unreadable, size 137x137, mode RGBA: the rule training and evaluation apply), rendering_metadata.txt (24 lines of 5 numbers),
+renderings.txt (24 lines) and model.binvox (readable, not truncated, 32^3); an empty taxonomy or
+one without any train model is a problem too.
 Exit status 1 if anything is wrong, 0 if clean; a root that is not a dataset is a one-line error.
 """
 
@@ -23,19 +24,21 @@ SPLITS = ("train", "val", "test")
 def _check_png(path: Path, size: int) -> list[str]:
     from PIL import Image
 
+    from lego.data.shapenet import rendering_mode_problem
+
     if not path.is_file():
         return [f"{path}: rendering missing"]
     try:
         with Image.open(path) as im:
-            mode, (w, h) = im.mode, im.size
+            mode_problem, (w, h) = rendering_mode_problem(path, im), im.size
             im.load()  # decodes everything: catches truncated files
     except Exception as err:  # PIL raises many kinds for corrupt files
         return [f"{path}: unreadable PNG ({type(err).__name__}: {err})"]
     out = []
     if (w, h) != (size, size):
         out.append(f"{path}: image is {w}x{h}, expected {size}x{size}")
-    if mode != "RGBA":
-        out.append(f"{path}: image mode {mode}, expected RGBA")
+    if mode_problem:  # the same rule as training and evaluation (lego.data.shapenet.read_rendering)
+        out.append(mode_problem)
     return out
 
 
@@ -125,6 +128,10 @@ def _taxonomy_objects(root: Path, problems: list[str]) -> list[tuple[str, str]] 
     except DataError as err:
         problems.append(str(err))
         return None
+    if not entries:
+        problems.append(f"{path}: lists no taxonomy entries; expected a JSON list of categories with their "
+                        "train, val and test model ids")
+        return []
     seen: dict[tuple[str, str], str] = {}
     out = []
     for entry in entries:
@@ -140,6 +147,9 @@ def _taxonomy_objects(root: Path, problems: list[str]) -> list[tuple[str, str]] 
                     continue
                 seen[key] = split
                 out.append(key)
+    if entries and "train" not in seen.values():
+        problems.append(f"{path}: no category lists any train model; expected at least one (training needs them, "
+                        "an empty split would train nothing)")
     return out
 
 

@@ -71,23 +71,36 @@ def stable_hash(*parts: str) -> int:
 
 
 # -------------------------------------------------------------------- files
+def rendering_mode_problem(path: str | os.PathLike, im: Image.Image) -> str | None:
+    """The one rule for renderings, shared by `read_rendering` (train, eval) and `data check`: RGBA only.
+
+    The alpha channel is what marks the background (alpha 0 gets the train/test background colour), so an
+    image without one (RGB, e.g. a JPEG saved as .png; grey; palette) is refused rather than read as opaque,
+    which would train and test on the rendering's own backdrop instead.
+    """
+    if im.mode == "RGBA":
+        return None
+    what = " (a JPEG file named .png)" if im.format == "JPEG" and str(path).lower().endswith(".png") else ""
+    return (f"{path}: image mode {im.mode}{what}, expected RGBA (renderings mark the background with alpha 0; "
+            "save them as RGBA PNGs)")
+
+
 def read_rendering(path: str | os.PathLike) -> torch.Tensor:
-    """A rendering as uint8 (4, H, W) RGBA; an RGB image counts as opaque. DataError names the file."""
+    """A rendering as uint8 (4, H, W) RGBA; any other mode is refused (`rendering_mode_problem`). DataError
+    names the file."""
     path = str(path)
     try:
         with Image.open(path) as im:
+            problem = rendering_mode_problem(path, im)
+            if problem:
+                raise DataError(problem)
             im.load()
-            mode = im.mode
-            if mode == "RGB":
-                im = im.convert("RGBA")
-            elif mode != "RGBA":
-                raise DataError(f"{path}: image mode {mode}, expected RGBA")
             arr = np.asarray(im)
     except DataError:
         raise
     except FileNotFoundError:
         raise DataError(f"{path}: rendering missing") from None
-    except (OSError, ValueError, SyntaxError) as err:
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as err:
         raise DataError(f"{path}: unreadable PNG ({err})") from None
     return torch.from_numpy(arr.copy()).permute(2, 0, 1)  # (4, H, W)
 
@@ -165,6 +178,27 @@ def list_objects(root: str | os.PathLike, split: str, *, categories: Iterable[st
             views = tuple(str(root / rendering_template.format(view=i, **fields)) for i in range(n_renderings))
             out.append(ObjectRecord(tid, str(model_id), name, views, str(root / voxel_template.format(**fields))))
     return out
+
+
+def check_train_batches(root: str | os.PathLike, batch_size: int, processes: int = 1, **list_kwargs) -> int:
+    """The number of train objects; DataError when an epoch would hold no batch for some process.
+
+    Training drops the last short batch (a split smaller than one batch still gives one) and shares the
+    batches among `processes` (DDP ranks), so each process needs one: at least 1 object for one process,
+    `batch_size * processes` for several. Training on none would write an untrained model.
+    """
+    objects = list_objects(root, "train", **list_kwargs)
+    n = len(objects)
+    need = 1 if processes <= 1 else batch_size * processes
+    where = Path(list_kwargs.get("taxonomy_file") or Path(root) / tx.TAXONOMY_FILE)
+    if n == 0:
+        raise DataError(f"{where}: the train split lists no objects; expected at least one model id in a "
+                        '"train" list')
+    if n < need:
+        raise DataError(f"{where}: the train split has {n} object(s), but batch_size={batch_size} on {processes} "
+                        f"processes (the last short batch dropped) needs at least {need} for one batch each; "
+                        "expected more train objects, a smaller batch_size or fewer devices")
+    return n
 
 
 # -------------------------------------------------------------------- dataset
