@@ -426,3 +426,17 @@ def test_sigint_before_the_first_checkpoint(capsys, monkeypatch, data, tmp_path)
     assert err[0].endswith("--overwrite")
     assert not (out / "checkpoints" / "last.ckpt").exists()
     assert signal.getsignal(signal.SIGINT) is handler  # the command put the previous handler back
+
+
+def test_ignored_sigint_stays_ignored(capsys, monkeypatch, data, tmp_path):
+    """A train started with Ctrl-C ignored (nohup, `cmd &` in a script) keeps ignoring it."""
+    import lego.train
+
+    seen = []
+    monkeypatch.setattr(lego.train, "fit", lambda *a, **kw: seen.append(signal.getsignal(signal.SIGINT)) or tmp_path)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        code, _, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--data", data, "--out", tmp_path / "r")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert code == 0 and seen == [signal.SIG_IGN]

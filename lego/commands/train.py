@@ -77,7 +77,9 @@ def run(args) -> int:
         seen.append(signum)
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.SIG_IGN:  # started with Ctrl-C ignored (nohup, `cmd &` in a script): keep it so
+        signal.signal(signal.SIGINT, on_sigint)
     try:
         path = fit(cfg, args.data, args.out, resume=args.resume, overwrite=args.overwrite, preset=args.preset,
                    progress=not args.no_progress)
