@@ -175,6 +175,19 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     if not resume and held and not overwrite:
         raise UsageError(f"{run_dir}: already holds a run ({', '.join(held)}); expected --resume to continue it, "
                          "--overwrite to replace it, or a new --out folder")
+    if rank_zero_only.rank == 0:  # this machine can run the Trainer's settings (a GPU, DeepSpeed, ...), before any file
+        from lightning_fabric.utilities.exceptions import MisconfigurationException
+
+        try:
+            with quiet_lightning():
+                pl.Trainer(accelerator=cfg.accelerator, devices=_devices(cfg.devices), num_nodes=cfg.num_nodes,
+                           strategy=cfg.strategy, precision=cfg.precision, logger=False, enable_checkpointing=False,
+                           enable_progress_bar=False, enable_model_summary=False)
+        except (MisconfigurationException, ValueError, ImportError, RuntimeError) as err:
+            why = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+            raise UsageError(f"config fields accelerator={cfg.accelerator!r}, devices={cfg.devices!r}, strategy="
+                             f"{cfg.strategy!r}, precision={cfg.precision!r}: not usable on this machine ({why}); "
+                             "expected settings it supports, e.g. --set accelerator=cpu") from None
     if resume:
         from lego.checkpoint import read_checkpoint
 

@@ -440,3 +440,26 @@ def test_ignored_sigint_stays_ignored(capsys, monkeypatch, data, tmp_path):
     finally:
         signal.signal(signal.SIGINT, previous)
     assert code == 0 and seen == [signal.SIG_IGN]
+
+
+def test_trainer_settings_this_machine_cannot_run(capsys, data, tmp_path):
+    """Valid Lightning values this machine lacks (a GPU, DeepSpeed): one line before any file is written."""
+    cases = [["--set", "strategy=deepspeed"]]
+    if not torch.cuda.is_available():
+        cases.append(["--set", "accelerator=gpu"])
+    try:
+        import deepspeed  # noqa: F401
+
+        cases.pop(0)
+    except ImportError:
+        pass
+    if not cases:
+        pytest.skip("this machine has a GPU and DeepSpeed")
+    for extra in cases:
+        argv = ["train", "--preset", "tiny", "--no-progress", *extra, "--data", data, "--out", tmp_path / "run"]
+        if "accelerator=gpu" not in extra:
+            argv += ["--set", "accelerator=cpu"]
+        code, err, _ = run(capsys, *argv)
+        assert code == 2
+        assert_one_line(err, "not usable on this machine", extra[1].split("=")[1])
+        assert not (tmp_path / "run").exists()
