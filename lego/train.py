@@ -191,7 +191,9 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     if resume:
         from lego.checkpoint import read_checkpoint
 
-        read_checkpoint(last)  # a corrupt last.ckpt is one line naming it, not a traceback
+        if read_checkpoint(last)["format"] != "lightning":  # a corrupt last.ckpt is one line naming it, too
+            raise DataError(f"{last}: a plain model checkpoint, not a training checkpoint (no optimizer or loop "
+                            "state to resume); expected the last.ckpt that `train` writes")
         _check_resume(run_dir, cfg)
     if datamodule is None:  # an epoch without a batch would "train" 0 steps and save an untrained model
         from lego.config import device_count

@@ -156,6 +156,11 @@ def test_resume_with_corrupt_last_ckpt(capsys, data, tmp_path):
     assert code == 1
     assert_one_line(err, str(last), "not a lego checkpoint")
     assert "weights_only=False" not in err[0]
+    cfg = resolve("tiny")
+    save_model(last, build_model(cfg), cfg, preset="tiny")  # a model.pt copied to last.ckpt
+    code, err, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--data", data, "--out", tmp_path / "run", "--resume")
+    assert code == 1
+    assert_one_line(err, str(last), "not a training checkpoint")
 
 
 def test_random_bytes_checkpoint_is_not_a_lego_checkpoint(capsys, data, tmp_path, ckpt):
