@@ -121,7 +121,7 @@ class LegoConfig:
     val_every_steps: int = _f(1000, LOGGING)  # validate every this many training steps
     log_every_steps: int = _f(50, LOGGING)
     num_workers: int = _f(2, HARDWARE)  # DataLoader workers
-    augment: bool = _f(True, TRAINING)  # the paper's train-time image pipeline (crop, colour jitter, noise, flip, RGB permutation)
+    augment: bool = _f(True, TRAINING)  # the public code's (Pix2Vox's) train-time augmentation: crop, colour jitter, noise, flip, RGB permutation
 
     # ---------------------------------------------------------------- hardware (passed to Lightning's Trainer)
     accelerator: str = _f("auto", HARDWARE)  # "auto" | "cpu" | "gpu" | ...: Lightning's accelerator
@@ -347,27 +347,32 @@ def _tiny() -> LegoConfig:
 
 
 def _small() -> LegoConfig:
-    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in about 40 minutes.
+    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in about 45 minutes.
 
-    Tuned for learning in 2,500 steps of batch 16 rather than the paper's 80K of 128 (see README,
+    Tuned for learning on a CPU budget rather than the paper's 80K steps of batch 128 (see README,
     "The small preset"): AdamW instead of Adagrad, factor biases starting at -1 (fewer voxels clipped
     at the start, where the clip passes no gradient), 48-pixel images, no train-time augmentation
     (the models are under-fitted at this budget; augmentation cost 0.03 IoU); the naive schemes
     predict 8^3 patches (64 of them) instead of 4^3 (512), which would cost ~7x more per step.
+    The CNN stem is the dataset's pretrained stem, frozen (stem="pretrained", lego.stem: pretrained once
+    on the train split, 2,500 steps), our counterpart of the paper's frozen ImageNet VGG16; every model
+    trains its neck, transformer and heads on the stem's cached features, which buys 6,000 steps of
+    batch 16 (2.4x the 2,500 steps a model trained from images got in the same time).
     """
     return LegoConfig(
         backbone="cnn", image_size=48, cnn_width=16, cnn_stages=3, m_channels=64, s_channels=16, s_patch=2,
         d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
-        factor_bias_init=-1.0, vox_patch=8, augment=False,
-        optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=16, max_steps=2500, train_views=4, val_views=4,
+        factor_bias_init=-1.0, vox_patch=8, augment=False, stem="pretrained", stem_steps=2500,
+        optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=16, max_steps=6000, train_views=4, val_views=4,
         val_every_steps=100_000, log_every_steps=25, num_workers=0,
     )
 
 
 def _small_s() -> LegoConfig:
-    """LegoFormer-S at the small scale: one view per sample makes a step ~half the cost of -M's 4 views,
-    so it gets twice the steps (the paper, too, trains -S twice as long: 160K against 80K)."""
-    return dataclasses.replace(_small(), variant="s", train_views=1, val_views=1, max_steps=5000)
+    """LegoFormer-S at the small scale, on the same pretrained stem: 6,000 steps of single views. (The paper
+    trains -S twice as long as -M; here a -S step on features costs more than a -M step, ~1.4x, so the
+    budget gives it the same step count.)"""
+    return dataclasses.replace(_small(), variant="s", train_views=1, val_views=1, max_steps=6000)
 
 
 PRESETS = {

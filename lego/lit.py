@@ -94,10 +94,18 @@ class LitLegoFormer(pl.LightningModule):
             out = self.model(batch["images"], target=target)  # images (b, v, 3, S, S)
         pred = out["volume"]  # (b, n, n, n), already clipped to [0, 1]
         loss = mse_loss(pred, volume)
+        if mode == "train" and not self._logging_step():  # the IoU is only needed where it is logged
+            return loss, None, None
         # (b,), for validation; training logs the batch loss only (a volume-sized op less per step)
         per_sample_mse = ((pred.detach() - volume) ** 2).flatten(1).mean(1) if mode != "train" else None
         per_sample_iou = iou(pred.detach() >= self.cfg.threshold, volume > 0.5).to(pred.dtype)  # (b,)
         return loss, per_sample_mse, per_sample_iou
+
+    def _logging_step(self) -> bool:
+        """True at the training steps whose metrics the Trainer writes (every cfg.log_every_steps)."""
+        if self._trainer is None:
+            return True
+        return (self.global_step + 1) % max(1, self.cfg.log_every_steps) == 0
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
         torch.manual_seed(step_seed(self.cfg.seed, self.global_step, self.global_rank))
@@ -113,6 +121,8 @@ class LitLegoFormer(pl.LightningModule):
             check_finite(loss.detach(), step=self.global_step, batch_idx=batch_idx, epoch=self.current_epoch)
             raise NonFiniteLossError(f"training loss is NaN or infinite on another rank at global step "
                                      f"{self.global_step}, batch {batch_idx} of epoch {self.current_epoch}: stopping the run")
+        if per_iou is None:  # not a logging step: nothing to log (Lightning's per-step logging costs as much
+            return loss        # as the small models' encoder)
         b = batch["volume"].shape[0]
         self.log("train_loss", loss, on_step=True, on_epoch=False, prog_bar=True, sync_dist=True, batch_size=b)
         self.log("train_iou", per_iou.mean(), on_step=True, on_epoch=False, prog_bar=True, sync_dist=True,

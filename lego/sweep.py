@@ -240,6 +240,37 @@ def relative_cost(run: Run) -> float:
     return steps * (0.5 + views / 8) * (1 + cfg.n_decoder_queries / 64)
 
 
+def prepare_stems(runs: list[Run], data_dir: str | os.PathLike, *, preset: str = "custom",
+                  threads: int | None = None, log=print) -> list[dict[str, Any]]:
+    """Make the pretrained stems the runs need (stem="pretrained": one per dataset and stem config,
+    `lego.stem.ensure_stem`) before any run starts, with all cores, instead of one run training it
+    while the others wait on its lock. -> one record per stem (key, reused, seconds)."""
+    import torch
+
+    from lego.stem import ensure_stem, stem_key
+
+    needed: dict[str, Any] = {}
+    for run in runs:
+        p = run.params
+        cfg = ablation_config(run.ablation, p["PRESET"], p[ABLATIONS[run.ablation].param], seed=p["SEED"],
+                              max_steps=p["MAX_STEPS"])
+        if cfg.stem == "pretrained":
+            needed.setdefault(stem_key(cfg, project_path(data_dir)), cfg)
+    out = []
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads or os.cpu_count() or 1)
+    try:
+        for key, cfg in needed.items():
+            t0 = time.perf_counter()
+            stem = ensure_stem(cfg, project_path(data_dir), preset=preset)
+            seconds = round(time.perf_counter() - t0, 1)
+            log(f"stem    {key}: {'reused' if stem.reused else 'pretrained'} ({seconds:.0f} s)")
+            out.append({"key": key, "reused": stem.reused, "seconds": seconds})
+    finally:
+        torch.set_num_threads(before)
+    return out
+
+
 def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, progress: bool = True,
               timeout: float | None = None, log=print, notebook_dir: str | os.PathLike | None = None,
               threads: int | None = None) -> dict[str, Any]:
@@ -382,6 +413,9 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
              f"({record['wall_seconds_total'] / 60:.1f} min)",
              f"- {record['runs_ok']}/{record['runs_total']} runs finished, {record['runs_failed']} failed, "
              f"{record['models_trained']} models trained", ""]
+    for stem in record.get("stems") or []:
+        lines += [f"- pretrained stem `{stem['key']}`: {'reused' if stem['reused'] else 'pretrained'} "
+                  f"({stem['seconds']:.0f} s, before the runs, all cores)", ""]
     tutorials = record.get("tutorials")
     if tutorials:
         times = ", ".join(f"{k} {v:.0f} s" for k, v in tutorials["seconds"].items())

@@ -104,9 +104,11 @@ def run_sweep(args) -> int:
         print(f"{len(runs)} runs, {len(keys)} distinct models ({todo} to train)")
         return 0
     t0 = time.perf_counter()
+    stems = sweep.prepare_stems(runs, data, preset=args.preset)
     summary = sweep.run_sweep(runs, workers=args.workers, retry_failed=args.retry_failed, timeout=args.timeout,
                                threads=args.threads)
     record = sweep.run_record(runs, summary, preset=args.preset, seeds=args.seeds, workers=args.workers, data_dir=data)
+    record["stems"] = stems
     if args.collect:
         from lego.collect import collect
 
