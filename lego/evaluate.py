@@ -36,21 +36,9 @@ import torch
 from lego import atomic
 from lego.config import LegoConfig
 from lego.errors import DataError, UsageError
+from lego.views import DEFAULT_VIEWS, parse_views
 
-DEFAULT_VIEWS = (1, 2, 3, 4, 5, 8, 12, 16, 20)
 FSCORE_THRESHOLD = 0.01  # F-score@1%
-
-
-def parse_views(text: str | Sequence[int]) -> list[int]:
-    """"1,2,3" or [1, 2, 3] -> sorted unique positive view counts; UsageError otherwise."""
-    items = text.split(",") if isinstance(text, str) else list(text)
-    try:
-        views = sorted({int(str(v).strip()) for v in items if str(v).strip()})
-    except ValueError:
-        raise UsageError(f"--views {text!r}: expected comma-separated positive integers, e.g. 1,2,4,8") from None
-    if not views or views[0] < 1:
-        raise UsageError(f"--views {text!r}: expected comma-separated positive integers, e.g. 1,2,4,8")
-    return views
 
 
 # ------------------------------------------------------------------------------------ predictions
