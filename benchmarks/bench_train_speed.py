@@ -37,7 +37,7 @@ from lego.stem import FeatureDataset, extract_features, state_hash
 
 
 def make_step(lit: LitLegoFormer, dataset, specs):
-    params = [p for p in lit.model.parameters() if p.requires_grad]
+    [p for p in lit.model.parameters() if p.requires_grad]
     opt = lit.configure_optimizers()["optimizer"]  # the optimizer training uses (fused AdamW for small)
     lit.train()
     state = {"i": 0}
