@@ -218,7 +218,6 @@ def evaluate(model, cfg: LegoConfig, data_root: str | os.PathLike, views: Sequen
 
 
 # ------------------------------------------------------------------------------------ writers
-_atomic_write_text = atomic.write_text
 
 
 def _fmt(x: float | None) -> str:
@@ -276,7 +275,7 @@ def write_results(results: dict[str, Any], path: str | os.PathLike, title: str |
     if path.suffix.lower() != ".json":
         raise UsageError(f"--out {path}: expected a .json file name (the .csv and .md go next to it)")
     return {
-        "json": _atomic_write_text(path, json.dumps(results, indent=2, sort_keys=False, allow_nan=True) + "\n"),
-        "csv": _atomic_write_text(path.with_suffix(".csv"), to_csv(results)),
-        "md": _atomic_write_text(path.with_suffix(".md"), to_markdown(results, title)),
+        "json": atomic.write_text(path, json.dumps(results, indent=2, sort_keys=False, allow_nan=True) + "\n"),
+        "csv": atomic.write_text(path.with_suffix(".csv"), to_csv(results)),
+        "md": atomic.write_text(path.with_suffix(".md"), to_markdown(results, title)),
     }

@@ -81,9 +81,6 @@ def check_data_root(root: str | os.PathLike) -> Path:
     return root
 
 
-write_json_atomic = atomic.write_json  # kept as a name: the sweep and the tests call it
-
-
 def _check_resume(run_dir: Path, cfg: LegoConfig) -> None:
     saved_path = run_dir / "config.json"
     if not saved_path.is_file():
@@ -232,7 +229,7 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
             record = {"preset": preset, "git_commit": commit, "data_root": str(data_root), "config": cfg.to_dict()}
             if stem is not None:
                 record["stem"] = {"key": stem.key, "folder": str(stem.folder), "stem_hash": stem.stem_hash}
-            write_json_atomic(run_dir / "config.json", record)
+            atomic.write_json(run_dir / "config.json", record)
         export = ExportModel(run_dir / "model.pt", cfg, preset, commit)
         trainer, logger = build_trainer(cfg, run_dir, callbacks=[export, *callbacks], progress=progress,
                                         model_summary=model_summary)

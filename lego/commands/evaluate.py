@@ -75,7 +75,7 @@ def _run_baselines(args) -> int:
 
     from lego.baselines import baselines_markdown, evaluate_baselines
     from lego.errors import UsageError
-    from lego.evaluate import _atomic_write_text
+    from lego.atomic import write_text
     from lego.train import check_data_root
 
     out = Path(args.out)
@@ -84,8 +84,8 @@ def _run_baselines(args) -> int:
     check_data_root(args.data)
     results = evaluate_baselines(args.data, split=args.split, tau=args.threshold or 0.3,
                                  max_objects=args.max_objects, with_fscore=not args.no_fscore)
-    _atomic_write_text(out, json.dumps(results, indent=2) + "\n")
-    _atomic_write_text(out.with_suffix(".md"), baselines_markdown(results))
+    write_text(out, json.dumps(results, indent=2) + "\n")
+    write_text(out.with_suffix(".md"), baselines_markdown(results))
     print(json.dumps({name: {rule: {"threshold": r["threshold"], "iou": round(r["overall"]["all"]["iou"], 4)}
                              for rule, r in rules.items()} for name, rules in results["baselines"].items()}))
     return 0

@@ -176,7 +176,7 @@ def run(args) -> int:
 
     from lego.checkpoint import load_model
     from lego.errors import UsageError
-    from lego.train import write_json_atomic
+    from lego.atomic import write_json
 
     from lego.commands.preflight import check_device, writable_folder
 
@@ -193,6 +193,6 @@ def run(args) -> int:
     tau = cfg.threshold if args.threshold is None else args.threshold
     files = write_prediction(out, cfg, args.out, tau)
     summary = {"images": [str(p) for p in args.images], "checkpoint": str(args.ckpt), "threshold": tau, **files}
-    write_json_atomic(Path(args.out) / "summary.json", summary)
+    write_json(Path(args.out) / "summary.json", summary)
     print(json.dumps(summary))
     return 0

@@ -148,13 +148,10 @@ def scene_html(vis: meshcat.Visualizer, title: str = "lego", caption: str | None
     return vis.static_html()
 
 
-atomic_write_text = write_text
-
-
 def save_scene_html(path, vis: meshcat.Visualizer, title: str | None = None, caption: str | None = None) -> Path:
     """Write the scene as one self-contained HTML file (atomically); returns the path."""
     path = Path(path)
-    return atomic_write_text(path, scene_html(vis, title=title or path.stem, caption=caption))
+    return write_text(path, scene_html(vis, title=title or path.stem, caption=caption))
 
 
 # ------------------------------------------------------------------------------------------ drawing
@@ -347,7 +344,7 @@ if (legoHash) { legoSlider.value = legoHash[1]; legoSlider.oninput(); }
     path = Path(path)
     text = scene_html_from_commands(vis.window.commands(), title=title or path.stem,
                                     caption="progressive aggregation of the parts", extra_html=controls, extra_js=js)
-    return atomic_write_text(path, text)
+    return write_text(path, text)
 
 
 def _sample(volume, index: int):
