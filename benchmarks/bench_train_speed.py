@@ -37,9 +37,9 @@ from lego.stem import FeatureDataset, extract_features, state_hash
 
 
 def make_step(lit: LitLegoFormer, dataset, specs):
-    [p for p in lit.model.parameters() if p.requires_grad]
     opt = lit.configure_optimizers()["optimizer"]  # the optimizer training uses (fused AdamW for small)
     lit.train()
+    lit._logging_step = lambda: False  # as 24 of every 25 training steps: no train IoU (it is logged every 25)
     state = {"i": 0}
 
     def step() -> None:

@@ -39,32 +39,18 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from lego.ablations import BASE
+from lego.atomic import file_lock
 from lego.config import LegoConfig, model_identity
 from lego.errors import DataError
+from lego.fingerprint import TRAINING_CODE, code_fingerprint, data_fingerprint, short_hash
+from lego.paths import runs_dir
 
 FORMAT = "lego-stem-1"
-DEFAULT_CACHE_DIR = "runs/stems"
 FEATURE_SPLITS = ("train", "val")  # training and validation; the test split is evaluated on images
-# The paper's shared ablation setup (lego.sweep.BASE): the one model whose stem every run shares.
-PRETRAIN_SETUP = {"variant": "m", "scheme": "lego", "n_queries": 12, "train_views": 4, "share_layers": False,
-                  "val_views": 4, "seed": 0}
-STEM_CODE = ("model/*.py", "data/*.py", "lit.py", "train.py", "losses.py", "stem.py")  # what a stem depends on
+# The paper's shared ablation setup (lego.ablations.BASE): the one model whose stem every run shares.
+PRETRAIN_SETUP = {**BASE, "val_views": 4, "seed": 0}
 EXTRACT_CHUNK = 16  # objects per stem forward while extracting features
-
-
-def _shared():
-    """(data_fingerprint, code_fingerprint, short_hash, file_lock, default cache dir): imported lazily,
-    from the modules they are moving to (lego.fingerprint, lego.atomic, lego.paths) or from lego.sweep."""
-    try:
-        from lego.atomic import file_lock
-        from lego.fingerprint import code_fingerprint, data_fingerprint, short_hash
-        from lego.paths import runs_dir
-
-        return data_fingerprint, code_fingerprint, short_hash, file_lock, runs_dir() / "stems"
-    except ImportError:
-        from lego.sweep import code_fingerprint, data_fingerprint, file_lock, project_path, short_hash
-
-        return data_fingerprint, code_fingerprint, short_hash, file_lock, project_path(DEFAULT_CACHE_DIR)
 
 
 def pretraining_config(cfg: LegoConfig) -> LegoConfig:
@@ -76,10 +62,9 @@ def pretraining_config(cfg: LegoConfig) -> LegoConfig:
 
 def stem_key(cfg: LegoConfig, data_root: str | os.PathLike) -> str:
     """Cache key: a readable prefix + a hash of the pretraining config, the data and the stem's code."""
-    data_fingerprint, code_fingerprint, short_hash, _, _ = _shared()
     pre = pretraining_config(cfg)
     digest = short_hash({"config": model_identity(pre), "data": data_fingerprint(data_root),
-                         "code": code_fingerprint(STEM_CODE)}, 12)
+                         "code": code_fingerprint(TRAINING_CODE)}, 12)
     return f"stem-cnn{cfg.cnn_width}x{cfg.cnn_stages}-{cfg.image_size}px-{cfg.stem_steps}steps-{digest}"
 
 
@@ -259,12 +244,11 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
     from lego.lit import LegoDataModule
     from lego.train import check_data_root, fit
 
-    data_fingerprint, _, _, file_lock, default_cache = _shared()
 
     if cfg.backbone != "cnn":
         raise DataError(f"config field backbone={cfg.backbone!r}: a pretrained stem is made for backbone 'cnn' only")
     check_data_root(data_root)
-    cache = Path(cache_dir) if cache_dir is not None else default_cache
+    cache = Path(cache_dir) if cache_dir is not None else runs_dir() / "stems"
     key = stem_key(cfg, data_root)
     folder = cache / key
     fingerprint = data_fingerprint(data_root)
