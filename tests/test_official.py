@@ -516,3 +516,23 @@ def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     assert one["overall"]["1"]["n"] == 3 and one["per_object"][0]["iou"]["1"] == res["per_object"][0]["iou"]["1"]
     assert res["overall"]["1"]["n"] == 6 and set(res["views"]) == {1, 2}
     assert all(set(r["iou"]) == {"1", "2"} for r in res["per_object"])
+
+
+def test_legacy_serialization_format(tmp_path):
+    """torch.save's pre-1.6 (non-zip) format, as older PyTorch wrote Lightning checkpoints, through the same path."""
+    w = narrow("s")
+    state = random_public_state("s", w)
+    torch.save(lightning_wrap(state), tmp_path / "legacy.ckpt", _use_new_zipfile_serialization=False)
+    model, _, meta = load_official(tmp_path / "legacy.ckpt", "s", base=w)
+    assert meta["epoch"] == 41
+    torch.testing.assert_close(model.scheme.queries.detach(), state["learned_queries"], rtol=0, atol=0)
+
+
+def test_bare_state_dict_loads_with_weights_only(tmp_path):
+    """A file holding only tensors needs no restricted unpickler (weights_only=True suffices)."""
+    w = narrow("m")
+    state = random_public_state("m", w)
+    torch.save({"state_dict": state, "epoch": 3}, tmp_path / "bare.ckpt")
+    torch.load(tmp_path / "bare.ckpt", weights_only=True)  # no error: the plain path is the one taken
+    _, cfg, meta = load_official(tmp_path / "bare.ckpt", "m", base=w)
+    assert meta["epoch"] == 3 and cfg.variant == "m"
