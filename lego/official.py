@@ -370,7 +370,7 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
     from tqdm.auto import tqdm
 
     from lego.data.shapenet import list_objects, read_rendering
-    from lego.evaluate import parse_views, score, summarize
+    from lego.evaluate import FSCORE_THRESHOLD, parse_views, score, summarize
 
     views = parse_views(views)
     tau = cfg.threshold if threshold is None else threshold
@@ -412,7 +412,8 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
     records = [by_object[i] for i in sorted(by_object)]
     results = {
         "meta": {"data_root": str(data_root), "split": split, "n_objects": len(records), "views": list(views),
-                 "threshold": tau, "protocol": "public eval.py (random views per object, seed "
+                 "threshold": tau, "fscore_threshold": FSCORE_THRESHOLD, "variant": cfg.variant,
+                 "scheme": cfg.scheme, "reuse_features": False, "protocol": "public eval.py (random views per object, seed "
                  f"{seed}; 128 px centre crop, bilinear resize, BGR, background {PUBLIC_BACKGROUND})",
                  "seconds": round(time.perf_counter() - t0, 2), **(meta or {})},
         "views": list(views),
