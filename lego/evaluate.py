@@ -200,6 +200,12 @@ def evaluate(model, cfg: LegoConfig, data_root: str | os.PathLike, views: Sequen
     """Evaluate `model` on `split` of `data_root` at each view count; returns the results dict (module doc)."""
     views = parse_views(views)
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    if cfg.eval_pipeline == "public":  # an imported authors' model: the public eval.py's protocol (lego.official)
+        from lego.official import evaluate_public
+
+        return evaluate_public(model, cfg, data_root, views, split=split, max_objects=max_objects,
+                               with_fscore=with_fscore, threshold=threshold, device=device, progress=progress,
+                               batch_size=batch_size or 4, per_object=per_object, meta=meta)
     loader, n = eval_loader(cfg, data_root, max(views), split=split, max_objects=max_objects, batch_size=batch_size)
     start = time.perf_counter()
     records = evaluate_batches(model, cfg, loader, views, reuse_features=reuse_features, with_fscore=with_fscore,

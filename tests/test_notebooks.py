@@ -18,7 +18,8 @@ import nbformat
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "notebooks"
-TUTORIALS = ["01_quickstart", "02_blocks", "03_data", "04_legoformer_m", "05_legoformer_s", "06_inside_the_model"]
+TUTORIALS = ["01_quickstart", "02_blocks", "03_data", "04_legoformer_m", "05_legoformer_s", "06_inside_the_model",
+             "07_the_authors_model"]
 NOTEBOOKS = sorted(ROOT.rglob("*.ipynb")) if ROOT.is_dir() else []
 NOTEBOOKS = [p for p in NOTEBOOKS if ".ipynb_checkpoints" not in p.parts]
 

@@ -516,6 +516,10 @@ def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     assert one["overall"]["1"]["n"] == 3 and one["per_object"][0]["iou"]["1"] == res["per_object"][0]["iou"]["1"]
     assert res["overall"]["1"]["n"] == 6 and set(res["views"]) == {1, 2}
     assert all(set(r["iou"]) == {"1", "2"} for r in res["per_object"])
+    from lego.evaluate import evaluate
+
+    via_eval = evaluate(model, cfg, root, [1, 2], with_fscore=False, per_object=True)  # eval dispatches on the config
+    assert [r["iou"] for r in via_eval["per_object"]] == [r["iou"] for r in res["per_object"]]
 
 
 def test_legacy_serialization_format(tmp_path):
