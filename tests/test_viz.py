@@ -245,6 +245,9 @@ def test_figures_return_figures_with_expected_axes(tmp_path):
     for name, (fig, n_axes) in cases.items():
         assert isinstance(fig, Figure), name
         assert len(fig.axes) == n_axes, name
+        fig.canvas.draw()
+        pixels = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+        assert (pixels < 200).any(axis=-1).mean() > 0.01, f"{name}: the figure is (almost) blank"
     out = save_figure(cases["reconstruction"][0], tmp_path / "rec.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -327,14 +330,15 @@ def test_denormalize_inverts_mean_half_std_half():
     np.testing.assert_allclose(denormalize(x)[0, 0], [0.0, 0.5, 1.0])
 
 
-def test_voxel_render_is_fast_for_32_cubed():
-    rng = np.random.default_rng(0)
-    g = np.zeros((32, 32, 32), bool)
-    g[6:26, 0:30, 6:26] = rng.random((20, 30, 20)) < 0.5  # noisy: many exposed faces
-    t = time.perf_counter()
+def test_voxel_figure_draws_only_the_faces_the_camera_sees():
+    """A solid 4^3 block: of its 6 x 16 exposed faces, the 3 x 16 turned towards the camera are drawn, and no
+    inner face (the speed of the 32^3 render follows from this; it is timed in benchmarks/viz_examples.py)."""
+    g = np.zeros((8, 8, 8), bool)
+    g[2:6, 2:6, 2:6] = True
     fig = plot_voxels(g)
-    fig.canvas.draw()
-    assert time.perf_counter() - t < 3.0  # < ~2 s wanted; margin for a shared CPU
+    fig.canvas.draw()  # a 3D collection's 2D paths exist once it is projected
+    (collection,) = fig.axes[0].collections
+    assert len(collection.get_paths()) == 3 * 16
 
 
 def test_model_outputs_feed_the_figures():
