@@ -210,14 +210,17 @@ def evaluate(model, cfg: LegoConfig, data_root: str | os.PathLike, views: Sequen
     start = time.perf_counter()
     records = evaluate_batches(model, cfg, loader, views, reuse_features=reuse_features, with_fscore=with_fscore,
                                threshold=threshold, device=device, progress=progress, total=len(loader))
-    results = {
-        "meta": {"data_root": str(data_root), "split": split, "n_objects": n, "views": list(views),
-                 "threshold": cfg.threshold if threshold is None else threshold, "fscore_threshold": FSCORE_THRESHOLD,
-                 "variant": cfg.variant, "scheme": cfg.scheme, "reuse_features": reuse_features,
-                 "seconds": round(time.perf_counter() - start, 3), **(meta or {})},
-        "views": list(views),
-        **summarize(records, views),
-    }
+    return results_dict({"data_root": str(data_root), "split": split, "n_objects": n, "views": list(views),
+                         "threshold": cfg.threshold if threshold is None else threshold,
+                         "fscore_threshold": FSCORE_THRESHOLD, "variant": cfg.variant, "scheme": cfg.scheme,
+                         "reuse_features": reuse_features, "seconds": round(time.perf_counter() - start, 3),
+                         **(meta or {})}, records, views, per_object)
+
+
+def results_dict(meta: dict[str, Any], records: list[dict[str, Any]], views: Sequence[int],
+                 per_object: bool = False) -> dict[str, Any]:
+    """The results dict of the module docstring from per-object records (any protocol's)."""
+    results = {"meta": meta, "views": list(views), **summarize(records, views)}
     if per_object:
         results["per_object"] = records
     return results

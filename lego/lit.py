@@ -324,22 +324,19 @@ class LegoDataModule(pl.LightningDataModule):
                            seed=cfg.seed, num_workers=cfg.num_workers)
 
 
-class FeatureDataModule(pl.LightningDataModule):
+class FeatureDataModule(LegoDataModule):
     """Training and validation on a pretrained stem's cached features (cfg.stem == "pretrained").
 
     `stem` is a `lego.stem.PretrainedStem`. Batches are {"features" (b, v, c, h, w), "volume", "views",
     ids}, drawn by the same `ViewCountBatchSampler` with the same seeds as `LegoDataModule`'s, and
-    with the same views per sample (see `lego.stem.FeatureDataset`). The test split is evaluated on
-    images (`lego.evaluate`), through the model's own frozen stem.
+    with the same views per sample (see `lego.stem.FeatureDataset`): only where a split comes from
+    differs. The test split is evaluated on images (`lego.evaluate`), through the model's own frozen stem.
     """
 
     def __init__(self, cfg, stem):
-        super().__init__()
-        self.cfg, self.stem = cfg, stem
+        pl.LightningDataModule.__init__(self)
+        self.cfg, self.stem, self.test_views = cfg, stem, None
         self._datasets: dict[str, Any] = {}
-
-    train_views = LegoDataModule.train_views
-    eval_views = LegoDataModule.eval_views
 
     def dataset(self, split: str):
         if split not in self._datasets:
@@ -350,15 +347,8 @@ class FeatureDataModule(pl.LightningDataModule):
         for split in ("train", "val") if stage in (None, "fit") else ("val",):
             self.dataset(split)
 
-    def train_dataloader(self) -> LegoLoader:
-        cfg = self.cfg
-        return make_loader(self.dataset("train"), cfg.batch_size, self.train_views, seed=cfg.seed,
-                           shuffle=True, drop_last=True, num_workers=cfg.num_workers)
-
-    def val_dataloader(self) -> LegoLoader:
-        cfg = self.cfg
-        return make_loader(self.dataset("val"), cfg.batch_size, self.eval_views, seed=cfg.seed,
-                           num_workers=cfg.num_workers)
+    def test_dataloader(self):
+        raise NotImplementedError("the test split is evaluated on images (lego.evaluate), not on cached features")
 
 
 # ---------------------------------------------------------------------- exact resume of the data order

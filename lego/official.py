@@ -370,7 +370,8 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
     from tqdm.auto import tqdm
 
     from lego.data.shapenet import list_objects, read_rendering
-    from lego.evaluate import FSCORE_THRESHOLD, parse_views, score, summarize
+    from lego.evaluate import FSCORE_THRESHOLD, results_dict, score
+    from lego.views import parse_views
 
     views = parse_views(views)
     tau = cfg.threshold if threshold is None else threshold
@@ -410,18 +411,12 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
                 if with_fscore:
                     rec["fscore"][str(k)] = float(fs[j])
     records = [by_object[i] for i in sorted(by_object)]
-    results = {
-        "meta": {"data_root": str(data_root), "split": split, "n_objects": len(records), "views": list(views),
-                 "threshold": tau, "fscore_threshold": FSCORE_THRESHOLD, "variant": cfg.variant,
-                 "scheme": cfg.scheme, "reuse_features": False, "protocol": "public eval.py (random views per object, seed "
-                 f"{seed}; 128 px centre crop, bilinear resize, BGR, background {PUBLIC_BACKGROUND})",
-                 "seconds": round(time.perf_counter() - t0, 2), **(meta or {})},
-        "views": list(views),
-        **summarize(records, views),
-    }
-    if per_object:
-        results["per_object"] = records
-    return results
+    return results_dict({"data_root": str(data_root), "split": split, "n_objects": len(records), "views": list(views),
+                         "threshold": tau, "fscore_threshold": FSCORE_THRESHOLD, "variant": cfg.variant,
+                         "scheme": cfg.scheme, "reuse_features": False,
+                         "protocol": "public eval.py (random views per object, seed "
+                         f"{seed}; 128 px centre crop, bilinear resize, BGR, background {PUBLIC_BACKGROUND})",
+                         "seconds": round(time.perf_counter() - t0, 2), **(meta or {})}, records, views, per_object)
 
 
 def _read_volume(path: str, n_vox: int) -> torch.Tensor:

@@ -11,3 +11,25 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # for subprocesses (CLI runs, not
 import torch  # noqa: E402
 
 torch.set_num_threads(1)
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """A 9-object dataset in the 3D-R2N2 layout (3 categories x 1 train, 1 val, 1 test); modules may override it."""
+    from data_fixtures import make_r2n2_dataset
+
+    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=1, n_val=1, n_test=1)
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    """An untrained `tiny` model.pt."""
+    from lego.checkpoint import save_model
+    from lego.config import resolve
+    from lego.model import build_model
+
+    cfg = resolve("tiny")
+    return save_model(tmp_path_factory.mktemp("ckpt") / "model.pt", build_model(cfg), cfg, preset="tiny")

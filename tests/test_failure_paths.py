@@ -22,39 +22,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from cli_helpers import assert_one_line, run
+from data_fixtures import make_r2n2_dataset
 from PIL import Image
 
-from data_fixtures import make_r2n2_dataset
 from lego.checkpoint import save_model
 from lego.cli import main
 from lego.config import resolve
 from lego.model import build_model
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=1, n_val=1, n_test=1)  # 3 train objects
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    cfg = resolve("tiny")
-    return save_model(tmp_path_factory.mktemp("ckpt") / "model.pt", build_model(cfg), cfg, preset="tiny")
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return code, [line for line in captured.err.splitlines() if line.strip()], captured.out
-
-
-def assert_one_line(err, *needles):
-    assert len(err) == 1, err
-    for needle in needles:
-        assert needle in err[0], (needle, err[0])
-    assert "Traceback" not in err[0]
 
 
 def tree(root: Path) -> dict[str, bytes]:
@@ -92,7 +69,10 @@ def test_lightning_values_pass(override):
 
 def test_accepted_values_are_lightnings():
     """The lists in lego.config are Lightning's own (so a Lightning upgrade that changes them fails here)."""
-    from lightning_fabric.connector import _PRECISION_INPUT_STR, _PRECISION_INPUT_STR_ALIAS
+    from lightning_fabric.connector import (
+        _PRECISION_INPUT_STR,
+        _PRECISION_INPUT_STR_ALIAS,
+    )
     from pytorch_lightning.accelerators import AcceleratorRegistry
     from pytorch_lightning.strategies import StrategyRegistry
 

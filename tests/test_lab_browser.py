@@ -87,23 +87,22 @@ def _alive(pids: set[int]) -> dict[int, str]:
     return out
 
 
-def _stop(pids: set[int], timeout: float = 10.0) -> dict[int, str]:
-    """SIGTERM each of our pids still alive, then SIGKILL; returns what survived SIGTERM."""
-    survivors = _alive(pids)
-    for pid in survivors:
+def _signal(pids, sig) -> None:
+    for pid in pids:
         try:
-            os.kill(pid, signal.SIGTERM)
+            os.kill(pid, sig)
         except ProcessLookupError:
             pass
+
+
+def _stop(pids: set[int], timeout: float = 10.0) -> dict[int, str]:
+    """SIGTERM each of our pids still alive, then SIGKILL; returns what survived SIGTERM."""
+    _signal(_alive(pids), signal.SIGTERM)
     deadline = time.monotonic() + timeout
     while _alive(pids) and time.monotonic() < deadline:
         time.sleep(0.2)
     stubborn = _alive(pids)
-    for pid in stubborn:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+    _signal(stubborn, signal.SIGKILL)
     return stubborn
 
 

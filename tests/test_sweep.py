@@ -125,56 +125,50 @@ def test_tiny_settings_shrink(tmp_path):
 
 
 # ------------------------------------------------------------------------------------ the model cache
-def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch):
+def fake_training(monkeypatch) -> list:
+    """lego.train.fit writes a stand-in model.pt and records (cfg, resume); loading returns "model"."""
     import lego.checkpoint
     import lego.train
 
     calls = []
 
     def fake_fit(cfg, data_root, out_dir, resume=False, **kw):
-        calls.append(resume)
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "model.pt").write_text("weights")
-        return out / "model.pt"
+        calls.append((cfg, resume))
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / "model.pt").write_text("weights")
+        return Path(out_dir) / "model.pt"
 
     monkeypatch.setattr(lego.train, "fit", fake_fit)
     monkeypatch.setattr(lego.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
     monkeypatch.setattr(lego.checkpoint, "checkpoint_info", lambda path: {"global_step": 7})
+    return calls
+
+
+def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch):
+    calls = fake_training(monkeypatch)
     cfg = ablations.ablation_config("query_count", "tiny", 12)
     cache = tmp_path / "models"
     model, info = model_cache.train_or_load(cfg, fake_data, cache)
-    assert model == "model" and info["reused"] is False and calls == [False]
+    assert model == "model" and info["reused"] is False and [r for _, r in calls] == [False]
     model, again = model_cache.train_or_load(cfg, fake_data, cache)
-    assert again["reused"] is True and again["key"] == info["key"] and calls == [False]
+    assert again["reused"] is True and again["key"] == info["key"] and [r for _, r in calls] == [False]
     # killed mid-training: a checkpoint but no cache.json -> resume; no checkpoint -> start over
     folder = cache / info["key"]
     (folder / "cache.json").unlink()
     (folder / "checkpoints").mkdir()
     (folder / "checkpoints" / "last.ckpt").write_text("state")
     model_cache.train_or_load(cfg, fake_data, cache)
-    assert calls == [False, True]
+    assert [r for _, r in calls] == [False, True]
     assert json.loads((folder / "cache.json").read_text())["resumed"] is True
     assert model_cache.cached_model_path(cfg, fake_data, cache) == folder / "model.pt"
 
 
 def test_a_tutorial_reuses_the_model_the_sweep_trained(fake_data, tmp_path, monkeypatch):
     """notebook 04's `resolve("small")` is the ablations' shared model: one training serves both."""
-    import lego.checkpoint
-    import lego.train
     from lego.config import resolve
     from lego.tutorial import ensure_checkpoint
 
-    calls = []
-
-    def fake_fit(cfg, data_root, out_dir, resume=False, **kw):
-        calls.append(cfg)
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(out_dir) / "model.pt").write_text("weights")
-
-    monkeypatch.setattr(lego.train, "fit", fake_fit)
-    monkeypatch.setattr(lego.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
-    monkeypatch.setattr(lego.checkpoint, "checkpoint_info", lambda path: {"global_step": 1})
+    calls = fake_training(monkeypatch)
     monkeypatch.setenv("LEGO_RUNS_DIR", str(tmp_path / "runs"))
     _, info = model_cache.train_or_load(ablations.ablation_config("query_count", "small", 12), fake_data,
                                         tmp_path / "runs" / "models")

@@ -16,7 +16,6 @@ shapes visually, not voxel-by-voxel, unless you know the alignment.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Iterable
@@ -27,6 +26,7 @@ import torch.nn.functional as F
 from PIL import Image
 
 from lego.data import transforms as T
+from lego.data.shapenet import read_json_list
 from lego.data.taxonomy import NAME_TO_ID
 from lego.errors import DataError, UsageError
 
@@ -116,14 +116,7 @@ class Pix3DDataset(torch.utils.data.Dataset):
                  skip_occluded: bool = False, skip_truncated: bool = False, margin: float = 0.0):
         self.root = Path(root)
         path = self.root / json_file
-        try:
-            entries = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise DataError(f"{path}: Pix3D annotation file missing") from None
-        except (OSError, ValueError) as err:
-            raise DataError(f"{path}: unreadable JSON ({err})") from None
-        if not isinstance(entries, list):
-            raise DataError(f"{path}: expected a JSON list of annotations")
+        entries = read_json_list(path, "Pix3D annotation", "Pix3D's pix3d.json")
         wanted = set(categories) if categories is not None else None
         self.entries = []
         for i, e in enumerate(entries):

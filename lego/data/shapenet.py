@@ -105,17 +105,23 @@ def read_rendering(path: str | os.PathLike) -> torch.Tensor:
     return torch.from_numpy(arr.copy()).permute(2, 0, 1)  # (4, H, W)
 
 
-def read_taxonomy(path: str | os.PathLike) -> list[dict]:
-    """The Pix2Vox taxonomy JSON as a list of entries; DataError names the file and the problem."""
-    path = str(path)
+def read_json_list(path: str | os.PathLike, what: str, expected: str) -> list:
+    """The JSON list in `path` (a taxonomy or an annotation file); a one-line DataError naming the file otherwise."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise DataError(f"{path}: taxonomy file missing (expected a Pix2Vox-style {tx.TAXONOMY_FILE})") from None
+        raise DataError(f"{path}: {what} file missing (expected {expected})") from None
     except (OSError, ValueError) as err:
-        raise DataError(f"{path}: unreadable taxonomy JSON ({err})") from None
+        raise DataError(f"{path}: unreadable {what} JSON ({err})") from None
     if not isinstance(data, list):
-        raise DataError(f"{path}: expected a JSON list of taxonomy entries, got {type(data).__name__}")
+        raise DataError(f"{path}: expected a JSON list of {what} entries, got {type(data).__name__}")
+    return data
+
+
+def read_taxonomy(path: str | os.PathLike) -> list[dict]:
+    """The Pix2Vox taxonomy JSON as a list of entries; DataError names the file and the problem."""
+    path = str(path)
+    data = read_json_list(path, "taxonomy", f"a Pix2Vox-style {tx.TAXONOMY_FILE}")
     for i, entry in enumerate(data):
         if not isinstance(entry, dict) or "taxonomy_id" not in entry:
             raise DataError(f"{path}: entry {i} has no taxonomy_id")
