@@ -271,6 +271,18 @@ def prepare_stems(runs: list[Run], data_dir: str | os.PathLike, *, preset: str =
     return out
 
 
+def stop_on_sigterm() -> None:
+    """Make SIGTERM stop the sweep the way Ctrl-C does (children stopped, runs marked interrupted): a sweep
+    started in the background by a script ignores SIGINT, and `kill` sends SIGTERM."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
+
+
 def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, progress: bool = True,
               timeout: float | None = None, log=print, notebook_dir: str | os.PathLike | None = None,
               threads: int | None = None) -> dict[str, Any]:
@@ -290,6 +302,7 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
         raise UsageError(f"--workers {workers}: expected at least 1")
     start = time.perf_counter()
     _STOPPING.clear()
+    stop_on_sigterm()
     states = {r.name: run_status(r) for r in runs}
     todo = [r for r in runs if states[r.name] == "pending" or (retry_failed and states[r.name] == "failed")]
     todo.sort(key=relative_cost, reverse=True)  # longest first (stable: ties keep the plan's order)

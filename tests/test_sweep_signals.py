@@ -105,13 +105,14 @@ def run_dir(results: Path) -> Path:
     return next((results / "weight_sharing").iterdir())
 
 
-def test_ctrl_c_stops_the_sweep_its_kernel_and_their_workers(setup):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_the_sweep_its_kernel_and_their_workers(setup, sig):
     proc = setup["start"]()
     worker_pid = setup["models"] / "worker.pid"
     wait_for(worker_pid.is_file, 60, "the notebook to start its worker process")
     worker = psutil.Process(int(worker_pid.read_text()))
     t0 = time.monotonic()
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     proc.wait(timeout=20)
     assert time.monotonic() - t0 < 15
     wait_for(lambda: not worker.is_running() or worker.status() == psutil.STATUS_ZOMBIE, 10, "the worker to end")
