@@ -18,3 +18,11 @@ def assert_one_line(err, *needles):
     for needle in needles:
         assert needle in err[0], (needle, err[0])
     assert "Traceback" not in err[0]
+
+
+def sigint_as_default() -> None:
+    """Popen(preexec_fn=...): give the child the default Ctrl-C, even when the tests were started with SIGINT
+    ignored (from a script in the background, `nohup`), which a child would otherwise inherit."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

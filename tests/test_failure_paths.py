@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from cli_helpers import assert_one_line, run
+from cli_helpers import assert_one_line, run, sigint_as_default
 from data_fixtures import make_r2n2_dataset
 from PIL import Image
 
@@ -343,7 +343,8 @@ def _start_train(data: Path, out: Path, *extra: str) -> subprocess.Popen:
     argv = [sys.executable, "-m", "lego", "train", "--preset", "tiny", "--set", "accelerator=cpu", "--no-progress",
             "--data", str(data), "--out", str(out), *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=sigint_as_default)
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
@@ -402,15 +403,19 @@ def test_sigint_before_the_first_checkpoint(capsys, monkeypatch, data, tmp_path)
         raise AssertionError("SIGINT was not delivered")
 
     monkeypatch.setattr(LitLegoFormer, "training_step", interrupted_step)
-    handler = signal.getsignal(signal.SIGINT)
-    out = tmp_path / "run"
-    code, err, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--set", "val_every_steps=1000", "--data", data,
-                       "--out", out)
-    assert code == 130, err
-    assert_one_line(err, "interrupted before the first checkpoint", f"--out {out}")
-    assert err[0].endswith("--overwrite")
-    assert not (out / "checkpoints" / "last.ckpt").exists()
-    assert signal.getsignal(signal.SIGINT) is handler  # the command put the previous handler back
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # a terminal's Ctrl-C, even when the
+    try:                                                                  # tests were started with SIGINT ignored
+        handler = signal.getsignal(signal.SIGINT)
+        out = tmp_path / "run"
+        code, err, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--set", "val_every_steps=1000", "--data", data,
+                           "--out", out)
+        assert code == 130, err
+        assert_one_line(err, "interrupted before the first checkpoint", f"--out {out}")
+        assert err[0].endswith("--overwrite")
+        assert not (out / "checkpoints" / "last.ckpt").exists()
+        assert signal.getsignal(signal.SIGINT) is handler  # the command put the previous handler back
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_ignored_sigint_stays_ignored(capsys, monkeypatch, data, tmp_path):

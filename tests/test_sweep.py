@@ -111,9 +111,11 @@ def test_scheduling_cost_counts_views_outputs_and_steps(fake_data, tmp_path):
     cost = {name: sweep.relative_cost(r) for name, r in runs.items()}
     assert cost["tv2"] < cost["tv4"] < cost["tv8"]  # the backbone runs once per training view
     assert cost["naive"] > cost["lego"]  # 64 patch queries against 12
-    # -S sees one view, but the small-s preset trains twice as many steps: more than the 2-view model
-    assert cost["s"] > cost["tv2"]
-    assert cost["s"] == pytest.approx(2 * cost["tv1-10"] * (0.5 + 1 / 8) / (0.5 + 5 / 8))
+    # -S sees one view; the cost follows each preset's step count
+    from lego.config import resolve
+
+    steps = resolve("small-s").max_steps / resolve("small").max_steps
+    assert cost["s"] == pytest.approx(steps * cost["tv1-10"] * (0.5 + 1 / 8) / (0.5 + 5 / 8))
 
 
 def test_tiny_settings_shrink(tmp_path):

@@ -20,6 +20,7 @@ from pathlib import Path
 import psutil
 import pytest
 
+from cli_helpers import sigint_as_default
 from data_fixtures import write_fake_ablation_notebook
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals and /proc")
@@ -64,7 +65,7 @@ def setup(tmp_path):
         env = {**os.environ, "FAKE_SECONDS": str(seconds)}
         proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(data), str(tmp_path / "results"), str(models),
                                  str(notebooks)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env=env, start_new_session=True)
+                                env=env, start_new_session=True, preexec_fn=sigint_as_default)
         started.append(proc)
         return proc
 
