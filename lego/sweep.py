@@ -478,7 +478,8 @@ def execute_tutorials(out_dir: str | os.PathLike = "results/tutorials", *, only:
     out = project_path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = {"ok": [], "failed": [], "seconds": {}}
-    base_env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning"}
+    base_env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning", "OMP_NUM_THREADS": "1",
+                "MKL_NUM_THREADS": "1"}  # a student's one core; two threads on a busy 2-core machine crawl
     base_env.pop("LEGO_TINY", None)
     env = {**base_env, **(env or {})}
     for source in tutorial_notebooks(only):
