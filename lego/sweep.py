@@ -409,7 +409,7 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
     planned = {(r["ablation"], r["run_id"]) for r in record["runs"]}
     kept = [{**r, "executed_now": False} for r in previous.get("runs") or []
             if (r.get("ablation"), r.get("run_id")) not in planned
-            and (results / str(r.get("ablation")) / str(r.get("run_id"))).is_dir()]
+            and (results / str(r.get("ablation")) / str(r.get("run_id")) / "metrics.json").is_file()]
     runs = sorted(record["runs"] + kept, key=lambda r: (list(ABLATIONS).index(r["ablation"])
                                                         if r["ablation"] in ABLATIONS else 99))
     record = {**record, "runs": runs, "runs_total": len(runs),

@@ -430,6 +430,7 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
 
     def record(ablation: str, run_id: str) -> dict:
         (results / ablation / run_id).mkdir(parents=True, exist_ok=True)
+        (results / ablation / run_id / "metrics.json").write_text("{}")
         row = {"ablation": ablation, "run_id": run_id, "status": "done", "executed_now": True, "wall_seconds": 1.0,
                "model_key": "k", "model_reused": False, "train_seconds": 1.0, "error": None}
         return {"git_commit": "x", "command": "c", "preset": "tiny", "seeds": 1, "workers": 1, "data_dir": "d",
