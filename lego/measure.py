@@ -210,11 +210,10 @@ def write_run(run_dir: str | os.PathLike, metrics: dict[str, Any], cfg, preset: 
 def example_indices(data_dir: str | os.PathLike, n: int = 3) -> list[int]:
     """Test-split indices of `n` objects of different categories (the first object of categories spread
     evenly over the list), so a run shows more than one kind of object."""
-    from lego.data import eval_dataset
+    from lego.data import list_objects
 
-    ds = eval_dataset(project_path(data_dir), 32, 1, split="test")
     first: dict[str, int] = {}
-    for i, rec in enumerate(ds.objects):
+    for i, rec in enumerate(list_objects(project_path(data_dir), "test")):  # the order of eval_dataset's items
         first.setdefault(rec.category, i)
     cats = list(first)
     step = max(1, len(cats) // n)

@@ -45,6 +45,12 @@ class Run:
     def name(self) -> str:
         return f"{self.ablation}/{self.run_id}"
 
+    def config(self):
+        """The LegoConfig this run trains (`lego.ablations.ablation_config` of its parameters)."""
+        p = self.params
+        return ablation_config(self.ablation, p["PRESET"], p[ABLATIONS[self.ablation].param], seed=p["SEED"],
+                               max_steps=p["MAX_STEPS"])
+
 
 def plan(preset: str, data_dir: str, results_dir: str | os.PathLike = "results", *,
          only: Iterable[str] | None = None, seeds: int = 1, eval_views: str = EVAL_VIEWS, max_steps: int = -1,
@@ -232,9 +238,7 @@ def relative_cost(run: Run) -> float:
     start first, so that the workers finish together. The backbone's cost grows with the training
     views (0 = drawn from [1, 10): 5 on average), the decoder's with its number of outputs (512 patch
     queries for the paper's naive schemes), -S sees one view; all of it once per training step."""
-    p = run.params
-    abl = ABLATIONS[run.ablation]
-    cfg = ablation_config(run.ablation, p["PRESET"], p[abl.param], seed=p["SEED"], max_steps=p["MAX_STEPS"])
+    cfg = run.config()
     views = 5 if cfg.train_views == 0 else cfg.train_views
     steps = cfg.max_steps / 1000 if cfg.max_steps > 0 else 1.0  # -S presets train twice as long
     return steps * (0.5 + views / 8) * (1 + cfg.n_decoder_queries / 64)
@@ -251,9 +255,7 @@ def prepare_stems(runs: list[Run], data_dir: str | os.PathLike, *, preset: str =
 
     needed: dict[str, Any] = {}
     for run in runs:
-        p = run.params
-        cfg = ablation_config(run.ablation, p["PRESET"], p[ABLATIONS[run.ablation].param], seed=p["SEED"],
-                              max_steps=p["MAX_STEPS"])
+        cfg = run.config()
         if cfg.stem == "pretrained":
             needed.setdefault(stem_key(cfg, project_path(data_dir)), cfg)
     out = []
