@@ -42,7 +42,7 @@ bench-fscore: $(STAMP)
 
 # The main job: the synthetic `small` dataset (made if missing), every ablation notebook at the `small`
 # preset with papermill (each unique model trained once, finished runs skipped; SEEDS seeds per setting),
-# then the tables and figures under results/, the six tutorials executed at their defaults into
+# then the tables and figures under results/, the tutorials executed at their defaults (two at a time) into
 # results/tutorials/ (.ipynb and .html; their models come from the same cache) and results/RUN_RECORD.md.
 # `make tables` again resumes an interrupted sweep.
 SMALL_DATA := data/synthetic-small

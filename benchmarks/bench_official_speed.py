@@ -23,12 +23,12 @@ shares the cores), the load average at the end and the torch thread count.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
-import math
 import os
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -37,6 +37,9 @@ from torch import nn
 
 from lego.model import build_model
 from lego.official import official_config, public_key
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from public_reference import public_s_tokens, sincos_1d_ref
 
 
 # ------------------------------------------------------------------------------------ the reference
@@ -104,25 +107,6 @@ class _Transformer(nn.Module):
         return self.decoder.last_norm(trg)
 
 
-def _sincos_1d(d, n):
-    pe = torch.zeros(n, d)
-    pos = torch.arange(n).float()[:, None]
-    div = torch.exp(torch.arange(0, d, 2).float() * -(math.log(10000.0) / d))
-    pe[:, 0::2], pe[:, 1::2] = torch.sin(pos * div), torch.cos(pos * div)
-    return pe
-
-
-def _sincos_2d(d, h, w):
-    pe, half = torch.zeros(d, h, w), d // 2
-    div = torch.exp(torch.arange(0.0, half, 2) * -(math.log(10000.0) / half))
-    pw, ph = torch.arange(0.0, w)[:, None], torch.arange(0.0, h)[:, None]
-    pe[0:half:2] = torch.sin(pw * div).T[:, None, :].repeat(1, h, 1)
-    pe[1:half:2] = torch.cos(pw * div).T[:, None, :].repeat(1, h, 1)
-    pe[half::2] = torch.sin(ph * div).T[:, :, None].repeat(1, 1, w)
-    pe[half + 1::2] = torch.cos(ph * div).T[:, :, None].repeat(1, 1, w)
-    return pe
-
-
 class _Backbone(nn.Module):
     def __init__(self, variant, cfg):
         super().__init__()
@@ -159,18 +143,13 @@ class PublicLegoFormer(nn.Module):
                 feats.append(self.backbone.layer3(self.backbone.layer2(self.backbone.layer1(x))))
             feats = torch.stack(feats).permute(1, 0, 2, 3, 4).contiguous()
             return self.view_embedder(feats.flatten(2))
-        x = self.backbone.channel_reducer(self.backbone.vgg(images[:, 0]))[:, None]  # (b, 1, c, 28, 28)
-        strips = x.split(4, -1)
-        patches = list(itertools.chain.from_iterable(s.split(4, -2) for s in strips))
-        patches = torch.stack([p.flatten(2, -1) for p in patches], 2)  # (b, 1, 49, 768)
-        side = x.shape[-1] // 4
-        pe = _sincos_2d(768, side + 1, side + 1)[:, :side, :side].permute(1, 2, 0).reshape(1, 1, side * side, 768)
-        return (patches + pe).flatten(1, 2)
+        x = self.backbone.channel_reducer(self.backbone.vgg(images[:, 0]))  # (b, c, 28, 28)
+        return public_s_tokens(x, self.d)  # (b, 49, d): column-major 4x4 patches + the cropped 8x8 encoding
 
     def forward(self, images):
         b = images.shape[0]
         src = self.tokens(images).permute(1, 0, 2)
-        trg = (self.learned_queries + _sincos_1d(self.d, self.nq))[:, None].repeat(1, b, 1)
+        trg = (self.learned_queries + sincos_1d_ref(self.d, self.nq))[:, None].repeat(1, b, 1)
         mask = None
         if self.variant == "m":
             mask = torch.zeros(self.nq, self.nq).fill_diagonal_(float("-inf"))

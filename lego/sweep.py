@@ -471,48 +471,76 @@ def tutorial_notebooks(only: Iterable[str] | None = None) -> list[Path]:
 
 
 def execute_tutorials(out_dir: str | os.PathLike = "results/tutorials", *, only: Iterable[str] | None = None,
-                      timeout: float | None = None, log=print, env: dict[str, str] | None = None) -> dict[str, Any]:
+                      timeout: float | None = None, log=print, env: dict[str, str] | None = None,
+                      workers: int = 1) -> dict[str, Any]:
     """Execute each tutorial at its default settings (the `small` preset; models come from the shared
     cache, so after the ablation sweep most of them are already trained) with papermill, into
     OUT_DIR/<name>.ipynb and OUT_DIR/<name>.html, so a student can read the expected outputs first.
-    A tutorial that fails is reported (OUT_DIR/<name>.log) and the others go on. `env`: extra environment
-    variables of the kernels (tests pass LEGO_TINY=1)."""
+    Each kernel gets one thread (a student's core); `workers` tutorials run at a time, the first ones
+    first (01_quickstart, which trains its own model, is the longest). A tutorial that fails is reported
+    (OUT_DIR/<name>.log) and the others go on. `env`: extra environment variables of the kernels (tests
+    pass LEGO_TINY=1). -> {"ok": [...], "failed": [...], "seconds": {name: s}} in the tutorials' order."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: expected at least 1")
     out = project_path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"ok": [], "failed": [], "seconds": {}}
     base_env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning", "OMP_NUM_THREADS": "1",
                 "MKL_NUM_THREADS": "1"}  # a student's one core; two threads on a busy 2-core machine crawl
     base_env.pop("LEGO_TINY", None)
     env = {**base_env, **(env or {})}
-    for source in tutorial_notebooks(only):
-        executed, log_path = out / source.name, out / f"{source.stem}.log"
-        t0 = time.perf_counter()
-        cmd = [sys.executable, "-m", "papermill", str(source), str(executed), "--cwd", str(source.parent),
-               "--no-progress-bar", "--log-level", "WARNING"]
-        with open(log_path, "w") as log_file:
-            proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                    start_new_session=True)
-        try:
-            rc = proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
+    sources = tutorial_notebooks(only)
+    _STOPPING.clear()
+    pool = ThreadPoolExecutor(max_workers=workers)
+    try:
+        futures = [pool.submit(_execute_tutorial, source, out, env, timeout, log) for source in sources]
+        results = [f.result() for f in futures]
+    except KeyboardInterrupt:
+        _STOPPING.set()
+        with _CHILDREN_LOCK:
+            children = list(_CHILDREN.values())
+        for proc in children:
             terminate_tree(proc)
-            rc = -1
-        except KeyboardInterrupt:
-            terminate_tree(proc)
-            raise
-        seconds = round(time.perf_counter() - t0, 1)
-        summary["seconds"][source.stem] = seconds
-        if rc == 0:
-            html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],
-                                  capture_output=True, text=True)
-            if html.returncode == 0:
-                log_path.unlink(missing_ok=True)
-                summary["ok"].append(source.stem)
-                log(f"ok      tutorial {source.stem} ({seconds:.0f} s)")
-                continue
-            log_path.write_text(html.stdout + html.stderr)
-        summary["failed"].append(source.stem)
-        log(f"FAILED  tutorial {source.stem} ({seconds:.0f} s): {_error_line(log_path.read_text(errors='replace'))}"
-            f" (log: {log_path})")
+        raise
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+    summary = {"ok": [n for n, ok, _ in results if ok], "failed": [n for n, ok, _ in results if not ok],
+               "seconds": {n: sec for n, _, sec in results}}
     atomic.write_json(out / "summary.json", summary)
     return summary
+
+
+def _execute_tutorial(source: Path, out: Path, env: dict[str, str], timeout: float | None,
+                      log) -> tuple[str, bool, float]:
+    """One tutorial into OUT/<name>.ipynb and .html -> (name, ok, seconds); a failure's log stays in OUT/<name>.log."""
+    executed, log_path = out / source.name, out / f"{source.stem}.log"
+    t0 = time.perf_counter()
+    cmd = [sys.executable, "-m", "papermill", str(source), str(executed), "--cwd", str(source.parent),
+           "--no-progress-bar", "--log-level", "WARNING"]
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                start_new_session=True)
+    with _CHILDREN_LOCK:
+        _CHILDREN[proc.pid] = proc
+    try:
+        rc = proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        terminate_tree(proc)
+        rc = -1
+    finally:
+        with _CHILDREN_LOCK:
+            _CHILDREN.pop(proc.pid, None)
+    seconds = round(time.perf_counter() - t0, 1)
+    if rc == 0:
+        html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],
+                              capture_output=True, text=True)
+        if html.returncode == 0:
+            log_path.unlink(missing_ok=True)
+            log(f"ok      tutorial {source.stem} ({seconds:.0f} s)")
+            return source.stem, True, seconds
+        log_path.write_text(html.stdout + html.stderr)
+    if not _STOPPING.is_set():
+        log(f"FAILED  tutorial {source.stem} ({seconds:.0f} s): {_error_line(log_path.read_text(errors='replace'))}"
+            f" (log: {log_path})")
+    return source.stem, False, seconds

@@ -447,10 +447,15 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
 
 
 def test_tutorials_are_executed_into_notebook_and_html(tmp_path):
-    summary = sweep.execute_tutorials(tmp_path / "tutorials", only=["02"], env={"LEGO_TINY": "1"}, log=lambda *_: None)
-    assert summary["ok"] == ["02_blocks"] and summary["failed"] == []
+    summary = sweep.execute_tutorials(tmp_path / "tutorials", only=["03", "02"], env={"LEGO_TINY": "1"},
+                                      log=lambda *_: None, workers=2)
+    assert summary["ok"] == ["02_blocks", "03_data"] and summary["failed"] == []  # the tutorials' order
+    assert list(summary["seconds"]) == ["02_blocks", "03_data"]
+    assert json.loads((tmp_path / "tutorials" / "summary.json").read_text()) == summary
     executed = nbformat.read(tmp_path / "tutorials" / "02_blocks.ipynb", as_version=4)
     assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")
     assert (tmp_path / "tutorials" / "02_blocks.html").stat().st_size > 10_000
     with pytest.raises(UsageError, match="no tutorial matches"):
         sweep.tutorial_notebooks(["99"])
+    with pytest.raises(UsageError, match="--workers 0"):
+        sweep.execute_tutorials(tmp_path / "tutorials", only=["02"], workers=0)

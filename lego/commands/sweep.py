@@ -49,6 +49,7 @@ def register(sub) -> None:
     t.add_argument("--out", default="results/tutorials", metavar="DIR")
     t.add_argument("--only", metavar="PREFIX[,...]", help="e.g. 01,04 (default: every notebooks/0*.ipynb)")
     t.add_argument("--timeout", type=float, default=None, metavar="S", help="stop a tutorial after S seconds")
+    t.add_argument("--workers", type=int, default=1, metavar="K", help="tutorials at a time (one thread each)")
     t.set_defaults(func=run_tutorials)
 
     c = sub.add_parser("collect", help="build results/<ablation>.csv/.md/.tex and figures from the run folders")
@@ -61,7 +62,7 @@ def register(sub) -> None:
 def run_tutorials(args) -> int:
     from lego.sweep import execute_tutorials
 
-    summary = execute_tutorials(args.out, only=_only(args.only), timeout=args.timeout)
+    summary = execute_tutorials(args.out, only=_only(args.only), timeout=args.timeout, workers=args.workers)
     print(f"tutorials: {len(summary['ok'])} ok, {len(summary['failed'])} failed; {args.out}")
     return 1 if summary["failed"] else 0
 
@@ -117,7 +118,7 @@ def run_sweep(args) -> int:
     if args.tutorials:
         from lego.sweep import execute_tutorials
 
-        tut = execute_tutorials(args.tutorials)
+        tut = execute_tutorials(args.tutorials, workers=args.workers)
         record["tutorials"] = tut
         failed_tutorials = tut["failed"]
     record["wall_seconds_total"] = round(time.perf_counter() - t0, 1)

@@ -95,6 +95,11 @@ def chance(rng, p):
     return bool(rng.uniform() < p)
 
 
+def draw_size(rng, ranges) -> tuple[float, ...]:
+    """One uniform draw per (lo, hi) range, in order: e.g. the (height, width, depth) of a box."""
+    return tuple(U(rng, lo, hi) for lo, hi in ranges)
+
+
 # ------------------------------------------------------------------ generators
 # Frame while building: x front, y up, z across; any units (normalised afterwards).
 
@@ -289,16 +294,14 @@ def gen_sofa(rng, pal: Palette) -> list[Part]:
     return parts
 
 
+# (height, width, depth) ranges of each kind, in the order the kind is drawn
+CABINET_SIZES = {"wardrobe": ((1.5, 2.1), (0.8, 1.4), (0.45, 0.65)), "dresser": ((0.7, 1.2), (0.8, 1.6), (0.4, 0.6)),
+                 "nightstand": ((0.45, 0.7), (0.4, 0.6), (0.35, 0.5)), "low": ((0.4, 0.6), (1.2, 2.0), (0.35, 0.5))}
+
+
 def gen_cabinet(rng, pal: Palette) -> list[Part]:
-    kind = rng.choice(["wardrobe", "dresser", "nightstand", "low"])
-    if kind == "wardrobe":
-        h, w, d = U(rng, 1.5, 2.1), U(rng, 0.8, 1.4), U(rng, 0.45, 0.65)
-    elif kind == "dresser":
-        h, w, d = U(rng, 0.7, 1.2), U(rng, 0.8, 1.6), U(rng, 0.4, 0.6)
-    elif kind == "nightstand":
-        h, w, d = U(rng, 0.45, 0.7), U(rng, 0.4, 0.6), U(rng, 0.35, 0.5)
-    else:
-        h, w, d = U(rng, 0.4, 0.6), U(rng, 1.2, 2.0), U(rng, 0.35, 0.5)
+    kind = rng.choice(list(CABINET_SIZES))
+    h, w, d = draw_size(rng, CABINET_SIZES[kind])
     foot = U(rng, 0.05, 0.15) if chance(rng, 0.5) else 0.0
     parts = [box((0, foot + h / 2, 0), (d, h, w), pal.main)]
     if foot:
@@ -513,14 +516,16 @@ def gen_lamp(rng, pal: Palette) -> list[Part]:
     return parts
 
 
+SPEAKER_SIZES = {"bookshelf": ((0.3, 0.45), (0.18, 0.28), (0.2, 0.3)), "tower": ((0.8, 1.2), (0.2, 0.32), (0.25, 0.4)),
+                 "round": ((0.3, 0.45), (0.18, 0.28), (0.2, 0.3)), "sub": None}  # sub: a cube, one draw
+
+
 def gen_speaker(rng, pal: Palette) -> list[Part]:
-    kind = rng.choice(["bookshelf", "tower", "round", "sub"])
-    if kind == "tower":
-        h, w, d = U(rng, 0.8, 1.2), U(rng, 0.2, 0.32), U(rng, 0.25, 0.4)
-    elif kind == "sub":
+    kind = rng.choice(list(SPEAKER_SIZES))
+    if kind == "sub":  # a cube
         h = w = d = U(rng, 0.35, 0.5)
     else:
-        h, w, d = U(rng, 0.3, 0.45), U(rng, 0.18, 0.28), U(rng, 0.2, 0.3)
+        h, w, d = draw_size(rng, SPEAKER_SIZES[kind])
     foot = U(rng, 0.02, 0.06) if chance(rng, 0.35) else 0.0
     if kind == "round":
         parts = [cylinder((0, foot, 0), (0, foot + h, 0), w / 2, pal.main, sides=20)]
@@ -783,11 +788,10 @@ def generate(out: str | os.PathLike, objects_per_category: int, seed: int = 0, w
              progress: bool = True) -> Path:
     """Write the dataset under `out` (created); returns its root. Skips the work when `out`
     already holds the same request; refuses any other non-empty folder."""
+    import shutil
     from multiprocessing import get_context
 
     from tqdm import tqdm
-
-    import shutil
 
     root = Path(out)
     n = int(objects_per_category)

@@ -49,9 +49,12 @@ class MultiHeadAttention(nn.Module):
         """
         d = self.d_model
         w, b = self.in_proj.weight, self.in_proj.bias
-        q = F.linear(x, w[:d], b[:d])  # (b, t, d)
+        # one product for self-attention and a split (not slices) of the weight for cross-attention: the
+        # backward of a slice fills a zero (3d, d) gradient per slice and adds them (~20% of a CPU training step)
+        w_q, w_kv = w.split([d, 2 * d])
+        b_q, b_kv = b.split([d, 2 * d])
         if memory is None:
-            k, v = F.linear(x, w[d:], b[d:]).chunk(2, dim=-1)
+            q, k, v = F.linear(x, w, b).chunk(3, dim=-1)  # (b, t, d) each
             k, v = (rearrange(t, "b t (h e) -> b h t e", h=self.n_heads) for t in (k, v))
             if cache is not None:
                 if cache.k is not None:
@@ -60,10 +63,12 @@ class MultiHeadAttention(nn.Module):
         elif cache is not None and cache.k is not None:
             k, v = cache.k, cache.v  # memory keys/values, computed at the first decoding step
         else:
-            k, v = F.linear(memory, w[d:], b[d:]).chunk(2, dim=-1)
+            k, v = F.linear(memory, w_kv, b_kv).chunk(2, dim=-1)
             k, v = (rearrange(t, "b s (h e) -> b h s e", h=self.n_heads) for t in (k, v))
             if cache is not None:
                 cache.k, cache.v = k, v
+        if memory is not None:
+            q = F.linear(x, w_q, b_q)  # (b, t, d)
         q = rearrange(q, "b t (h e) -> b h t e", h=self.n_heads)
         p = self.dropout if self.training else 0.0
         if need_weights:
