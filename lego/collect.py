@@ -256,6 +256,12 @@ def table_views(groups: dict[Any, Group], paper: list[dict], table: str) -> list
     return sorted(ours | theirs) or list(DEFAULT_VIEWS)
 
 
+def _extra_row(ablation: str, value, metric: str, **fields) -> dict[str, Any]:
+    """One row of an extra table's CSV: the metric, the series label and setting of `value`, then `fields`."""
+    abl = ABLATIONS[ablation]
+    return {"metric": metric, "series": abl.label(value), "setting": abl.setting(value), **fields}
+
+
 def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str | None) -> Table:
     abl = ABLATIONS[ablation]
     finished, failed = scan_runs(results_dir, ablation)
@@ -276,9 +282,8 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
             rows.append([ABLATIONS[ablation].label(value), _count(run_p, g.status), _count(m_p, g.status),
                          _count(paper_p, "–")])
             for metric, v, pv in (("params_run", run_p, None), ("params_paper_m", m_p, paper_p)):
-                t.csv_extra.append({"metric": metric, "series": ABLATIONS[ablation].label(value),
-                                    "setting": ABLATIONS[ablation].setting(value), "ours_mean": v, "paper": pv,
-                                    "status": "ok" if v is not None else g.status})
+                t.csv_extra.append(_extra_row(ablation, value, metric, ours_mean=v, paper=pv,
+                                              status="ok" if v is not None else g.status))
         t.extras.append(("Parameter counts (a shared layer counted once)", header, rows))
     if ablation == "decoding_schemes":
         header = ["scheme", "forward time, ms (median)", "peak memory, MB", "batch x views", "device"]
@@ -291,9 +296,8 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
             rows.append([ABLATIONS[ablation].label(value), _pm(tm, ts, 1, g.status), _pm(mm, ms, 1, g.status), shape,
                          inf.get("device", "")])
             for metric, v, s in (("time_ms", tm, ts), ("peak_memory_mb", mm, ms)):
-                t.csv_extra.append({"metric": metric, "series": ABLATIONS[ablation].label(value),
-                                    "setting": ABLATIONS[ablation].setting(value), "ours_mean": v, "ours_std": s,
-                                    "status": "ok" if v is not None else g.status})
+                t.csv_extra.append(_extra_row(ablation, value, metric, ours_mean=v, ours_std=s,
+                                              status="ok" if v is not None else g.status))
         method = next((g.runs[0].get("extra", {}).get("inference", {}).get("memory_method")
                        for g in groups.values() if g.runs), None)
         t.extras.append(("Inference cost of one forward pass on a fixed batch (random images; the paper reports "
@@ -316,10 +320,9 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
                     missing = "missing" if g.status == "ok" else g.status
                     cell = Cell(mean, std, n, missing if mean is None else "ok", pv)
                     row.append(cell.text())
-                    t.csv_extra.append({"metric": metric, "series": ABLATIONS[ablation].label(value),
-                                        "setting": ABLATIONS[ablation].setting(value), "views": 1, "category": cat,
-                                        "ours_mean": mean, "ours_std": std, "n_seeds": n, "status": cell.status,
-                                        "paper": pv, "table": "single_view_per_category"})
+                    t.csv_extra.append(_extra_row(ablation, value, metric, views=1, category=cat, ours_mean=mean,
+                                                  ours_std=std, n_seeds=n, status=cell.status, paper=pv,
+                                                  table="single_view_per_category"))
             for s in baseline_series(groups, [1], None if cat == "overall" else cat):
                 for metric, _ in METRICS:
                     c = s.cells[metric][1]

@@ -216,6 +216,15 @@ def terminate_tree(proc: subprocess.Popen, grace: float = 5.0) -> None:
         proc.wait(timeout=grace)
 
 
+def stop_children() -> None:
+    """On Ctrl-C or SIGTERM: mark the sweep as stopping and stop every papermill child it started."""
+    _STOPPING.set()
+    with _CHILDREN_LOCK:
+        children = list(_CHILDREN.values())
+    for proc in children:
+        terminate_tree(proc)
+
+
 def mark_interrupted(run: Run) -> None:
     """status.json of a run stopped by Ctrl-C: "interrupted" (pending again for the next sweep)."""
     status = read_json(run.run_dir / "status.json") or {}
@@ -349,11 +358,7 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
                 bar.set_postfix(ok=ok, failed=len(executed) - ok, skipped=skipped, refresh=False)
                 bar.update()
     except KeyboardInterrupt:
-        _STOPPING.set()
-        with _CHILDREN_LOCK:
-            children = list(_CHILDREN.values())
-        for proc in children:
-            terminate_tree(proc)
+        stop_children()
         for run in inflight.values():
             mark_interrupted(run)
         raise
@@ -497,11 +502,7 @@ def execute_tutorials(out_dir: str | os.PathLike = "results/tutorials", *, only:
         futures = [pool.submit(_execute_tutorial, source, out, env, timeout, log) for source in sources]
         results = [f.result() for f in futures]
     except KeyboardInterrupt:
-        _STOPPING.set()
-        with _CHILDREN_LOCK:
-            children = list(_CHILDREN.values())
-        for proc in children:
-            terminate_tree(proc)
+        stop_children()
         raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)

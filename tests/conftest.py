@@ -17,11 +17,13 @@ import pytest  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    """A 9-object dataset in the 3D-R2N2 layout (3 categories x 1 train, 1 val, 1 test); modules may override it."""
+def data(request, tmp_path_factory):
+    """A dataset in the 3D-R2N2 layout, one per test module: 3 categories x (train, val, test) objects,
+    (1, 1, 1) unless the module sets DATA_OBJECTS = (n_train, n_val, n_test)."""
     from data_fixtures import make_r2n2_dataset
 
-    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=1, n_val=1, n_test=1)
+    n_train, n_val, n_test = getattr(request.module, "DATA_OBJECTS", (1, 1, 1))
+    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=n_train, n_val=n_val, n_test=n_test)
 
 
 @pytest.fixture(scope="module")

@@ -43,12 +43,15 @@ def _rendering(rng: np.random.Generator, view: int, size: int) -> np.ndarray:
     return img
 
 
-def _box_grid(rng: np.random.Generator, n: int = 32) -> np.ndarray:
+def box(lo, hi, n: int = 32) -> np.ndarray:
+    """An (n, n, n) boolean grid, True on the box [lo, hi) (per axis)."""
     grid = np.zeros((n, n, n), bool)
-    lo = rng.integers(2, 12, 3)
-    hi = rng.integers(18, 30, 3)
     grid[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
     return grid
+
+
+def _box_grid(rng: np.random.Generator, n: int = 32) -> np.ndarray:
+    return box(rng.integers(2, 12, 3), rng.integers(18, 30, 3), n)
 
 
 def write_object(root: Path, taxonomy_id: str, mid: str, rng: np.random.Generator, *, n_views: int = 24,

@@ -10,7 +10,6 @@ import pytest
 import torch
 from PIL import Image
 
-from data_fixtures import make_r2n2_dataset
 from lego import config as C
 from lego.checkpoint import load_model, save_model
 from lego.cli import main
@@ -63,11 +62,6 @@ def test_derived_lists():
     assert "lr" not in C.resumable_fields()
     a, b = C.resolve("tiny"), C.resolve("tiny", {"threshold": 0.4, "log_every_steps": 1})
     assert C.model_identity(a) == C.model_identity(b) != C.model_identity(C.resolve("tiny", {"lr": 0.5}))
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=1, n_val=1, n_test=1)
 
 
 def _checkpoint(tmp_path, overrides: dict) -> tuple:

@@ -58,35 +58,22 @@ def test_clean_dataset_exits_0(clean, capsys):
     assert rc == 0 and "OK" in out and "2 object" in out
 
 
-def test_missing_png(root, capsys):
-    p = rdir(root) / "05.png"
-    p.unlink()
-    assert_reported(root, capsys, p, "missing")
-
-
-def test_unreadable_png(root, capsys):
-    p = rdir(root) / "06.png"
-    p.write_bytes(b"not a png at all")
-    assert_reported(root, capsys, p, "unreadable")
-
-
-def test_truncated_png(root, capsys):
-    p = rdir(root) / "07.png"
+def _truncated_png(p):
     Image.fromarray(np.random.default_rng(0).integers(0, 256, (137, 137, 4), dtype=np.uint8)).save(p)
     p.write_bytes(p.read_bytes()[:2000])
-    assert_reported(root, capsys, p, "unreadable")
 
 
-def test_wrong_image_size(root, capsys):
-    p = rdir(root) / "08.png"
-    Image.new("RGBA", (128, 137)).save(p)
-    assert_reported(root, capsys, p, "128x137, expected 137x137")
-
-
-def test_wrong_image_mode(root, capsys):
-    p = rdir(root) / "09.png"
-    Image.new("RGB", (137, 137)).save(p)
-    assert_reported(root, capsys, p, "mode RGB, expected RGBA")
+@pytest.mark.parametrize("name, spoil, words", [
+    ("05.png", lambda p: p.unlink(), "missing"),
+    ("06.png", lambda p: p.write_bytes(b"not a png at all"), "unreadable"),
+    ("07.png", _truncated_png, "unreadable"),
+    ("08.png", lambda p: Image.new("RGBA", (128, 137)).save(p), "128x137, expected 137x137"),
+    ("09.png", lambda p: Image.new("RGB", (137, 137)).save(p), "mode RGB, expected RGBA"),
+], ids=["missing", "not-a-png", "truncated", "wrong-size", "wrong-mode"])
+def test_bad_rendering_is_reported(root, capsys, name, spoil, words):
+    p = rdir(root) / name
+    spoil(p)
+    assert_reported(root, capsys, p, words)
 
 
 def test_truncated_binvox(root, capsys):

@@ -10,7 +10,6 @@ import pytest
 import torch
 from PIL import Image
 
-from data_fixtures import make_r2n2_dataset
 from lego.checkpoint import load_model, save_model
 from lego.config import resolve
 from lego.evaluate import evaluate, volumes_for_views, write_results
@@ -18,9 +17,7 @@ from lego.views import parse_views
 from lego.model import build_model
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=2, n_val=1, n_test=2)
+DATA_OBJECTS = (2, 1, 2)  # per category: train, val, test (the `data` fixture of conftest)
 
 
 @pytest.fixture(scope="module")

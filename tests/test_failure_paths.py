@@ -255,18 +255,18 @@ def test_predict_decompression_bomb(capsys, tmp_path, ckpt):
     def chunk(kind: bytes, body: bytes) -> bytes:
         return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
 
-    bomb = tmp_path / "bomb.png"  # a 30000x30000 header with almost no data
-    bomb.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 30000, 30000, 8, 2, 0, 0, 0))
-                     + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
-    code, err, _ = run(capsys, "predict", "--ckpt", ckpt, bomb, "--out", tmp_path / "p")
-    assert code == 1
-    assert_one_line(err, str(bomb), "too large", "8192x8192")
-    big = tmp_path / "big.png"  # under PIL's own limit, over ours: refused before decoding
-    big.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 9000, 9000, 8, 2, 0, 0, 0))
-                    + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
-    code, err, _ = run(capsys, "predict", "--ckpt", ckpt, big, "--out", tmp_path / "p")
-    assert code == 1
-    assert_one_line(err, str(big), "9000x9000", "8192x8192")
+    def header_only_png(name: str, side: int) -> Path:  # a side x side RGB header with almost no data
+        path = tmp_path / name
+        path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", side, side, 8, 2, 0, 0, 0))
+                         + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
+        return path
+
+    # a decompression bomb, and one under PIL's own limit but over ours: both refused before decoding
+    for path, words in ((header_only_png("bomb.png", 30000), ("too large", "8192x8192")),
+                        (header_only_png("big.png", 9000), ("9000x9000", "8192x8192"))):
+        code, err, _ = run(capsys, "predict", "--ckpt", ckpt, path, "--out", tmp_path / "p")
+        assert code == 1
+        assert_one_line(err, str(path), *words)
 
 
 def test_predict_out_is_an_existing_file(capsys, tmp_path, ckpt):

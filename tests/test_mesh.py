@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
+import data_fixtures
 from lego.errors import UsageError
 from lego.mesh import export_mesh, voxels_to_mesh
 from lego.metrics import surface_triangles
@@ -12,9 +13,7 @@ N = 16
 
 
 def box(lo, hi, n=N):
-    g = np.zeros((n, n, n), dtype=bool)
-    g[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = True
-    return g
+    return data_fixtures.box(lo, hi, n)
 
 
 BOX = box((3, 4, 5), (9, 12, 11))

@@ -9,6 +9,7 @@ from scipy.ndimage import binary_dilation, gaussian_filter
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+import data_fixtures
 from lego.errors import UsageError
 from lego.metrics import close_flags, fscore, fscore_points, iou, sample_surface, surface_triangles
 
@@ -16,9 +17,7 @@ N = 32
 
 
 def box(lo, hi, n=N):
-    g = np.zeros((n, n, n), dtype=bool)
-    g[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = True
-    return g
+    return data_fixtures.box(lo, hi, n)
 
 
 SMALL = box((12, 12, 12), (18, 18, 18))  # small surface: dense samples, F of identical grids near 1

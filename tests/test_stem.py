@@ -24,9 +24,7 @@ OVERRIDES = ["stem=pretrained", "stem_steps=2", "max_steps=3", "batch_size=4", "
 KW = dict(preset="tiny", progress=False, model_summary=False)
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=3, n_val=1, n_test=1)
+DATA_OBJECTS = (3, 1, 1)  # per category: train, val, test (the `data` fixture of conftest)
 
 
 @pytest.fixture(scope="module")

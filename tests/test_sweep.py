@@ -354,22 +354,26 @@ def test_paper_tables_parse_and_spot_check():
         assert r["metric"] == "params" or -1 < r["value"] < 1
     assert counts == {"multi_view_comparison": 128, "view_count_vs_query_count": 126, "training_view_counts": 90,
                       "weight_sharing": 56, "comparison_decoding_schemes": 72, "comparison_single_view": 364}
-    # values read off the .tex by hand
-    assert _value(paper, "multi_view_comparison", "LegoFormer-M", "", 1, "iou") == 0.519
-    assert _value(paper, "multi_view_comparison", "LegoFormer-M", "", 20, "fscore") == 0.473
-    assert _value(paper, "multi_view_comparison", "LegoFormer-S", "", 1, "fscore") == 0.404
-    assert _value(paper, "multi_view_comparison", "Pix2Vox++/A", "", 16, "iou") == 0.718
-    assert _value(paper, "multi_view_comparison", "3D-R2N2", "", 4, "fscore") == 0.378
-    assert _value(paper, "view_count_vs_query_count", "LegoFormer-M", "n_queries=12", 4, "iou") == 0.695
-    assert _value(paper, "view_count_vs_query_count", "LegoFormer-M", "n_queries=2", 20, "fscore") == 0.390
-    assert _value(paper, "training_view_counts", "LegoFormer-M", "train_views=0", 1, "iou") == 0.601
-    assert _value(paper, "training_view_counts", "Pix2Vox++/A", "", 20, "fscore") == 0.462
-    assert _value(paper, "weight_sharing", "LegoFormer-M", "share_layers=true", 5, "fscore") == 0.438
-    assert _value(paper, "weight_sharing", "LegoFormer-M", "share_layers=false", None, "params", "") == 168e6
-    assert _value(paper, "comparison_decoding_schemes", "LegoFormer-M", "scheme=naive_nar", 12, "fscore") == 0.486
-    assert _value(paper, "comparison_single_view", "IM-Net", "", 1, "iou", "airplane") == 0.702
-    assert _value(paper, "comparison_single_view", "LegoFormer-S", "", 1, "fscore", "watercraft") == 0.386
-    assert _value(paper, "comparison_single_view", "Pix2Vox++/A", "", 1, "fscore", "speaker") == 0.152
+    # values read off the .tex by hand: (table, model, setting, views, metric[, category]), value
+    spot = [
+        (("multi_view_comparison", "LegoFormer-M", "", 1, "iou"), 0.519),
+        (("multi_view_comparison", "LegoFormer-M", "", 20, "fscore"), 0.473),
+        (("multi_view_comparison", "LegoFormer-S", "", 1, "fscore"), 0.404),
+        (("multi_view_comparison", "Pix2Vox++/A", "", 16, "iou"), 0.718),
+        (("multi_view_comparison", "3D-R2N2", "", 4, "fscore"), 0.378),
+        (("view_count_vs_query_count", "LegoFormer-M", "n_queries=12", 4, "iou"), 0.695),
+        (("view_count_vs_query_count", "LegoFormer-M", "n_queries=2", 20, "fscore"), 0.390),
+        (("training_view_counts", "LegoFormer-M", "train_views=0", 1, "iou"), 0.601),
+        (("training_view_counts", "Pix2Vox++/A", "", 20, "fscore"), 0.462),
+        (("weight_sharing", "LegoFormer-M", "share_layers=true", 5, "fscore"), 0.438),
+        (("weight_sharing", "LegoFormer-M", "share_layers=false", None, "params", ""), 168e6),
+        (("comparison_decoding_schemes", "LegoFormer-M", "scheme=naive_nar", 12, "fscore"), 0.486),
+        (("comparison_single_view", "IM-Net", "", 1, "iou", "airplane"), 0.702),
+        (("comparison_single_view", "LegoFormer-S", "", 1, "fscore", "watercraft"), 0.386),
+        (("comparison_single_view", "Pix2Vox++/A", "", 1, "fscore", "speaker"), 0.152),
+    ]
+    for key, value in spot:
+        assert _value(paper, *key) == value, key
     assert not [r for r in paper if r["model"] == "Pix2Vox/F" and r["metric"] == "fscore"
                 and r["table"] == "comparison_single_view"]  # "-" in the paper
 

@@ -9,7 +9,6 @@ import pytest
 import pytorch_lightning as pl
 import torch
 
-from data_fixtures import make_r2n2_dataset
 from lego.config import resolve
 from lego.errors import ConfigError
 from lego.lit import LitLegoFormer, lr_factor
@@ -22,9 +21,17 @@ BASE = ["batch_size=4", "val_every_steps=3", "log_every_steps=1", "train_views=0
 KW = dict(preset="tiny", progress=False, model_summary=False)
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    return make_r2n2_dataset(tmp_path_factory.mktemp("r2n2"), n_train=3, n_val=1, n_test=1)
+DATA_OBJECTS = (3, 1, 1)  # per category: train, val, test (the `data` fixture of conftest)
+
+
+def lr_trace(opt, sched, steps: int) -> list[float]:
+    """The learning rate of each of `steps` optimizer steps under the scheduler."""
+    lrs = []
+    for _ in range(steps):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    return lrs
 
 
 class Recorder(pl.Callback):
@@ -72,11 +79,7 @@ def test_warmup_schedule_follows_reference():
     conf = lit.configure_optimizers()
     opt, sched = conf["optimizer"], conf["lr_scheduler"]["scheduler"]
     assert isinstance(opt, torch.optim.Adagrad) and conf["lr_scheduler"]["interval"] == "step"
-    lrs = []
-    for _ in range(25):
-        lrs.append(opt.param_groups[0]["lr"])
-        opt.step()
-        sched.step()
+    lrs = lr_trace(opt, sched, 25)
     assert lrs[0] == pytest.approx(0.001)  # (0 + 1) / 10
     assert lrs[5] == pytest.approx(0.006)  # warmup / 2
     assert lrs[9] == pytest.approx(0.01) and lrs[10] == pytest.approx(0.01)  # warmup reached
@@ -89,11 +92,7 @@ def test_cosine_schedule_decays_to_zero_after_warmup():
     cfg = resolve("tiny", ["warmup_steps=10", "lr=0.01", "lr_schedule=cosine", "max_steps=30"])
     conf = LitLegoFormer(cfg).configure_optimizers()
     opt, sched = conf["optimizer"], conf["lr_scheduler"]["scheduler"]
-    lrs = []
-    for _ in range(32):
-        lrs.append(opt.param_groups[0]["lr"])
-        opt.step()
-        sched.step()
+    lrs = lr_trace(opt, sched, 32)
     assert lrs[0] == pytest.approx(0.001) and lrs[10] == pytest.approx(0.01)  # the same warm-up
     assert lrs[20] == pytest.approx(0.005)  # half way down the cosine
     assert lrs[30] == pytest.approx(0.0, abs=1e-12) and lrs[31] == pytest.approx(0.0, abs=1e-12)
