@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lego import atomic, discussion
-from lego.ablations import ABLATIONS, parse_names
+from lego.ablations import ABLATIONS, ablation_config, parse_names
 from lego.atomic import read_json
 from lego.data.taxonomy import CATEGORIES
 from lego.errors import UsageError
@@ -163,13 +163,13 @@ class Cell:
     mean: float | None
     std: float | None
     n: int
-    status: str  # ok | missing | failed | baseline | derived
+    status: str  # ok | missing | failed | baseline | derived | n/a (a metric the model does not have)
     paper: float | None
 
     def text(self, tex: bool = False, digits: int = 3) -> str:
         pm = "$\\pm$" if tex else " ± "
         if self.mean is None:
-            ours = "—" if self.status in ("baseline", "derived") else self.status
+            ours = "—" if self.status in ("baseline", "derived", "n/a") else self.status
         else:
             ours = fmt(self.mean, digits) + (f"{pm}{fmt(self.std, digits)}" if self.std is not None else "")
         if self.paper is None:
@@ -199,11 +199,19 @@ def ours_series(ablation: str, groups: dict[Any, Group], paper: list[dict], view
                 if ablation == "main_results" and value == "s" and k != 1 and mean is None:
                     row[k] = Cell(None, None, 0, "derived", pv.get(k))  # -S is a single-view model
                     continue
+                if metric == "block_coverage" and mean is None and not has_parts(ablation, value):
+                    row[k] = Cell(None, None, 0, "n/a", None)  # a naive scheme: no parts, nothing to cover
+                    continue
                 missing = "missing" if g.status == "ok" else g.status  # e.g. a view count that was not evaluated
                 row[k] = Cell(mean, std, n, missing if mean is None else "ok", pv.get(k))
             cells[metric] = row
         out.append(Series(ABLATIONS[ablation].label(value), "ours", cells, ABLATIONS[ablation].setting(value)))
     return out
+
+
+def has_parts(ablation: str, value) -> bool:
+    """Whether the setting's model is built from parts (z, y, x blocks: scheme lego); the naive schemes are not."""
+    return ablation_config(ablation, "tiny", value).scheme == "lego"
 
 
 def baseline_series(groups: dict[Any, Group], views: list[int], category: str | None = None) -> list[Series]:

@@ -302,6 +302,23 @@ def test_collector_cells_mean_std_missing_failed(tmp_path):
     assert "query_count" in (results / "tables.md").read_text() or "queries" in (results / "tables.md").read_text()
 
 
+def test_block_coverage_of_a_naive_scheme_is_not_applicable(tmp_path):
+    results = tmp_path / "results"
+    lego_run = _metrics("decoding_schemes", "lego", 0, 0.6)
+    for k in lego_run["overall"].values():
+        k["block_coverage"] = 0.5
+    _write(results, lego_run)
+    _write(results, _metrics("decoding_schemes", "naive", 0, 0.5))  # no parts: no block_coverage in its metrics
+    collect.collect(results, only=["decoding_schemes"], paper_dir=PAPER)
+    cell = {(r["series"], r["metric"], r["views"]): r for r in _rows(results / "decoding_schemes.csv")}
+    assert cell[("Naive", "block_coverage", "4")]["status"] == "n/a"
+    assert cell[("LegoFormer-M", "block_coverage", "4")]["ours_mean"] == "0.5"
+    assert cell[("Naive-nAR", "block_coverage", "4")]["status"] == "n/a"  # no run, and nothing to miss either
+    assert cell[("Naive", "iou", "4")]["status"] == "ok"
+    md = (results / "decoding_schemes.md").read_text()
+    assert "| 4 | — | — | — | 0.500 |" in md.split("**block coverage")[1]  # the views-as-rows coverage table
+
+
 def test_collector_extras_and_presets(tmp_path):
     results = tmp_path / "results"
     m = _metrics("weight_sharing", True, 0, 0.4)
