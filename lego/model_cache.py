@@ -132,13 +132,22 @@ def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathL
     return out
 
 
+def make_synthetic(root: str | os.PathLike, preset: str, seed: int = 0, *, progress: bool = False) -> Path:
+    """`lego.data.synth.generate` of `preset` into `root`, once: under a lock beside it (.<name>.lock), so that
+    processes asking at the same time (tutorials executed in parallel) wait for the first instead of
+    generating into the same folder; the later ones find the dataset made and return at once."""
+    from lego.data.synth import PRESETS, generate
+
+    root = Path(root)
+    with file_lock(root.parent / f".{root.name}.lock"):
+        return generate(root, PRESETS[preset], seed=seed, progress=progress)
+
+
 def ensure_data(data_dir: str | os.PathLike) -> Path:
     """The dataset root; data/synthetic-tiny and data/synthetic-small are made when missing (seed 0)."""
     root = project_path(data_dir)
     name = root.name
     if not root.exists() and name.startswith("synthetic-") and name[len("synthetic-"):] in ("tiny", "small"):
-        from lego.data.synth import PRESETS, generate
-
-        generate(root, PRESETS[name[len("synthetic-"):]], 0, progress=False)
+        make_synthetic(root, name[len("synthetic-"):])
     data_fingerprint(root)  # a one-line DataError unless it is a dataset
     return root

@@ -175,3 +175,27 @@ def test_silhouette_check_command(dataset, tmp_path, capsys):
 def test_synth_command_rejects_an_unknown_preset(tmp_path, capsys):
     assert main(["data", "synth", "--out", str(tmp_path / "d"), "--preset", "huge"]) == 2
     assert "tiny" in capsys.readouterr().err
+
+
+
+def _make_tiny(root: str) -> None:
+    from lego.model_cache import make_synthetic
+
+    make_synthetic(root, "tiny")
+
+
+def test_concurrent_requests_for_a_dataset_wait_for_the_first(tmp_path):
+    # two tutorials executed at once both ask for data/synthetic-tiny: without the lock both generated into
+    # the same .partial folder and one of them read a half-made dataset
+    import multiprocessing
+
+    root = tmp_path / "synthetic-tiny"
+    procs = [multiprocessing.get_context("fork").Process(target=_make_tiny, args=(str(root),)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=300)
+    assert [p.exitcode for p in procs] == [0, 0]
+    reference = synth.generate(tmp_path / "reference", synth.PRESETS["tiny"], seed=0, progress=False)
+    assert files(root) == files(reference)  # complete, and byte for byte what one request makes
+    assert not (tmp_path / "synthetic-tiny.partial").exists()
