@@ -161,20 +161,8 @@ def execute(run: Run, *, threads: int | None = None, timeout: float | None = Non
                "--log-level", "WARNING"]
         log_path = run.run_dir / LOG_FILE
         t0 = time.perf_counter()
-        with open(log_path, "w") as log_file:
-            proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=env, start_new_session=True, pass_fds=(owner_fd,))
-        with _CHILDREN_LOCK:
-            _CHILDREN[proc.pid] = proc
-        try:
-            rc = proc.wait(timeout=timeout)
-            timed_out = ""
-        except subprocess.TimeoutExpired:
-            terminate_tree(proc)
-            rc, timed_out = -1, f"\nTimeoutError: run exceeded {timeout:g} s"
-        finally:
-            with _CHILDREN_LOCK:
-                _CHILDREN.pop(proc.pid, None)
+        rc, stopped = run_child(cmd, log_path, env, timeout, pass_fds=(owner_fd,))
+        timed_out = f"\nTimeoutError: run exceeded {timeout:g} s" if stopped else ""
         output = log_path.read_text(errors="replace") + timed_out
         wall = round(time.perf_counter() - t0, 2)
         metrics = read_json(run.run_dir / "metrics.json")
@@ -192,6 +180,26 @@ def execute(run: Run, *, threads: int | None = None, timeout: float | None = Non
             status.update(status="failed", error=_error_line(output), log_tail=output[-4000:])
         atomic.write_json(run.run_dir / "status.json", status)
         return status
+
+
+def run_child(cmd: list[str], log_path: Path, env: dict[str, str], timeout: float | None,
+              pass_fds: tuple[int, ...] = ()) -> tuple[int, bool]:
+    """Run a papermill child in a session of its own, its output into `log_path` (a file, never a pipe,
+    so processes it leaves behind cannot block us), registered for `stop_children` while it runs.
+    -> (its return code, False), or (-1, True) after stopping it and everything under it at `timeout` seconds."""
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                start_new_session=True, pass_fds=pass_fds)
+    with _CHILDREN_LOCK:
+        _CHILDREN[proc.pid] = proc
+    try:
+        return proc.wait(timeout=timeout), False
+    except subprocess.TimeoutExpired:
+        terminate_tree(proc)
+        return -1, True
+    finally:
+        with _CHILDREN_LOCK:
+            _CHILDREN.pop(proc.pid, None)
 
 
 def terminate_tree(proc: subprocess.Popen, grace: float = 5.0) -> None:
@@ -519,19 +527,7 @@ def _execute_tutorial(source: Path, out: Path, env: dict[str, str], timeout: flo
     t0 = time.perf_counter()
     cmd = [sys.executable, "-m", "papermill", str(source), str(executed), "--cwd", str(source.parent),
            "--no-progress-bar", "--log-level", "WARNING"]
-    with open(log_path, "w") as log_file:
-        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                start_new_session=True)
-    with _CHILDREN_LOCK:
-        _CHILDREN[proc.pid] = proc
-    try:
-        rc = proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        terminate_tree(proc)
-        rc = -1
-    finally:
-        with _CHILDREN_LOCK:
-            _CHILDREN.pop(proc.pid, None)
+    rc, _ = run_child(cmd, log_path, env, timeout)
     seconds = round(time.perf_counter() - t0, 1)
     if rc == 0:
         html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],

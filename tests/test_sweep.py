@@ -203,6 +203,16 @@ def fake_notebooks(tmp_path) -> Path:
     return write_fake_ablation_notebook(tmp_path / "notebooks", FAKE)
 
 
+def test_a_run_past_its_timeout_is_stopped_and_recorded_as_failed(fake_data, tmp_path):
+    slow = write_fake_ablation_notebook(tmp_path / "notebooks", "import time\ntime.sleep(120)")
+    run = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
+                     model_cache=str(tmp_path / "models"))[0]
+    status = sweep.execute(run, timeout=8, notebook_dir=slow, log=lambda *_: None)
+    assert (status["status"], status["returncode"]) == ("failed", -1)
+    assert status["error"] == "TimeoutError: run exceeded 8 s"
+    assert status["wall_seconds"] < 60 and not sweep._CHILDREN  # stopped, and no longer registered
+
+
 def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_notebooks, tmp_path):
     runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
                       model_cache=str(tmp_path / "models"))
