@@ -30,6 +30,7 @@ dependencies:
       - "psutil>=5.9"
       - "pytest>=8.0"
       - "nbval>=0.11"
+      - "pytest-timeout>=2.2"
       - "pyyaml>=6.0"
       - "selenium>=4.20"
       - "psutil>=5.9"

@@ -7,7 +7,8 @@ Both paths run in this one process on one torch thread, alternating (full, featu
 --repeats times --steps training steps each; a step is everything a training step costs outside
 Lightning's loop: building the batch (the full path from the in-memory decoded images, with the
 preset's image pipeline; the feature path from the memory-mapped feature cache, with the same
-batch specs and views), forward, loss, backward and the optimizer step. CPU time is
+batch specs and views), forward, loss, backward, the optimizer step and, with ema_decay > 0, the
+update of the weights' moving average. CPU time is
 `time.process_time()` (this process's CPU, all threads). Prints a table, the median ms/step and
 samples per CPU-second of each, and their ratio (issue 11 asks for >= 2.5x).
 
@@ -50,6 +51,8 @@ def make_step(lit: LitLegoFormer, dataset, specs):
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if lit.ema is not None:  # ema_decay > 0: the moving average's update (LitLegoFormer.optimizer_step)
+            lit.ema.update_parameters(lit.model)
 
     return step
 

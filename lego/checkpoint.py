@@ -4,7 +4,8 @@
      "preset": str, "git_commit": str, "global_step": int, ...}
 
 `load_model` also accepts a Lightning checkpoint of `lego.lit.LitLegoFormer` (e.g. RUN_DIR/checkpoints/
-last.ckpt): its config is in "hyper_parameters" and its weights carry a "model." prefix.
+last.ckpt): its config is in "hyper_parameters" and its weights carry a "model." prefix (those of the weights'
+moving average, "ema.module.", when the run kept one: config field ema_decay).
 A checkpoint can be checked against a requested preset: only the fields whose role is "model"
 (`lego.config.model_fields()`) must agree; training, hardware, logging and evaluation fields may differ.
 """
@@ -73,7 +74,10 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise DataError(f"{path}: checkpoint holds a {type(raw).__name__}, expected a dict with config and state_dict")
     if "hyper_parameters" in raw and "config" in raw.get("hyper_parameters", {}):  # Lightning checkpoint
         hp = raw["hyper_parameters"]
-        state = {k[len("model."):]: v for k, v in raw["state_dict"].items() if k.startswith("model.")}
+        # a run with ema_decay > 0 delivers its moving average ("ema.module.*", lego.lit.LitLegoFormer.ema)
+        averaged = raw["state_dict"].get("ema.n_averaged")
+        prefix = "ema.module." if averaged is not None and int(averaged) > 0 else "model."
+        state = {k[len(prefix):]: v for k, v in raw["state_dict"].items() if k.startswith(prefix)}
         return {"format": "lightning", "config": hp["config"], "state_dict": state,
                 "preset": hp.get("preset", "custom"), "git_commit": "unknown", "global_step": raw.get("global_step")}
     if "config" not in raw or "state_dict" not in raw:

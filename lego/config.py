@@ -121,6 +121,8 @@ class LegoConfig:
     val_every_steps: int = _f(1000, LOGGING)  # validate every this many training steps
     log_every_steps: int = _f(50, LOGGING)
     num_workers: int = _f(2, HARDWARE)  # DataLoader workers
+    ema_decay: float = _f(0.0, TRAINING)  # > 0: keep an exponential moving average of the weights (torch's AveragedModel,
+    #   updated after every optimizer step); validation, model.pt and evaluation use the average. 0 = off (paper)
     augment: bool = _f(True, TRAINING)  # the public code's (Pix2Vox's) train-time augmentation: crop, colour jitter, noise, flip, RGB permutation
 
     # ---------------------------------------------------------------- hardware (passed to Lightning's Trainer)
@@ -215,6 +217,8 @@ class LegoConfig:
             raise bad("d_model", "a multiple of 4 (the 2D sin-cos positional encoding splits it in four)")
         if self.n_vox % self.vox_patch:
             raise bad("n_vox", f"a grid divisible into patches of vox_patch={self.vox_patch}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise bad("ema_decay", "a value in [0, 1) (0 = no weight averaging)")
         if not 0.0 <= self.dropout < 1.0:
             raise bad("dropout", "a value in [0, 1)")
         if not 0.0 < self.threshold < 1.0:
@@ -248,7 +252,7 @@ class LegoConfig:
 
     def _validate_run_fields(self, bad) -> None:
         """The numbers of the training loop and the Lightning Trainer's settings (part of `validate`)."""
-        for name in ("lr", "weight_decay", "factor_bias_init", "dropout", "threshold"):
+        for name in ("lr", "weight_decay", "factor_bias_init", "dropout", "threshold", "ema_decay"):
             if not math.isfinite(getattr(self, name)):
                 raise bad(name, "a finite number")
         if self.weight_decay < 0:
@@ -357,12 +361,14 @@ def _small() -> LegoConfig:
     The CNN stem is the dataset's pretrained stem, frozen (stem="pretrained", lego.stem: pretrained once
     on the train split, 2,500 steps), our counterpart of the paper's frozen ImageNet VGG16; every model
     trains its neck, transformer and heads on the stem's cached features, which buys 6,000 steps of
-    batch 16 (2.4x the 2,500 steps a model trained from images got in the same time).
+    batch 16 (2.4x the 2,500 steps a model trained from images got in the same time). Training delivers
+    an exponential moving average of the weights (ema_decay=0.995, chosen on the val split: +0.04 IoU at
+    4 views over the last weights, results/TUNING.md).
     """
     return LegoConfig(
         backbone="cnn", image_size=48, cnn_width=16, cnn_stages=3, m_channels=64, s_channels=16, s_patch=2,
         d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
-        factor_bias_init=-1.0, vox_patch=8, augment=False, stem="pretrained", stem_steps=2500,
+        factor_bias_init=-1.0, vox_patch=8, augment=False, stem="pretrained", stem_steps=2500, ema_decay=0.995,
         optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=16, max_steps=6000, train_views=4, val_views=4,
         val_every_steps=100_000, log_every_steps=25, num_workers=0,
     )

@@ -6,6 +6,9 @@ of all max(views) views are computed once (`model.embed_views`) and each view co
 own prefix (`model.decode(tokens[:, :k])`). Views are embedded independently, so this gives the
 same volumes as running `model(images[:, :k])` from scratch, for a fraction of the cost
 (benchmarks/bench_eval.py). -S is evaluated on 1 view (more views concatenate patch tokens).
+A model on a pretrained stem (stem="pretrained") can also be evaluated on that stem's cached test
+features (`evaluate_features`): the same views, the same image pipeline and the same frozen stem, so
+the same volumes up to float rounding, without decoding a PNG or running the stem (the sweep's path).
 
 Results (`evaluate(...)` returns, `write_results` writes FILE.json + FILE.csv + FILE.md, atomically):
     {"meta": {...},
@@ -65,6 +68,20 @@ def outputs_for_views(model, images: torch.Tensor, views: Sequence[int], *, reus
         tokens = model.embed_views(images[:, : max(views)])  # (b, V, t, d)
         return {k: model.decode(tokens[:, :k]) for k in views}
     return {k: model(images[:, :k]) for k in views}
+
+
+@torch.no_grad()
+def batch_outputs(model, batch: dict, views: Sequence[int], *, reuse_features: bool = True,
+                  device: str | torch.device = "cpu") -> dict[int, dict]:
+    """{k: output dict from the first k views} of one batch: of images (b, V, 3, S, S), or of a pretrained
+    stem's cached features (b, V, c, h, w) under "features" (the frozen stem's output on those images)."""
+    if "features" in batch:
+        features = batch["features"].to(device)
+        if max(views) > features.shape[1]:
+            raise UsageError(f"view count {max(views)}: the batch holds only {features.shape[1]} views")
+        tokens = model.embedding.from_features(features[:, : max(views)])  # (b, V, t, d)
+        return {k: model.decode(tokens[:, :k]) for k in views}
+    return outputs_for_views(model, batch["images"].to(device), views, reuse_features=reuse_features)
 
 
 def coverage(out: dict, threshold: float) -> torch.Tensor | None:
@@ -135,18 +152,18 @@ def evaluate_batches(model, cfg: LegoConfig, batches: Iterable[dict], views: Seq
                      reuse_features: bool = True, with_fscore: bool = True, threshold: float | None = None,
                      device: str | torch.device = "cpu", progress: bool = False, total: int | None = None
                      ) -> list[dict[str, Any]]:
-    """Per-object records over `batches` (the batch contract with >= max(views) nested views)."""
+    """Per-object records over `batches` (the batch contract with >= max(views) nested views, of images or of
+    cached stem features: `batch_outputs`)."""
     from tqdm.auto import tqdm
 
     tau = cfg.threshold if threshold is None else threshold
     model = model.to(device).eval()
     records: list[dict[str, Any]] = []
     for batch in tqdm(batches, total=total, disable=not progress, desc="eval", unit="batch"):
-        images = batch["images"].to(device)  # (b, V, 3, S, S)
-        outs = outputs_for_views(model, images, views, reuse_features=reuse_features)
+        outs = batch_outputs(model, batch, views, reuse_features=reuse_features, device=device)
         scores = {k: score(o["volume"], batch["volume"], tau, with_fscore=with_fscore) for k, o in outs.items()}
         cover = {k: coverage(o, tau) for k, o in outs.items()}
-        for i in range(images.shape[0]):
+        for i in range(batch["volume"].shape[0]):
             records.append({
                 "taxonomy_id": batch["taxonomy_id"][i], "model_id": batch["model_id"][i],
                 "category": batch["category"][i],
@@ -214,6 +231,39 @@ def evaluate(model, cfg: LegoConfig, data_root: str | os.PathLike, views: Sequen
                          "threshold": cfg.threshold if threshold is None else threshold,
                          "fscore_threshold": FSCORE_THRESHOLD, "variant": cfg.variant, "scheme": cfg.scheme,
                          "reuse_features": reuse_features, "seconds": round(time.perf_counter() - start, 3),
+                         **(meta or {})}, records, views, per_object)
+
+
+def feature_batches(features, n_views: int, batch_size: int, max_objects: int | None = None) -> Iterable[dict]:
+    """Batches of a non-train split's cached stem features (`lego.stem.FeatureDataset`): every object with
+    its first `n_views` views, in the split's order: the images `eval_loader` gives, as features."""
+    n = len(features) if max_objects is None else min(len(features), max_objects)
+    for start in range(0, n, batch_size):
+        yield features.load_batch(list(range(start, min(n, start + batch_size))), n_views)
+
+
+def evaluate_features(model, cfg: LegoConfig, features, views: Sequence[int] = DEFAULT_VIEWS, *,
+                      data_root: str | os.PathLike | None = None, max_objects: int | None = None,
+                      with_fscore: bool = True, threshold: float | None = None, batch_size: int | None = None,
+                      device: str | torch.device = "cpu", per_object: bool = False,
+                      meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """`evaluate` on a pretrained stem's cached features of one split (`lego.stem.FeatureDataset`, e.g.
+    `PretrainedStem.features("test")`) instead of its images. The caller checks that `model`'s stem is the
+    stem that made them (`lego.model_cache.cached_test_features`); the results dict says which features were used."""
+    views = parse_views(views)
+    available = features.n_renderings
+    if max(views) > available:
+        raise UsageError(f"--views {max(views)}: more than the {available} views per object in the cached features")
+    bs = batch_size or min(cfg.batch_size, 32)
+    n = len(features) if max_objects is None else min(len(features), max_objects)
+    start = time.perf_counter()
+    records = evaluate_batches(model, cfg, feature_batches(features, max(views), bs, max_objects), views,
+                               with_fscore=with_fscore, threshold=threshold, device=device)
+    return results_dict({"data_root": str(data_root), "split": features.split, "n_objects": n, "views": list(views),
+                         "threshold": cfg.threshold if threshold is None else threshold,
+                         "fscore_threshold": FSCORE_THRESHOLD, "variant": cfg.variant, "scheme": cfg.scheme,
+                         "inputs": "cached stem features", "stem_hash": features.meta.get("stem_hash"),
+                         "reuse_features": True, "seconds": round(time.perf_counter() - start, 3),
                          **(meta or {})}, records, views, per_object)
 
 

@@ -28,14 +28,16 @@ import pytorch_lightning as pl
 import torch
 from pytorch_lightning.loggers import Logger
 from pytorch_lightning.utilities import rank_zero_only
+from torch.optim.swa_utils import AveragedModel
 from torchmetrics import MeanMetric
 
 from lego.atomic import atomic_path
 from lego.data.datamodule import LegoLoader, make_loader
 from lego.data.shapenet import ShapeNetDataset
 from lego.config import LegoConfig
-from lego.losses import NonFiniteLossError, check_finite, mse_loss
+from lego.losses import NonFiniteLossError, check_finite, clipped_mse_loss, mse_loss
 from lego.model import build_model
+from lego.model.legoformer import LegoFormer
 
 DEFAULT_CACHE_LIMIT = 2 * 1024**3  # bytes; "auto" caches a split when its cache fits in this
 
@@ -61,6 +63,29 @@ def step_seed(seed: int, step: int, rank: int) -> int:
     return int.from_bytes(digest[:8], "little") & 0x7FFF_FFFF_FFFF_FFFF
 
 
+def ema_decay_at(decay: float, n_averaged: int) -> float:
+    """The decay of the moving average's update after `n_averaged` updates: min(decay, (1 + n) / (10 + n)), the
+    usual warm-up (TensorFlow's ExponentialMovingAverage with num_updates), so that a short run is not an
+    average dominated by its first steps' weights."""
+    return min(decay, (1.0 + n_averaged) / (10.0 + n_averaged))
+
+
+def ema_update(decay: float):
+    """`AveragedModel`'s multi_avg_fn for an exponential moving average, called once per dtype group: floats
+    average = d * average + (1 - d) * current with d = `ema_decay_at(decay, n)` (one foreach kernel); integer
+    buffers (BatchNorm's num_batches_tracked, a counter) are copied, where torch's get_ema_multi_avg_fn would
+    round them."""
+
+    @torch.no_grad()
+    def update(averaged: list[torch.Tensor], current: list[torch.Tensor], n_averaged: torch.Tensor) -> None:
+        if averaged[0].is_floating_point():
+            torch._foreach_lerp_(averaged, current, 1.0 - ema_decay_at(decay, int(n_averaged)))
+        else:
+            torch._foreach_copy_(averaged, current)
+
+    return update
+
+
 class LitLegoFormer(pl.LightningModule):
     """Training wrapper. `config` is a LegoConfig or its `to_dict()`; it is saved as a hyperparameter,
     so a Lightning checkpoint is self-describing (`LitLegoFormer.load_from_checkpoint(path)`)."""
@@ -72,8 +97,26 @@ class LitLegoFormer(pl.LightningModule):
         self.cfg = LegoConfig.from_dict(config_dict, source="LitLegoFormer config")
         self.preset = preset
         self.model = build_model(self.cfg)
+        # cfg.ema_decay > 0: an exponential moving average of the weights (float buffers included), updated after
+        # every optimizer step; it is what validation sees and what model.pt holds (`delivered_model`). A submodule,
+        # so Lightning's checkpoints carry it ("ema.module.*") and --resume continues it.
+        self.ema = None
+        if self.cfg.ema_decay > 0:
+            self.ema = AveragedModel(self.model, multi_avg_fn=ema_update(self.cfg.ema_decay), use_buffers=True)
+            self.ema.requires_grad_(False)
         self.val_loss = MeanMetric()  # per-sample means, reduced across ranks at epoch end
         self.val_iou = MeanMetric()
+
+    def delivered_model(self) -> LegoFormer:
+        """The weights training delivers: the moving average once it has been updated, else the model itself."""
+        if self.ema is not None and int(self.ema.n_averaged) > 0:
+            return self.ema.module
+        return self.model
+
+    def optimizer_step(self, *args: Any, **kwargs: Any) -> None:
+        super().optimizer_step(*args, **kwargs)
+        if self.ema is not None:  # here, not in on_train_batch_end: ModelCheckpoint saves before that hook runs
+            self.ema.update_parameters(self.model)
 
     def forward(self, images: torch.Tensor, target: torch.Tensor | None = None) -> dict:
         """images (b, v, 3, S, S) -> the model's output dict (see LegoFormer)."""
@@ -88,12 +131,14 @@ class LitLegoFormer(pl.LightningModule):
         volume = batch["volume"]  # (b, n, n, n)
         teacher = self.cfg.scheme == "naive" and mode == "train"  # §3.2: teacher forcing only in training
         target = volume if teacher else None
+        model = self.model if mode == "train" else self.delivered_model()
         if "features" in batch:  # stem="pretrained": cached stem features (b, v, c, h, w), the frozen stem's output
-            out = self.model.decode(self.model.embedding.from_features(batch["features"]), target=target)
+            out = model.decode(model.embedding.from_features(batch["features"]), target=target)
         else:
-            out = self.model(batch["images"], target=target)  # images (b, v, 3, S, S)
+            out = model(batch["images"], target=target)  # images (b, v, 3, S, S)
         pred = out["volume"]  # (b, n, n, n), already clipped to [0, 1]
-        loss = mse_loss(pred, volume)
+        # scheme "lego": the same loss from the unclipped sum, in fewer passes over the grid
+        loss = clipped_mse_loss(out["volume_sum"], volume) if "volume_sum" in out else mse_loss(pred, volume)
         if mode == "train" and not self._logging_step():  # the IoU is only needed where it is logged
             return loss, None, None
         # (b,), for validation; training logs the batch loss only (a volume-sized op less per step)
@@ -238,7 +283,7 @@ class ExportModel(pl.Callback):
         if trainer.is_global_zero:
             from lego.checkpoint import save_model
 
-            save_model(self.path, pl_module.model, self.cfg, preset=self.preset, commit=self.commit,
+            save_model(self.path, pl_module.delivered_model(), self.cfg, preset=self.preset, commit=self.commit,
                        global_step=int(trainer.global_step))
 
 

@@ -185,10 +185,12 @@ def run_metrics(run: dict[str, Any], cfg, preset: str, results: dict[str, Any], 
     """The metrics.json of one run (the collector's only input besides the paper's CSVs):
     {"format", "ablation", "run_id", "params", "params_hash", "setting", "preset", "seed", "views",
      "overall": {k: {"iou", "fscore", "iou_category_mean", "fscore_category_mean", "n"}},
-     "per_category": {k: {category: {"iou", "fscore", "n"}}}, "baselines", "model", "extra", "env", ...}."""
+     "per_category": {k: {category: {"iou", "fscore", "block_coverage", "n"}}}, "baselines", "model", "extra", "env",
+     ...} (block_coverage None for the naive schemes)."""
     views = [int(k) for k in results["views"]]
     overall = {str(k): dict(results["overall"][str(k)]) for k in views}
-    per_cat = {str(k): {c: {"iou": v["iou"], "fscore": v.get("fscore"), "n": v["n"]}
+    per_cat = {str(k): {c: {"iou": v["iou"], "fscore": v.get("fscore"), "block_coverage": v.get("block_coverage"),
+                            "n": v["n"]}
                         for c, v in results["per_category"][str(k)].items()} for k in views}
     return {
         "format": METRICS_FORMAT, **run, "preset": preset, "seed": cfg.seed, "config": cfg.to_dict(),

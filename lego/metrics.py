@@ -407,7 +407,10 @@ def _worker_pool() -> ProcessPoolExecutor | None:
     if cores < 2 or multiprocessing.current_process().daemon or "fork" not in multiprocessing.get_all_start_methods():
         return None
     if _POOL is None:
-        _POOL = ProcessPoolExecutor(max_workers=cores, mp_context=multiprocessing.get_context("fork"))
+        from lego.workers import init_worker
+
+        _POOL = ProcessPoolExecutor(max_workers=cores, mp_context=multiprocessing.get_context("fork"),
+                                    initializer=init_worker)
     return _POOL
 
 

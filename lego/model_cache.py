@@ -83,24 +83,52 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
 
 
 
+def cached_test_features(model, cfg, data_dir: str | os.PathLike, stem_cache: str | os.PathLike | None = None):
+    """The cached test-split features of `model`'s pretrained stem (`lego.stem.FeatureDataset`), made once per
+    stem and dataset, or None where the model has no pretrained stem or the stem cache (default runs/stems)
+    does not hold exactly the stem in `model` (then the test images are evaluated). Never trains a stem."""
+    if getattr(cfg, "stem", None) != "pretrained":
+        return None
+    from lego.paths import runs_dir
+    from lego.stem import ensure_stem, stem_key, state_hash
+
+    cache = Path(stem_cache) if stem_cache is not None else runs_dir() / "stems"
+    folder = cache / stem_key(cfg, project_path(data_dir))
+    if not (folder / "stem.json").is_file() or not (folder / "stem.pt").is_file():
+        return None
+    stem = ensure_stem(cfg, project_path(data_dir), cache, splits=("test",))  # the stem is there: at most extracts features
+    if state_hash(model.embedding.stem.state_dict()) != stem.stem_hash:
+        return None
+    return stem.features("test")
+
+
 def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int], *,
                    cache_dir: str | os.PathLike | None = None, key: str | None = None) -> dict[str, Any]:
-    """`lego.evaluate.evaluate` on the test split (F-score included) -> its results dict.
+    """The test split (F-score included) at each view count -> `lego.evaluate`'s results dict.
 
-    With `cache_dir` and the model's cache `key` the results are kept next to the model
-    (<key>/eval-<hash>.json), so the runs of several tables that share a model evaluate it once.
+    A model on a pretrained stem is evaluated on that stem's cached test features (`cached_test_features`,
+    `lego.evaluate.evaluate_features`: the same volumes as on the images, without decoding them); any
+    other model on the images (`lego.evaluate.evaluate`). With `cache_dir` and the model's cache `key` the
+    results are kept next to the model (<key>/eval-<hash>.json), so the runs of several tables that share
+    a model evaluate it once.
     """
-    from lego.evaluate import evaluate
+    from lego.evaluate import evaluate, evaluate_features
+
+    def run() -> dict[str, Any]:
+        features = cached_test_features(model, cfg, data_dir)
+        if features is None:
+            return evaluate(model, cfg, project_path(data_dir), list(views), split="test")
+        return evaluate_features(model, cfg, features, list(views), data_root=project_path(data_dir))
 
     if cache_dir is None or key is None:
-        return evaluate(model, cfg, project_path(data_dir), list(views), split="test")
+        return run()
     folder = project_path(cache_dir) / key
     spec = {"views": list(views), "threshold": cfg.threshold, "split": "test", "code": code_fingerprint(EVAL_CODE)}
     path = folder / f"eval-{short_hash(spec, 8)}.json"
     with file_lock(project_path(cache_dir) / f"{key}.lock"):
         results = read_json(path)
         if results is None:
-            results = evaluate(model, cfg, project_path(data_dir), list(views), split="test")
+            results = run()
             atomic.write_json(path, results)
     return results
 
@@ -132,22 +160,13 @@ def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathL
     return out
 
 
-def make_synthetic(root: str | os.PathLike, preset: str, seed: int = 0, *, progress: bool = False) -> Path:
-    """`lego.data.synth.generate` of `preset` into `root`, once: under a lock beside it (.<name>.lock), so that
-    processes asking at the same time (tutorials executed in parallel) wait for the first instead of
-    generating into the same folder; the later ones find the dataset made and return at once."""
-    from lego.data.synth import PRESETS, generate
-
-    root = Path(root)
-    with file_lock(root.parent / f".{root.name}.lock"):
-        return generate(root, PRESETS[preset], seed=seed, progress=progress)
-
-
 def ensure_data(data_dir: str | os.PathLike) -> Path:
     """The dataset root; data/synthetic-tiny and data/synthetic-small are made when missing (seed 0)."""
     root = project_path(data_dir)
     name = root.name
     if not root.exists() and name.startswith("synthetic-") and name[len("synthetic-"):] in ("tiny", "small"):
-        make_synthetic(root, name[len("synthetic-"):])
+        from lego.data.synth import PRESETS, generate
+
+        generate(root, PRESETS[name[len("synthetic-"):]], progress=False)  # under its lock: one process makes it
     data_fingerprint(root)  # a one-line DataError unless it is a dataset
     return root

@@ -47,7 +47,7 @@ from lego.fingerprint import TRAINING_CODE, code_fingerprint, data_fingerprint, 
 from lego.paths import runs_dir
 
 FORMAT = "lego-stem-1"
-FEATURE_SPLITS = ("train", "val")  # training and validation; the test split is evaluated on images
+FEATURE_SPLITS = ("train", "val")  # training and validation; the sweep adds "test" (lego.model_cache.evaluate_model)
 # The paper's shared ablation setup (lego.ablations.BASE): the one model whose stem every run shares.
 PRETRAIN_SETUP = {**BASE, "val_views": 4, "seed": 0}
 EXTRACT_CHUNK = 16  # objects per stem forward while extracting features

@@ -281,7 +281,8 @@ def prepare_stems(runs: list[Run], data_dir: str | os.PathLike, *, preset: str =
     try:
         for key, cfg in needed.items():
             t0 = time.perf_counter()
-            stem = ensure_stem(cfg, project_path(data_dir), preset=preset)
+            # the test features too: each run is evaluated on them (lego.model_cache.evaluate_model)
+            stem = ensure_stem(cfg, project_path(data_dir), preset=preset, splits=("train", "val", "test"))
             seconds = round(time.perf_counter() - t0, 1)
             log(f"stem    {key}: {'reused' if stem.reused else 'pretrained'} ({seconds:.0f} s)")
             out.append({"key": key, "reused": stem.reused, "seconds": seconds})
@@ -290,16 +291,25 @@ def prepare_stems(runs: list[Run], data_dir: str | os.PathLike, *, preset: str =
     return out
 
 
-def stop_on_sigterm() -> None:
-    """Make SIGTERM stop the sweep the way Ctrl-C does (children stopped, runs marked interrupted): a sweep
-    started in the background by a script ignores SIGINT, and `kill` sends SIGTERM."""
+@contextlib.contextmanager
+def stop_on_sigterm():
+    """Within the block, SIGTERM stops the sweep the way Ctrl-C does (children stopped, runs marked
+    interrupted): a sweep started in the background by a script ignores SIGINT, and `kill` sends SIGTERM.
+    The previous handler is put back afterwards: a notebook kernel or test process that called
+    `run_sweep` keeps its own, and processes it forks later do not inherit ours."""
     import signal
 
     def handler(signum, frame):
         raise KeyboardInterrupt
 
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, handler)
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, progress: bool = True,
@@ -313,15 +323,22 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
     call resumes.
     Returns {"ok", "failed", "skipped", "wall_seconds", "runs": [status per run executed]}.
     """
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-
-    from tqdm.auto import tqdm
-
     if workers < 1:
         raise UsageError(f"--workers {workers}: expected at least 1")
     start = time.perf_counter()
     _STOPPING.clear()
-    stop_on_sigterm()
+    with stop_on_sigterm():
+        return _run_sweep(runs, workers=workers, retry_failed=retry_failed, progress=progress, timeout=timeout,
+                          log=log, notebook_dir=notebook_dir, threads=threads, start=start)
+
+
+def _run_sweep(runs: list[Run], *, workers: int, retry_failed: bool, progress: bool, timeout: float | None,
+               log, notebook_dir, threads: int | None, start: float) -> dict[str, Any]:
+    """`run_sweep` with SIGTERM turned into KeyboardInterrupt."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    from tqdm.auto import tqdm
+
     states = {r.name: run_status(r) for r in runs}
     todo = [r for r in runs if states[r.name] == "pending" or (retry_failed and states[r.name] == "failed")]
     todo.sort(key=relative_cost, reverse=True)  # longest first (stable: ties keep the plan's order)
@@ -516,8 +533,21 @@ def execute_tutorials(out_dir: str | os.PathLike = "results/tutorials", *, only:
         pool.shutdown(wait=False, cancel_futures=True)
     summary = {"ok": [n for n, ok, _ in results if ok], "failed": [n for n, ok, _ in results if not ok],
                "seconds": {n: sec for n, _, sec in results}}
-    atomic.write_json(out / "summary.json", summary)
+    atomic.write_json(out / "summary.json", merged_summary(atomic.read_json(out / "summary.json"), summary))
     return summary
+
+
+def merged_summary(before: dict[str, Any] | None, now: dict[str, Any]) -> dict[str, Any]:
+    """summary.json after executing `now`'s tutorials into a folder whose summary was `before`: the tutorials
+    executed now replace their earlier entries, the others (an `--only` run) keep theirs; tutorials' order."""
+    status = {}
+    if before:
+        status = {n: ("ok", before.get("seconds", {}).get(n)) for n in before.get("ok", [])}
+        status.update({n: ("failed", before.get("seconds", {}).get(n)) for n in before.get("failed", [])})
+    status.update({n: ("ok" if n in now["ok"] else "failed", sec) for n, sec in now["seconds"].items()})
+    names = sorted(status)  # tutorial names start with their number
+    return {"ok": [n for n in names if status[n][0] == "ok"], "failed": [n for n in names if status[n][0] == "failed"],
+            "seconds": {n: status[n][1] for n in names if status[n][1] is not None}}
 
 
 def _execute_tutorial(source: Path, out: Path, env: dict[str, str], timeout: float | None,

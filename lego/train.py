@@ -242,6 +242,6 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
         trainer.fit(lit, datamodule=ResumableDataModule(datamodule), ckpt_path=str(last) if resume else None, weights_only=True)
         trainer.save_checkpoint(last, weights_only=False)  # the state at the end, for a later --resume
         if trainer.is_global_zero:
-            save_model(run_dir / "model.pt", lit.model, cfg, preset=preset, commit=commit,
+            save_model(run_dir / "model.pt", lit.delivered_model(), cfg, preset=preset, commit=commit,
                        global_step=int(trainer.global_step))
     return run_dir / "model.pt"

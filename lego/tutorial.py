@@ -27,14 +27,13 @@ def is_tiny() -> bool:
 def ensure_dataset(preset: str, seed: int = 0) -> Path:
     """The synthetic dataset `preset` ("tiny" or "small") under data_dir()/synthetic-<preset>, generated
     on first use (`python -m lego data synth`; later calls find it and return at once)."""
-    from lego.data.synth import PRESETS
+    from lego.data.synth import PRESETS, generate
     from lego.errors import UsageError
-    from lego.model_cache import make_synthetic
 
     if preset not in PRESETS:
         raise UsageError(f"dataset preset {preset!r}: expected one of {', '.join(PRESETS)}")
     name = f"synthetic-{preset}" if seed == 0 else f"synthetic-{preset}-seed{seed}"
-    return make_synthetic(data_dir() / name, preset, seed, progress=True)
+    return generate(data_dir() / name, PRESETS[preset], seed, progress=True)  # once, under its lock
 
 
 def ensure_checkpoint(name: str, cfg: LegoConfig, data: str | os.PathLike, *, preset: str = "custom",

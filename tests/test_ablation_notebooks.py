@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import json
+import math
 from pathlib import Path
 
 import nbformat
@@ -65,6 +66,10 @@ def test_notebook_writes_its_run_folder(executed, name):
         o = m["overall"][str(k)]
         assert 0.0 <= o["iou"] <= 1.0 and 0.0 <= o["fscore"] <= 1.0 and o["n"] == 13
         assert len(m["per_category"][str(k)]) == 13
+        # block coverage kept per category as overall (the per-category table showed "missing" without it);
+        # NaN where a category's objects predicted nothing (2 training steps)
+        coverage = [c["block_coverage"] for c in m["per_category"][str(k)].values()]
+        assert all(isinstance(c, float) and (math.isnan(c) or 0.0 <= c <= 1.0) for c in coverage), coverage
     for b in ("mean_grid", "category_mean"):
         assert 0.0 < m["baselines"][b]["best_train"]["iou"] < 1.0
     assert m["model"]["global_step"] == 2 and m["config"]["max_steps"] == 2

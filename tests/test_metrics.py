@@ -1,6 +1,8 @@
 """IoU and the F-score protocol on hand-made grids: values, agreement with a direct implementation,
 determinism, per-sample independence, conventions and input handling."""
 
+import os
+
 import mcubes
 import numpy as np
 import pytest
@@ -192,3 +194,27 @@ def test_fscore_inputs_and_output_types():
     assert ((ref >= 0) & (ref <= 1)).all()
     with pytest.raises(UsageError, match="threshold"):
         fscore(p, g, threshold=0.0)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def test_the_fscore_pool_workers_end_on_sigterm_whatever_their_parent_installed(monkeypatch):
+    # forked from a process whose SIGTERM raises KeyboardInterrupt (a sweep's, or a kernel's that ran one),
+    # a worker would be interrupted at random points by the pool's terminate() instead of ending
+    import signal
+
+    from lego import metrics
+
+    monkeypatch.setattr(metrics, "_POOL", None)
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: the F-score runs in this process")
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        pool = metrics._worker_pool()
+        seen = pool.submit(signal.getsignal, signal.SIGTERM)  # the workers are forked here, on the first call
+        assert seen.result(timeout=60) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        pool.shutdown()

@@ -236,6 +236,29 @@ def test_gradients_reach_every_trainable_parameter():
         assert not missing, f"{scheme}: no gradient for {missing}"
 
 
+def test_clipped_mse_from_the_sum_equals_mse_of_the_clipped_volume():
+    from lego.losses import clipped_mse_loss, mse_loss
+
+    torch.manual_seed(0)
+    z, y, x = (torch.rand(3, 8, 8, dtype=torch.float64, requires_grad=True) for _ in range(3))
+    target = (torch.rand(3, 8, 8, 8) > 0.6).double()
+    volume_sum = compose_volume(z, y, x, clip=False)
+    assert (volume_sum > 1).float().mean() > 0.2 and (volume_sum < 1).float().mean() > 0.2  # both sides of the clip
+    want = mse_loss(volume_sum.clamp_max(1.0), target)
+    got = clipped_mse_loss(volume_sum, target)
+    assert torch.allclose(got, want, rtol=1e-12, atol=0)
+    grads_want = torch.autograd.grad(want, (z, y, x), retain_graph=True)
+    grads_got = torch.autograd.grad(got, (z, y, x))
+    for a, b in zip(grads_want, grads_got):
+        assert torch.allclose(a, b, rtol=1e-10, atol=1e-14)
+    torch.autograd.gradcheck(clipped_mse_loss, (torch.rand(2, 4, 4, 4, dtype=torch.float64, requires_grad=True) * 2,
+                                                 target[:2, :4, :4, :4]))
+    out = _model("tiny").eval()(_images(resolve("tiny")))  # the model hands the loss its unclipped sum
+    assert torch.equal(out["volume"], out["volume_sum"].clamp_max(1.0))
+    with pytest.raises(ValueError, match="shape"):
+        clipped_mse_loss(volume_sum, target[:, :4])
+
+
 @pytest.mark.parametrize("overrides, field", [
     ({"scheme": "voxelwise"}, "scheme"),
     ({"n_vox": 30}, "n_vox"),  # not divisible into 4^3 patches

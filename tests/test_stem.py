@@ -164,6 +164,41 @@ def test_forward_on_images_equals_decode_of_cached_features(trained, stem, cfg, 
     assert_close(from_images, from_cache)
 
 
+def test_evaluating_on_cached_test_features_equals_the_images(trained, stem, cfg, data, cache, tmp_path, monkeypatch):
+    from lego.evaluate import evaluate
+    from lego.model_cache import cached_test_features, evaluate_model
+
+    model, got = load_model(trained)
+    assert not (stem.folder / "features-test.json").exists()  # made by the first evaluation that needs them
+    features = cached_test_features(model, got, data, cache)
+    assert features is not None and features.split == "test" and (stem.folder / "features-test.npy").is_file()
+    on_images = evaluate(model, got, data, [1, 3], device="cpu", per_object=True)
+    from lego.evaluate import evaluate_features
+
+    on_features = evaluate_features(model, got, features, [1, 3], data_root=data, per_object=True)
+    assert on_features["meta"]["inputs"] == "cached stem features" and "inputs" not in on_images["meta"]
+    assert [r["model_id"] for r in on_features["per_object"]] == [r["model_id"] for r in on_images["per_object"]]
+    for a, b in zip(on_images["per_object"], on_features["per_object"]):
+        for metric in ("iou", "fscore", "block_coverage"):
+            assert a[metric] == pytest.approx(b[metric], abs=1e-5), (metric, a["model_id"])
+    assert on_features["overall"]["3"]["iou"] == pytest.approx(on_images["overall"]["3"]["iou"], abs=1e-5)
+
+    other, _ = load_model(trained)  # a model whose stem is not the cached one is evaluated on the images
+    with torch.no_grad():
+        next(other.embedding.stem.parameters()).add_(0.1)
+    assert cached_test_features(other, got, data, cache) is None
+    assert cached_test_features(model, got, data, cache.parent / "no-stems-here") is None
+    assert cached_test_features(model, resolve("tiny"), data, cache) is None  # stem="trained": no cache to use
+
+    # the ablation notebooks' evaluate_model finds the stem under runs/stems (LEGO_RUNS_DIR) and uses its features
+    monkeypatch.setenv("LEGO_RUNS_DIR", str(tmp_path))
+    assert "inputs" not in evaluate_model(model, got, data, [1, 3])["meta"]  # no stem cache there yet: images
+    shutil.copytree(stem.folder, tmp_path / "stems" / stem.key)
+    cached = evaluate_model(model, got, data, [1, 3])
+    assert cached["meta"]["inputs"] == "cached stem features"
+    assert cached["overall"]["3"]["iou"] == pytest.approx(on_images["overall"]["3"]["iou"], abs=1e-5)
+
+
 def test_resume_on_features(trained, cfg, data, cache):
     run = trained.parent
     more = resolve("tiny", [*OVERRIDES[:-2], "max_steps=5", "batch_size=4", "val_every_steps=100"])

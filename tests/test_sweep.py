@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import signal
 from pathlib import Path
 
 import nbformat
@@ -217,7 +218,11 @@ def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_no
     runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
                       model_cache=str(tmp_path / "models"))
     vanilla, shared = runs
+    before = signal.getsignal(signal.SIGTERM)
     first = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None)
+    # the sweep's SIGTERM handler is gone again: a kernel that ran a sweep, and the pools it forks later
+    # (which terminate their workers with SIGTERM), keep the handler they had
+    assert signal.getsignal(signal.SIGTERM) is before
     assert (first["ok"], first["failed"], first["skipped"]) == (1, 1, 0)
     assert sweep.run_status(vanilla) == "done" and sweep.run_status(shared) == "failed"
     status = json.loads((shared.run_dir / "status.json").read_text())
@@ -490,3 +495,14 @@ def test_tutorials_are_executed_into_notebook_and_html(tmp_path):
         sweep.tutorial_notebooks(["99"])
     with pytest.raises(UsageError, match="--workers 0"):
         sweep.execute_tutorials(tmp_path / "tutorials", only=["02"], workers=0)
+
+
+def test_an_only_run_keeps_the_other_tutorials_in_the_summary():
+    before = {"ok": ["01_quickstart", "02_blocks"], "failed": ["05_legoformer_s"],
+              "seconds": {"01_quickstart": 148.5, "02_blocks": 34.5, "05_legoformer_s": 9.0}}
+    now = {"ok": ["05_legoformer_s"], "failed": ["02_blocks"], "seconds": {"05_legoformer_s": 52.0, "02_blocks": 3.0}}
+    assert sweep.merged_summary(before, now) == {
+        "ok": ["01_quickstart", "05_legoformer_s"], "failed": ["02_blocks"],
+        "seconds": {"01_quickstart": 148.5, "02_blocks": 3.0, "05_legoformer_s": 52.0}}
+    assert sweep.merged_summary(None, now) == {"ok": ["05_legoformer_s"], "failed": ["02_blocks"],
+                                               "seconds": {"02_blocks": 3.0, "05_legoformer_s": 52.0}}

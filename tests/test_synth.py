@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import time
 
 import numpy as np
 import pytest
@@ -179,22 +180,30 @@ def test_synth_command_rejects_an_unknown_preset(tmp_path, capsys):
 
 
 def _make_tiny(root: str) -> None:
-    from lego.model_cache import make_synthetic
-
-    make_synthetic(root, "tiny")
+    synth.generate(root, synth.PRESETS["tiny"], seed=0, progress=False)
 
 
 def test_concurrent_requests_for_a_dataset_wait_for_the_first(tmp_path):
-    # two tutorials executed at once both ask for data/synthetic-tiny: without the lock both generated into
-    # the same .partial folder and one of them read a half-made dataset
+    # two tutorials executed at once (or `lego data synth` beside one) both ask for data/synthetic-tiny: without
+    # the lock both generated into the same .partial folder and one of them read a half-made dataset.
+    # Once, run_sweep left its SIGTERM handler (raise KeyboardInterrupt) in this test process: the two
+    # requests' pool workers inherited it, the pools' terminate() interrupted them instead of ending them,
+    # and everything hung, CI with it. Their children are killed on timeout, so a hang fails here.
     import multiprocessing
 
     root = tmp_path / "synthetic-tiny"
     procs = [multiprocessing.get_context("fork").Process(target=_make_tiny, args=(str(root),)) for _ in range(2)]
     for p in procs:
         p.start()
+    deadline = time.monotonic() + 240
     for p in procs:
-        p.join(timeout=300)
+        p.join(timeout=max(0.0, deadline - time.monotonic()))
+    hung = [p.pid for p in procs if p.exitcode is None]
+    for p in procs:
+        if p.exitcode is None:  # never leave them behind: a hung child kept the CI job waiting at exit
+            p.kill()
+            p.join()
+    assert not hung, f"processes {hung} still generating after 240 s (deadlock)"
     assert [p.exitcode for p in procs] == [0, 0]
     reference = synth.generate(tmp_path / "reference", synth.PRESETS["tiny"], seed=0, progress=False)
     assert files(root) == files(reference)  # complete, and byte for byte what one request makes

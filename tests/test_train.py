@@ -142,8 +142,9 @@ def test_fixed_train_views(data, tmp_path):
     assert [v for _, v, _, _ in rec.seen] == [3, 3]
 
 
-def test_resume_equals_uninterrupted(data, tmp_path):
-    cfg = resolve("tiny", BASE + ["max_steps=8"])
+@pytest.mark.parametrize("extra", [[], ["ema_decay=0.5"]], ids=["plain", "weight-average"])
+def test_resume_equals_uninterrupted(data, tmp_path, extra):
+    cfg = resolve("tiny", BASE + extra + ["max_steps=8"])
     full = Recorder()
     fit(cfg, data, tmp_path / "full", callbacks=[full], **KW)
 
@@ -155,14 +156,45 @@ def test_resume_equals_uninterrupted(data, tmp_path):
     assert resumed.seen == full.seen[3:]
     assert max_diff(weights(tmp_path / "full" / "model.pt"), weights(tmp_path / "killed" / "model.pt")) < 1e-6
 
-    # a finished 5-step run extended to 8 steps
-    fit(resolve("tiny", BASE + ["max_steps=5"]), data, tmp_path / "extended", **KW)
+    # a finished 5-step run extended to 8 steps (with ema_decay, its average goes on from the checkpoint's)
+    fit(resolve("tiny", BASE + extra + ["max_steps=5"]), data, tmp_path / "extended", **KW)
     more = Recorder()
     fit(cfg, data, tmp_path / "extended", resume=True, callbacks=[more], **KW)
     assert more.seen == full.seen[5:]
     assert max_diff(weights(tmp_path / "full" / "model.pt"), weights(tmp_path / "extended" / "model.pt")) < 1e-6
     # the killed run's rows from step 3 on were replaced, not duplicated
     assert rows(tmp_path / "killed" / "metrics.csv") == rows(tmp_path / "full" / "metrics.csv")
+
+
+class RawWeights(pl.Callback):
+    """The model's own weights after every optimizer step."""
+
+    def __init__(self):
+        self.after_step = []
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        self.after_step.append({k: v.detach().clone() for k, v in pl_module.model.state_dict().items()})
+
+
+def test_weight_average_is_what_training_delivers(data, tmp_path):
+    from lego.checkpoint import load_model
+
+    decay = 0.3  # below the warm-up's (1 + n) / (10 + n) from the third update on
+    raw = RawWeights()
+    path = fit(resolve("tiny", BASE + ["max_steps=4", f"ema_decay={decay}"]), data, tmp_path / "r", callbacks=[raw], **KW)
+    expected = dict(raw.after_step[0])  # the average starts at the weights after the first step
+    for n, state in enumerate(raw.after_step[1:], start=1):  # n updates so far; decay warmed up as (1 + n) / (10 + n)
+        d = min(decay, (1 + n) / (10 + n))
+        expected = {k: d * expected[k] + (1 - d) * v if v.is_floating_point() else v for k, v in state.items()}
+    delivered = weights(path)
+    floats = [k for k, v in delivered.items() if v.is_floating_point()]
+    assert max(float((delivered[k] - expected[k]).abs().max()) for k in floats) < 1e-6
+    last = raw.after_step[-1]
+    assert max(float((delivered[k] - last[k]).abs().max()) for k in floats) > 1e-4  # not the last weights
+    from_ckpt, _ = load_model(tmp_path / "r" / "checkpoints" / "last.ckpt", "tiny")  # a Lightning checkpoint too
+    assert max(float((from_ckpt.state_dict()[k] - delivered[k]).abs().max()) for k in floats) == 0.0
+    with pytest.raises(ConfigError, match="ema_decay"):
+        resolve("tiny", ["ema_decay=1"])
 
 
 def test_run_folder_contents(data, tmp_path):
@@ -191,7 +223,9 @@ def test_nan_loss_stops_with_step(data, tmp_path, monkeypatch, capsys):
         if self.training:
             calls["n"] += 1
             if calls["n"] == 3:  # the third training step
-                out["volume"] = out["volume"] * math.nan
+                for key in ("volume", "volume_sum"):  # what the loss reads (the unclipped sum for scheme lego)
+                    if key in out:
+                        out[key] = out[key] * math.nan
         return out
 
     monkeypatch.setattr(LegoFormer, "forward", poisoned)

@@ -787,16 +787,27 @@ def partial_dir(out: str | os.PathLike) -> Path:
 def generate(out: str | os.PathLike, objects_per_category: int, seed: int = 0, workers: int | None = None,
              progress: bool = True) -> Path:
     """Write the dataset under `out` (created); returns its root. Skips the work when `out`
-    already holds the same request; refuses any other non-empty folder."""
-    import shutil
-    from multiprocessing import get_context
-
-    from tqdm import tqdm
+    already holds the same request; refuses any other non-empty folder. Runs under a lock beside it
+    (.<name>.lock): processes asking at the same time (two tutorials, or `lego data synth` beside a
+    tutorial) wait for the first instead of generating into the same folder, then find it made."""
+    from lego.atomic import file_lock
 
     root = Path(out)
     n = int(objects_per_category)
     if n < 1:
         raise UsageError(f"objects per category: {n}, expected at least 1")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with file_lock(root.parent / f".{root.name}.lock"):
+        return _generate(root, n, seed, workers, progress)
+
+
+def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool) -> Path:
+    """`generate` once its lock is held."""
+    import shutil
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
     stamp = _stamp(n, seed)
     if root.exists() and any(root.iterdir()):
         if is_current(root, n, seed):

@@ -18,6 +18,8 @@ class LegoFormer(nn.Module):
       "volume":    (b, n, n, n) occupancy probabilities in [0, 1]
       "factors":   {"z", "y", "x": (b, q, n)} the rank-1 parts (scheme "lego" only);
                    part q is z[:, q] (x) y[:, q] (x) x[:, q]
+      "volume_sum": (b, n, n, n) the sum of the parts before the clip (scheme "lego" with clip_output only;
+                   the training loss takes it, lego.losses.clipped_mse_loss)
       "patches":   (b, (n/p)^3, p^3) the predicted 3D patches of side p = cfg.vox_patch (naive schemes only)
       "attention": only if return_attention: {"encoder": [(b, h, t, t)] per layer,
                    "decoder_self": [(b, h, q, q)], "decoder_cross": [(b, h, q, t)]}

@@ -95,7 +95,12 @@ class LegoScheme(ParallelScheme):
 
     def output(self, h: torch.Tensor) -> dict:
         z, y, x = self.to_z(h).sigmoid(), self.to_y(h).sigmoid(), self.to_x(h).sigmoid()  # (b, q, n) each, §3.1
-        return {"volume": compose_volume(z, y, x, self.cfg.clip_output), "factors": {"z": z, "y": y, "x": x}}
+        volume_sum = compose_volume(z, y, x, clip=False)  # (b, n, n, n)
+        out = {"volume": volume_sum.clamp_max(1.0) if self.cfg.clip_output else volume_sum,
+               "factors": {"z": z, "y": y, "x": x}}
+        if self.cfg.clip_output:  # the loss's input (lego.losses.clipped_mse_loss)
+            out["volume_sum"] = volume_sum
+        return out
 
 
 class NaiveNARScheme(ParallelScheme):

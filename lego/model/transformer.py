@@ -51,8 +51,6 @@ class MultiHeadAttention(nn.Module):
         w, b = self.in_proj.weight, self.in_proj.bias
         # one product for self-attention and a split (not slices) of the weight for cross-attention: the
         # backward of a slice fills a zero (3d, d) gradient per slice and adds them (~20% of a CPU training step)
-        w_q, w_kv = w.split([d, 2 * d])
-        b_q, b_kv = b.split([d, 2 * d])
         if memory is None:
             q, k, v = F.linear(x, w, b).chunk(3, dim=-1)  # (b, t, d) each
             k, v = (rearrange(t, "b t (h e) -> b h t e", h=self.n_heads) for t in (k, v))
@@ -60,15 +58,17 @@ class MultiHeadAttention(nn.Module):
                 if cache.k is not None:
                     k, v = torch.cat([cache.k, k], dim=2), torch.cat([cache.v, v], dim=2)
                 cache.k, cache.v = k, v
-        elif cache is not None and cache.k is not None:
-            k, v = cache.k, cache.v  # memory keys/values, computed at the first decoding step
         else:
-            k, v = F.linear(memory, w_kv, b_kv).chunk(2, dim=-1)
-            k, v = (rearrange(t, "b s (h e) -> b h s e", h=self.n_heads) for t in (k, v))
-            if cache is not None:
-                cache.k, cache.v = k, v
-        if memory is not None:
+            w_q, w_kv = w.split([d, 2 * d])
+            b_q, b_kv = b.split([d, 2 * d])
             q = F.linear(x, w_q, b_q)  # (b, t, d)
+            if cache is not None and cache.k is not None:
+                k, v = cache.k, cache.v  # memory keys/values, computed at the first decoding step
+            else:
+                k, v = F.linear(memory, w_kv, b_kv).chunk(2, dim=-1)
+                k, v = (rearrange(t, "b s (h e) -> b h s e", h=self.n_heads) for t in (k, v))
+                if cache is not None:
+                    cache.k, cache.v = k, v
         q = rearrange(q, "b t (h e) -> b h t e", h=self.n_heads)
         p = self.dropout if self.training else 0.0
         if need_weights:
