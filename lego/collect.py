@@ -26,7 +26,7 @@ from lego import atomic, discussion
 from lego.ablations import ABLATIONS, ablation_config, parse_names
 from lego.atomic import read_json
 from lego.data.taxonomy import CATEGORIES
-from lego.errors import UsageError
+from lego.errors import DataError, UsageError
 from lego.fingerprint import short_hash
 from lego.views import DEFAULT_VIEWS
 
@@ -99,27 +99,50 @@ def mean_std(vals: list[float]) -> tuple[float | None, float | None, int]:
     return statistics.fmean(vals), (statistics.stdev(vals) if len(vals) > 1 else None), len(vals)
 
 
-def scan_runs(results_dir: Path, ablation: str) -> tuple[list[dict], list[dict]]:
-    """(metrics.json of finished runs, status.json of failed runs without metrics) under results/<ablation>/."""
-    finished, failed = [], []
+def current_model_key(m: dict[str, Any]) -> str | None:
+    """The model key this checkout would train for a finished run (its ablation config, its dataset's
+    fingerprint, today's training code), or None where that cannot be worked out here (the dataset is
+    not on this machine, or the run's parameters name no preset this checkout knows)."""
+    from lego.fingerprint import model_key
+    from lego.paths import project_path
+
+    p = m.get("params") or {}
+    try:
+        abl = ABLATIONS[m["ablation"]]
+        cfg = ablation_config(m["ablation"], p["PRESET"], p[abl.param], seed=p["SEED"], max_steps=p.get("MAX_STEPS", -1))
+        return model_key(cfg, project_path(p["DATA_DIR"]))
+    except (KeyError, TypeError, ValueError, UsageError, DataError, OSError):
+        return None
+
+
+def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) -> tuple[list[dict], list[dict], list[dict]]:
+    """(metrics.json of finished runs, status.json of failed runs without metrics, metrics.json of stale runs)
+    under results/<ablation>/. A finished run is stale when its model is not the one this checkout would
+    train (other training code, data or preset definition: `current_model_key`); `lego sweep` retrains
+    those, and the tables leave them out instead of mixing two recipes. Unchecked where the dataset is absent."""
+    finished, failed, stale = [], [], []
     folder = results_dir / ablation
     if not folder.is_dir():
-        return finished, failed
+        return finished, failed, stale
     for run_dir in sorted(p for p in folder.iterdir() if p.is_dir()):
         m = read_json(run_dir / "metrics.json")
         if m is not None and m.get("ablation") == ablation and "overall" in m:
-            finished.append(m)
+            key = current_model_key(m) if check_models else None
+            if key is not None and (m.get("model") or {}).get("key") != key:
+                stale.append(m)
+            else:
+                finished.append(m)
             continue
         st = read_json(run_dir / "status.json")
         if st is not None and st.get("status") == "failed":
             failed.append(st)
-    return finished, failed
+    return finished, failed, stale
 
 
 def presets_found(results_dir: Path) -> set[str]:
     found = set()
     for name in ABLATIONS:
-        for m in scan_runs(results_dir, name)[0]:
+        for m in scan_runs(results_dir, name, check_models=False)[0]:
             found.add(m.get("params", {}).get("PRESET", m.get("preset")))
     return found
 
@@ -272,7 +295,7 @@ def _extra_row(ablation: str, value, metric: str, **fields) -> dict[str, Any]:
 
 def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str | None) -> Table:
     abl = ABLATIONS[ablation]
-    finished, failed = scan_runs(results_dir, ablation)
+    finished, failed, stale = scan_runs(results_dir, ablation)
     groups = group_runs(ablation, finished, failed, preset)
     views = table_views(groups, paper, abl.paper_table)
     series = ours_series(ablation, groups, paper, views)
@@ -349,6 +372,10 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
                           f"seeds per setting: {', '.join(map(str, seeds))}, IoU at τ = {any_run.get('threshold')}.")
     else:
         t.notes.insert(0, "No finished runs yet: every cell of ours is missing.")
+    if stale:
+        t.notes.append(f"Left out: {len(stale)} finished run(s) whose model is not the one this checkout trains "
+                       f"(other training code, data or preset; `python -m lego sweep` retrains them): "
+                       + ", ".join(f"`{m.get('run_id')}`" for m in stale) + ".")
     return t
 
 

@@ -506,3 +506,29 @@ def test_an_only_run_keeps_the_other_tutorials_in_the_summary():
         "seconds": {"01_quickstart": 148.5, "02_blocks": 3.0, "05_legoformer_s": 52.0}}
     assert sweep.merged_summary(None, now) == {"ok": ["05_legoformer_s"], "failed": ["02_blocks"],
                                                "seconds": {"02_blocks": 3.0, "05_legoformer_s": 52.0}}
+
+
+def test_collector_leaves_out_runs_of_another_training_recipe(fake_data, tmp_path):
+    # a run finished by older training code (another model key) would otherwise be averaged with today's
+    # runs of the same setting; the sweep calls it pending, and the tables leave it out and say so
+    results = tmp_path / "results"
+    current, older = (_metrics("query_count", 2, seed, 0.5 + 0.2 * seed) for seed in (0, 1))
+    for m in (current, older):
+        m["params"]["DATA_DIR"] = str(fake_data)
+    cfg = ablations.ablation_config("query_count", "tiny", 2, seed=0, max_steps=-1)
+    current["model"] = {"key": fingerprint.model_key(cfg, fake_data)}
+    older["model"] = {"key": "m-lego-q2-tv4-seed1-0123456789ab"}
+    _write(results, current)
+    _write(results, older)
+    collect.collect(results, only=["query_count"], paper_dir=PAPER, figures=False)
+    row = next(r for r in _rows(results / "query_count.csv")
+               if r["metric"] == "iou" and r["setting"] == "q2" and r["views"] == "1" and r["category"] == "overall")
+    assert (float(row["ours_mean"]), row["n_seeds"]) == (pytest.approx(0.51), "1")  # seed 0 alone
+    md = (results / "query_count.md").read_text()
+    assert "Left out: 1 finished run(s)" in md and older["run_id"] in md
+    # where the dataset is not on this machine the check cannot be made: both runs count
+    for m in (current, older):
+        m["params"]["DATA_DIR"] = str(tmp_path / "absent")
+        _write(results, m)
+    collect.collect(results, only=["query_count"], paper_dir=PAPER, figures=False)
+    assert "Left out" not in (results / "query_count.md").read_text()
