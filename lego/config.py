@@ -375,10 +375,10 @@ def _small() -> LegoConfig:
 
 
 def _small_s() -> LegoConfig:
-    """LegoFormer-S at the small scale, on the same pretrained stem: 6,000 steps of single views. (The paper
-    trains -S twice as long as -M; here a -S step on features costs more than a -M step, ~1.4x, so the
-    budget gives it the same step count.)"""
-    return dataclasses.replace(_small(), variant="s", train_views=1, val_views=1, max_steps=6000)
+    """LegoFormer-S at the small scale, on the same pretrained stem: 12,000 steps of single views, twice
+    `small`'s 6,000, as the paper trains -S twice as long as -M (160K against 80K). Chosen on the val split
+    (results/TUNING.md): 6,000 steps reached 0.525 IoU at one view, 12,000 steps 0.584."""
+    return dataclasses.replace(_small(), variant="s", train_views=1, val_views=1, max_steps=12_000)
 
 
 PRESETS = {
