@@ -139,6 +139,13 @@ def ablation_config(ablation: str, preset: str, value: Any, *, seed: int = 0, ma
     return resolve(name, overrides)
 
 
+def params_config(ablation: str, params: dict[str, Any]):
+    """The LegoConfig a run with these notebook parameters trains (`ablation_config` of PRESET, the
+    ablation's value, SEED and MAX_STEPS)."""
+    return ablation_config(ablation, params["PRESET"], params[get_ablation(ablation).param], seed=params["SEED"],
+                           max_steps=params.get("MAX_STEPS", -1))
+
+
 def eval_views_for(cfg, text: str | Sequence[int]) -> list[int]:
     """-S is evaluated on one view (the paper's single-view setting); -M at every requested count."""
     views = parse_views(text, name="EVAL_VIEWS")

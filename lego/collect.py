@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lego import atomic, discussion
-from lego.ablations import ABLATIONS, ablation_config, parse_names
+from lego.ablations import ABLATIONS, ablation_config, params_config, parse_names
 from lego.atomic import read_json
 from lego.data.taxonomy import CATEGORIES
 from lego.errors import DataError, UsageError
@@ -108,9 +108,7 @@ def current_model_key(m: dict[str, Any]) -> str | None:
 
     p = m.get("params") or {}
     try:
-        abl = ABLATIONS[m["ablation"]]
-        cfg = ablation_config(m["ablation"], p["PRESET"], p[abl.param], seed=p["SEED"], max_steps=p.get("MAX_STEPS", -1))
-        return model_key(cfg, project_path(p["DATA_DIR"]))
+        return model_key(params_config(m["ablation"], p), project_path(p["DATA_DIR"]))
     except (KeyError, TypeError, ValueError, UsageError, DataError, OSError):
         return None
 

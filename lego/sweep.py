@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lego import atomic
-from lego.ablations import ABLATIONS, EVAL_VIEWS, NOTEBOOK_DIR, ablation_config, describe_run, parse_names
+from lego.ablations import ABLATIONS, EVAL_VIEWS, NOTEBOOK_DIR, ablation_config, describe_run, params_config, parse_names
 from lego.atomic import read_json
 from lego.errors import UsageError
 from lego.fingerprint import model_key
@@ -46,10 +46,8 @@ class Run:
         return f"{self.ablation}/{self.run_id}"
 
     def config(self):
-        """The LegoConfig this run trains (`lego.ablations.ablation_config` of its parameters)."""
-        p = self.params
-        return ablation_config(self.ablation, p["PRESET"], p[ABLATIONS[self.ablation].param], seed=p["SEED"],
-                               max_steps=p["MAX_STEPS"])
+        """The LegoConfig this run trains (`lego.ablations.params_config` of its parameters)."""
+        return params_config(self.ablation, self.params)
 
 
 def plan(preset: str, data_dir: str, results_dir: str | os.PathLike = "results", *,
@@ -323,76 +321,69 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
     call resumes.
     Returns {"ok", "failed", "skipped", "wall_seconds", "runs": [status per run executed]}.
     """
-    if workers < 1:
-        raise UsageError(f"--workers {workers}: expected at least 1")
-    start = time.perf_counter()
-    _STOPPING.clear()
-    with stop_on_sigterm():
-        return _run_sweep(runs, workers=workers, retry_failed=retry_failed, progress=progress, timeout=timeout,
-                          log=log, notebook_dir=notebook_dir, threads=threads, start=start)
-
-
-def _run_sweep(runs: list[Run], *, workers: int, retry_failed: bool, progress: bool, timeout: float | None,
-               log, notebook_dir, threads: int | None, start: float) -> dict[str, Any]:
-    """`run_sweep` with SIGTERM turned into KeyboardInterrupt."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     from tqdm.auto import tqdm
 
-    states = {r.name: run_status(r) for r in runs}
-    todo = [r for r in runs if states[r.name] == "pending" or (retry_failed and states[r.name] == "failed")]
-    todo.sort(key=relative_cost, reverse=True)  # longest first (stable: ties keep the plan's order)
-    skipped = len(runs) - len(todo)
-    threads = threads or max(1, (os.cpu_count() or 1) // workers)
-    executed: list[dict[str, Any]] = []
-    bar = tqdm(total=len(runs), initial=skipped, desc="sweep", unit="run", disable=not progress, dynamic_ncols=True)
-    training: set[str] = set()  # model keys an in-flight run may be training right now
-    pool = ThreadPoolExecutor(max_workers=workers)
-    inflight: dict[Any, Run] = {}
-    try:
-        while todo or inflight:
-            while todo and len(inflight) < workers:
-                pick = next_runnable(todo, training)
-                if pick is None:
-                    break
-                todo.remove(pick)
-                if pick.model_key and not model_cached(pick):
-                    training.add(pick.model_key)
-                inflight[pool.submit(execute, pick, threads=threads, timeout=timeout,
-                                     notebook_dir=notebook_dir, log=bar.write if progress else log)] = pick
-            done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-            for fut in done:
-                run = inflight.pop(fut)
-                training.discard(run.model_key)
-                try:
-                    status = fut.result()
-                except Exception as err:  # a failure of the machinery itself, not of the notebook
-                    status = {"ablation": run.ablation, "run_id": run.run_id, "params_hash": run.params_hash,
-                              "status": "failed", "error": f"{type(err).__name__}: {err}"}
-                    atomic.write_json(run.run_dir / "status.json", status)
-                executed.append(status)
-                if status["status"] == "ok" and status.get("elsewhere"):
-                    msg = f"ok      {run.name} (finished by another process)"
-                elif status["status"] == "ok":
-                    how = "reused model" if status.get("model_reused") else "trained model"
-                    msg = f"ok      {run.name} ({status['wall_seconds']:.0f} s, {how})"
-                else:
-                    msg = f"FAILED  {run.name}: {status.get('error')}"
-                (bar.write if progress else log)(msg)
-                ok = sum(s["status"] == "ok" for s in executed)
-                bar.set_postfix(ok=ok, failed=len(executed) - ok, skipped=skipped, refresh=False)
-                bar.update()
-    except KeyboardInterrupt:
-        stop_children()
-        for run in inflight.values():
-            mark_interrupted(run)
-        raise
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
-        bar.close()
-    ok = sum(s["status"] == "ok" for s in executed)
-    return {"ok": ok, "failed": len(executed) - ok, "skipped": skipped,
-            "wall_seconds": round(time.perf_counter() - start, 1), "runs": executed}
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: expected at least 1")
+    start = time.perf_counter()
+    _STOPPING.clear()
+    with stop_on_sigterm():  # SIGTERM turned into KeyboardInterrupt until the sweep returns
+        states = {r.name: run_status(r) for r in runs}
+        todo = [r for r in runs if states[r.name] == "pending" or (retry_failed and states[r.name] == "failed")]
+        todo.sort(key=relative_cost, reverse=True)  # longest first (stable: ties keep the plan's order)
+        skipped = len(runs) - len(todo)
+        threads = threads or max(1, (os.cpu_count() or 1) // workers)
+        executed: list[dict[str, Any]] = []
+        bar = tqdm(total=len(runs), initial=skipped, desc="sweep", unit="run", disable=not progress, dynamic_ncols=True)
+        training: set[str] = set()  # model keys an in-flight run may be training right now
+        pool = ThreadPoolExecutor(max_workers=workers)
+        inflight: dict[Any, Run] = {}
+        try:
+            while todo or inflight:
+                while todo and len(inflight) < workers:
+                    pick = next_runnable(todo, training)
+                    if pick is None:
+                        break
+                    todo.remove(pick)
+                    if pick.model_key and not model_cached(pick):
+                        training.add(pick.model_key)
+                    inflight[pool.submit(execute, pick, threads=threads, timeout=timeout,
+                                         notebook_dir=notebook_dir, log=bar.write if progress else log)] = pick
+                done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    run = inflight.pop(fut)
+                    training.discard(run.model_key)
+                    try:
+                        status = fut.result()
+                    except Exception as err:  # a failure of the machinery itself, not of the notebook
+                        status = {"ablation": run.ablation, "run_id": run.run_id, "params_hash": run.params_hash,
+                                  "status": "failed", "error": f"{type(err).__name__}: {err}"}
+                        atomic.write_json(run.run_dir / "status.json", status)
+                    executed.append(status)
+                    if status["status"] == "ok" and status.get("elsewhere"):
+                        msg = f"ok      {run.name} (finished by another process)"
+                    elif status["status"] == "ok":
+                        how = "reused model" if status.get("model_reused") else "trained model"
+                        msg = f"ok      {run.name} ({status['wall_seconds']:.0f} s, {how})"
+                    else:
+                        msg = f"FAILED  {run.name}: {status.get('error')}"
+                    (bar.write if progress else log)(msg)
+                    ok = sum(s["status"] == "ok" for s in executed)
+                    bar.set_postfix(ok=ok, failed=len(executed) - ok, skipped=skipped, refresh=False)
+                    bar.update()
+        except KeyboardInterrupt:
+            stop_children()
+            for run in inflight.values():
+                mark_interrupted(run)
+            raise
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+            bar.close()
+        ok = sum(s["status"] == "ok" for s in executed)
+        return {"ok": ok, "failed": len(executed) - ok, "skipped": skipped,
+                "wall_seconds": round(time.perf_counter() - start, 1), "runs": executed}
 
 
 
