@@ -30,6 +30,15 @@ from lego.viz import (PALETTE, aggregate, chair_boxes, denormalize, draw_voxels,
 from lego.viz.scene import CAMERA_FOV, _view_axes
 
 
+@pytest.fixture(autouse=True)
+def close_figures():
+    """The figure functions return pyplot figures (as a notebook wants them); close each test's."""
+    yield
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+
+
 def grid(n, *cells):
     g = np.zeros((n, n, n), dtype=bool)
     for c in cells:
