@@ -360,24 +360,27 @@ def _small() -> LegoConfig:
     predict 8^3 patches (64 of them) instead of 4^3 (512), which would cost ~7x more per step.
     The CNN stem is the dataset's pretrained stem, frozen (stem="pretrained", lego.stem: pretrained once
     on the train split, 2,500 steps), our counterpart of the paper's frozen ImageNet VGG16; every model
-    trains its neck, transformer and heads on the stem's cached features, which buys 6,000 steps of
-    batch 16 (2.4x the 2,500 steps a model trained from images got in the same time). Training delivers
-    an exponential moving average of the weights (ema_decay=0.995, chosen on the val split: +0.04 IoU at
-    4 views over the last weights, results/TUNING.md).
+    trains its neck, transformer and heads on the stem's cached features, where 6,000 steps of batch 16
+    cost what 2,500 steps trained from images did. It trains 7,500 (chosen on the val split for block
+    coverage, the share of the object built from blocks visible on their own: 0.454 at 6,000 steps, 0.557
+    at 7,500, IoU 0.661 -> 0.674 at 4 views, two seeds; results/TUNING.md). Training delivers an
+    exponential moving average of the weights (ema_decay=0.995, chosen on the val split: +0.04 IoU at
+    4 views over the last weights).
     """
     return LegoConfig(
         backbone="cnn", image_size=48, cnn_width=16, cnn_stages=3, m_channels=64, s_channels=16, s_patch=2,
         d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
         factor_bias_init=-1.0, vox_patch=8, augment=False, stem="pretrained", stem_steps=2500, ema_decay=0.995,
-        optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=16, max_steps=6000, train_views=4, val_views=4,
+        optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=16, max_steps=7500, train_views=4, val_views=4,
         val_every_steps=100_000, log_every_steps=25, num_workers=0,
     )
 
 
 def _small_s() -> LegoConfig:
-    """LegoFormer-S at the small scale, on the same pretrained stem: 12,000 steps of single views, twice
-    `small`'s 6,000, as the paper trains -S twice as long as -M (160K against 80K). Chosen on the val split
-    (results/TUNING.md): 6,000 steps reached 0.525 IoU at one view, 12,000 steps 0.584."""
+    """LegoFormer-S at the small scale, on the same pretrained stem: 12,000 steps of single views (the
+    paper trains -S twice as long as -M, 160K against 80K; here 1.6x `small`'s 7,500). Chosen on the val
+    split when `small` trained 6,000 (results/TUNING.md): 6,000 steps reached 0.525 IoU at one view,
+    12,000 steps 0.584."""
     return dataclasses.replace(_small(), variant="s", train_views=1, val_views=1, max_steps=12_000)
 
 
