@@ -12,28 +12,22 @@ coverage (`lego.metrics.block_coverage`). results/TUNING.md uses it to show wher
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 import torch
 
 from lego.checkpoint import load_model
+from lego.errors import LegoError, UsageError
 from lego.evaluate import batch_outputs, coverage, eval_loader
 from lego.viz.figures import part_summary
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ckpt", required=True)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--split", default="val")
-    ap.add_argument("--views", type=int, default=4)
-    ap.add_argument("--max-objects", type=int, default=None)
-    args = ap.parse_args()
+def report(args: argparse.Namespace) -> None:
     torch.set_num_threads(1)
-
     model, cfg = load_model(args.ckpt)
     if cfg.scheme != "lego":
-        raise SystemExit(f"{args.ckpt}: scheme {cfg.scheme!r} has no parts (expected scheme 'lego')")
+        raise UsageError(f"{args.ckpt}: scheme {cfg.scheme!r} has no parts (expected scheme 'lego')")
     loader, n = eval_loader(cfg, args.data, args.views, split=args.split, max_objects=args.max_objects, num_workers=0)
     maxima, visible, covered = [], [], []
     for batch in loader:
@@ -52,5 +46,21 @@ def main() -> None:
           f"block coverage {torch.cat(covered).nanmean().item():.3f}")
 
 
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ckpt", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--max-objects", type=int, default=None)
+    try:
+        report(ap.parse_args())
+    except LegoError as err:  # one line and the error's exit status, as `python -m lego` does
+        print(f"scripts/part_activity.py: error: {err}", file=sys.stderr)
+        return err.exit_code
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

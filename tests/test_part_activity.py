@@ -28,3 +28,11 @@ def test_reports_the_evaluations_block_coverage(data, ckpt):
     rows = [line.split() for line in out.splitlines() if re.match(r"\s*\d+\s", line)]
     assert [int(r[0]) for r in rows] == list(range(cfg.n_queries))
     assert all(0 <= float(r[1]) <= 1 for r in rows)
+
+
+def test_a_missing_checkpoint_is_one_line_and_exit_1(data, tmp_path):
+    missing = tmp_path / "none.pt"
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--ckpt", str(missing), "--data", str(data)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 1 and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and str(missing) in proc.stderr and "Traceback" not in proc.stderr
