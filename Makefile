@@ -42,8 +42,9 @@ bench-fscore: $(STAMP)
 
 # The main job: the synthetic `small` dataset (made if missing), every ablation notebook at the `small`
 # preset with papermill (each unique model trained once, finished runs skipped; SEEDS seeds per setting),
-# then the tables and figures under results/, the tutorials executed at their defaults (two at a time) into
-# results/tutorials/ (.ipynb and .html; their models come from the same cache) and results/RUN_RECORD.md.
+# the tutorials executed at their defaults into results/tutorials/ (.ipynb and .html; their models come from
+# the same cache) by the same workers whenever no run can start (they fill the sweep's end), then the tables
+# and figures under results/ and results/RUN_RECORD.md.
 # `make tables` again resumes an interrupted sweep.
 SMALL_DATA := data/synthetic-small
 SEEDS ?= 1

@@ -11,6 +11,7 @@ so each unique model trains once. `write_run_record` writes results/RUN_RECORD.{
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import platform
@@ -20,7 +21,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 from lego import atomic
 from lego.ablations import ABLATIONS, EVAL_VIEWS, NOTEBOOK_DIR, ablation_config, describe_run, params_config, parse_names
@@ -248,14 +249,25 @@ def next_runnable(todo: list[Run], training: set[str]) -> Run | None:
     return next((r for r in todo if r.model_key is None or r.model_key not in training), None)
 
 
+# Training time per step of the decoding schemes relative to "lego", on a pretrained stem's cached features
+# (`small`, one core each of two workers: train_seconds of the 7,500-step runs in results/*/status.json,
+# naive 509 s, naive_nar 468, naive_full 382, lego 239 at 12 queries and 4 views).
+SCHEME_STEP_COST = {"lego": 1.0, "naive": 2.1, "naive_nar": 1.95, "naive_full": 1.6}
+
+
 def relative_cost(run: Run) -> float:
     """Rough training cost of a run relative to the base model, for scheduling only: the longest runs
-    start first, so that the workers finish together. The backbone's cost grows with the training
-    views (0 = drawn from [1, 10): 5 on average), the decoder's with its number of outputs (512 patch
-    queries for the paper's naive schemes), -S sees one view; all of it once per training step."""
+    start first, so that the workers finish together; all of it once per training step. On images the
+    backbone's cost grows with the training views (0 = drawn from [1, 10): 5 on average) and the decoder's
+    with its number of outputs. On a pretrained stem's cached features (stem="pretrained") the backbone
+    costs nothing and the views little (8 views 1.12x of 4, measured); the scheme sets the cost
+    (`SCHEME_STEP_COST`), and a step of -S costs 1.07x one of -M at 4 views (411 s for 12,000 steps)."""
     cfg = run.config()
     views = 5 if cfg.train_views == 0 else cfg.train_views
     steps = cfg.max_steps / 1000 if cfg.max_steps > 0 else 1.0  # -S presets train twice as long
+    if cfg.stem == "pretrained":
+        per_step = 1.07 if cfg.variant == "s" else 1 + 0.03 * (views - 4)  # -S: its one view included
+        return steps * per_step * SCHEME_STEP_COST.get(cfg.scheme, 1.0)
     return steps * (0.5 + views / 8) * (1 + cfg.n_decoder_queries / 64)
 
 
@@ -312,14 +324,18 @@ def stop_on_sigterm():
 
 def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, progress: bool = True,
               timeout: float | None = None, log=print, notebook_dir: str | os.PathLike | None = None,
-              threads: int | None = None) -> dict[str, Any]:
+              threads: int | None = None, fillers: Sequence[Callable[[Callable], Any]] = ()) -> dict[str, Any]:
     """Execute the pending runs (and failed ones unless retry_failed=False), `workers` at a time.
 
     Finished runs are skipped. Runs whose model another in-flight run is training wait, so that
     each unique model is trained once while the workers stay busy with other models. Each child
     gets `threads` torch threads (default cores // workers). Ctrl-C stops the children; the next
     call resumes.
-    Returns {"ok", "failed", "skipped", "wall_seconds", "runs": [status per run executed]}.
+    `fillers`: jobs (called with the log function; e.g. `tutorial_jobs`) that take a worker whenever no run can
+    start, in their order: after the last run has started, or while the remaining runs wait for a model in
+    training. They fill the end of the sweep, where one worker would otherwise wait for the other's last run.
+    Returns {"ok", "failed", "skipped", "wall_seconds", "runs": [status per run executed],
+    "fillers": [each filler's return value, in their order]}.
     """
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
@@ -340,19 +356,30 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
         training: set[str] = set()  # model keys an in-flight run may be training right now
         pool = ThreadPoolExecutor(max_workers=workers)
         inflight: dict[Any, Run] = {}
+        write = bar.write if progress else log
+        waiting_fillers = list(enumerate(fillers))
+        filling: dict[Any, int] = {}  # in-flight filler -> its index
+        filled: dict[int, Any] = {}
         try:
-            while todo or inflight:
-                while todo and len(inflight) < workers:
-                    pick = next_runnable(todo, training)
+            while todo or inflight or waiting_fillers or filling:
+                while len(inflight) + len(filling) < workers:
+                    pick = next_runnable(todo, training) if todo else None
                     if pick is None:
-                        break
+                        if not waiting_fillers:
+                            break
+                        index, job = waiting_fillers.pop(0)
+                        filling[pool.submit(job, write)] = index
+                        continue
                     todo.remove(pick)
                     if pick.model_key and not model_cached(pick):
                         training.add(pick.model_key)
                     inflight[pool.submit(execute, pick, threads=threads, timeout=timeout,
-                                         notebook_dir=notebook_dir, log=bar.write if progress else log)] = pick
-                done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+                                         notebook_dir=notebook_dir, log=write)] = pick
+                done, _ = wait([*inflight, *filling], return_when=FIRST_COMPLETED)
                 for fut in done:
+                    if fut in filling:
+                        filled[filling.pop(fut)] = fut.result()
+                        continue
                     run = inflight.pop(fut)
                     training.discard(run.model_key)
                     try:
@@ -383,7 +410,8 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
             bar.close()
         ok = sum(s["status"] == "ok" for s in executed)
         return {"ok": ok, "failed": len(executed) - ok, "skipped": skipped,
-                "wall_seconds": round(time.perf_counter() - start, 1), "runs": executed}
+                "wall_seconds": round(time.perf_counter() - start, 1), "runs": executed,
+                "fillers": [filled[i] for i in range(len(fillers))]}
 
 
 
@@ -491,41 +519,64 @@ def tutorial_notebooks(only: Iterable[str] | None = None) -> list[Path]:
     return found
 
 
-def execute_tutorials(out_dir: str | os.PathLike = "results/tutorials", *, only: Iterable[str] | None = None,
-                      timeout: float | None = None, log=print, env: dict[str, str] | None = None,
-                      workers: int = 1) -> dict[str, Any]:
-    """Execute each tutorial at its default settings (the `small` preset; models come from the shared
-    cache, so after the ablation sweep most of them are already trained) with papermill, into
-    OUT_DIR/<name>.ipynb and OUT_DIR/<name>.html, so a student can read the expected outputs first.
-    Each kernel gets one thread (a student's core); `workers` tutorials run at a time, the first ones
-    first (01_quickstart, which trains its own model, is the longest). A tutorial that fails is reported
-    (OUT_DIR/<name>.log) and the others go on. `env`: extra environment variables of the kernels (tests
-    pass LEGO_TINY=1). -> {"ok": [...], "failed": [...], "seconds": {name: s}} in the tutorials' order."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    if workers < 1:
-        raise UsageError(f"--workers {workers}: expected at least 1")
+def tutorial_jobs(out_dir: str | os.PathLike = "results/tutorials", *, only: Iterable[str] | None = None,
+                  timeout: float | None = None, env: dict[str, str] | None = None) -> list[Callable[[Callable], tuple]]:
+    """One job per tutorial (`tutorial_notebooks(only)`, in their order), each called with a log function:
+    execute the tutorial at its default settings (the `small` preset; models come from the shared cache, so
+    during or after the ablation sweep most of them are already trained, or being trained: a tutorial then
+    waits on that model's lock) with papermill into OUT_DIR/<name>.ipynb and OUT_DIR/<name>.html
+    -> (name, ok, seconds). A tutorial that fails is reported (OUT_DIR/<name>.log); the others go on. Each kernel
+    gets one thread (a student's core). `env`: extra environment variables of the kernels (tests pass LEGO_TINY=1).
+    `execute_tutorials` runs them; `lego sweep --tutorials` gives them to `run_sweep` as fillers."""
     out = project_path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base_env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning", "OMP_NUM_THREADS": "1",
                 "MKL_NUM_THREADS": "1"}  # a student's one core; two threads on a busy 2-core machine crawl
     base_env.pop("LEGO_TINY", None)
     env = {**base_env, **(env or {})}
-    sources = tutorial_notebooks(only)
+
+    def job(source: Path, log) -> tuple[str, bool, float]:
+        try:
+            return _execute_tutorial(source, out, env, timeout, log)
+        except Exception as err:  # the machinery (papermill missing, a full disk, ...): reported like a failure
+            log(f"FAILED  tutorial {source.stem}: {type(err).__name__}: {err}")
+            return source.stem, False, 0.0
+
+    return [functools.partial(job, source) for source in tutorial_notebooks(only)]
+
+
+def tutorial_summary(results: Iterable[tuple[str, bool, float]], out_dir: str | os.PathLike) -> dict[str, Any]:
+    """The tutorials' (name, ok, seconds) -> {"ok": [...], "failed": [...], "seconds": {name: s}} in their order,
+    also merged into OUT_DIR/summary.json (`merged_summary`)."""
+    results = list(results)
+    summary = {"ok": [n for n, ok, _ in results if ok], "failed": [n for n, ok, _ in results if not ok],
+               "seconds": {n: sec for n, _, sec in results}}
+    out = project_path(out_dir)
+    atomic.write_json(out / "summary.json", merged_summary(atomic.read_json(out / "summary.json"), summary))
+    return summary
+
+
+def execute_tutorials(out_dir: str | os.PathLike = "results/tutorials", *, only: Iterable[str] | None = None,
+                      timeout: float | None = None, log=print, env: dict[str, str] | None = None,
+                      workers: int = 1) -> dict[str, Any]:
+    """Execute the tutorials (`tutorial_jobs`), `workers` at a time, the first ones first (01_quickstart, which
+    trains its own model, is the longest) -> `tutorial_summary`."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: expected at least 1")
+    jobs = tutorial_jobs(out_dir, only=only, timeout=timeout, env=env)
     _STOPPING.clear()
     pool = ThreadPoolExecutor(max_workers=workers)
     try:
-        futures = [pool.submit(_execute_tutorial, source, out, env, timeout, log) for source in sources]
+        futures = [pool.submit(job, log) for job in jobs]
         results = [f.result() for f in futures]
     except KeyboardInterrupt:
         stop_children()
         raise
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
-    summary = {"ok": [n for n, ok, _ in results if ok], "failed": [n for n, ok, _ in results if not ok],
-               "seconds": {n: sec for n, _, sec in results}}
-    atomic.write_json(out / "summary.json", merged_summary(atomic.read_json(out / "summary.json"), summary))
-    return summary
+    return tutorial_summary(results, out_dir)
 
 
 def merged_summary(before: dict[str, Any] | None, now: dict[str, Any]) -> dict[str, Any]:

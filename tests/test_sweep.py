@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import time
 import math
 import signal
 from pathlib import Path
@@ -106,17 +107,32 @@ def test_next_runnable_skips_models_being_trained(fake_data, tmp_path):
     assert sweep.next_runnable([vanilla], {tv4.model_key}) is None
 
 
-def test_scheduling_cost_counts_views_outputs_and_steps(fake_data, tmp_path):
+def test_scheduling_cost_on_images_counts_views_outputs_and_steps(fake_data, tmp_path):
     runs = {r.name.split("/")[1].split("-seed")[0]: r for r in
-            sweep.plan("small", str(fake_data), tmp_path, only=["train_views", "main_results", "decoding_schemes"])}
+            sweep.plan("tiny", str(fake_data), tmp_path, only=["train_views", "main_results", "decoding_schemes"])}
+    assert all(r.config().stem != "pretrained" for r in runs.values())
     cost = {name: sweep.relative_cost(r) for name, r in runs.items()}
     assert cost["tv2"] < cost["tv4"] < cost["tv8"]  # the backbone runs once per training view
-    assert cost["naive"] > cost["lego"]  # 64 patch queries against 12
-    # -S sees one view; the cost follows each preset's step count
+    assert cost["naive"] > cost["lego"]  # one output per 3D patch against 12 queries
+    assert cost["s"] < cost["tv4"]  # -S sees one view (tiny trains both the same number of steps)
+
+
+def test_scheduling_cost_on_cached_features_follows_scheme_and_steps(fake_data, tmp_path):
+    """`small` trains on a pretrained stem's cached features: the scheme and the step count set the cost, the views
+    barely (they once put the 8-view model ahead of the naive schemes, which take twice as long a step)."""
     from lego.config import resolve
 
+    runs = {r.name.split("/")[1].split("-seed")[0]: r for r in
+            sweep.plan("small", str(fake_data), tmp_path, only=["train_views", "main_results", "decoding_schemes"])}
+    assert all(r.config().stem == "pretrained" for r in runs.values())
+    cost = {name: sweep.relative_cost(r) for name, r in runs.items()}
+    assert cost["naive"] > cost["naive_nar"] > cost["naive_full"] > cost["tv8"] > cost["tv4"] > cost["tv2"]
+    assert cost["tv8"] < 1.2 * cost["tv4"]
+    assert cost["lego"] == cost["tv4"]  # the same model
     steps = resolve("small-s").max_steps / resolve("small").max_steps
-    assert cost["s"] == pytest.approx(steps * cost["tv1-10"] * (0.5 + 1 / 8) / (0.5 + 5 / 8))
+    assert cost["s"] == pytest.approx(steps * 1.07 * cost["tv4"])
+    order = [r.name.split("/")[1].split("-seed")[0] for r in sorted(runs.values(), key=sweep.relative_cost, reverse=True)]
+    assert order[:4] == ["naive", "naive_nar", "s", "naive_full"]  # the longest runs start first (as measured)
 
 
 def test_tiny_settings_shrink(tmp_path):
@@ -480,6 +496,36 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
     assert saved["runs_total"] == 2
     md = (results / "RUN_RECORD.md").read_text()
     assert "tv4-seed0-a" in md and "q12-seed0-b" in md
+
+
+def test_fillers_take_a_worker_only_when_no_run_can_start(fake_data, fake_notebooks, tmp_path):
+    """The tutorials fill the sweep's end: a filler starts once every run has started, on the worker that frees
+    first, and each runs once, its return value in the summary in the fillers' order."""
+    runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
+                      model_cache=str(tmp_path / "models"))
+    events = []
+
+    def filler(name):
+        def job(log):
+            events.append((name, time.time(), [json.loads((r.run_dir / "status.json").read_text())["status"]
+                                               for r in runs]))
+            log(f"filler {name}")
+            return name
+        return job
+
+    lines = []
+    summary = sweep.run_sweep(runs, workers=2, notebook_dir=fake_notebooks, progress=False, log=lines.append,
+                              fillers=[filler("a"), filler("b"), filler("c")])
+    assert summary["fillers"] == ["a", "b", "c"] and (summary["ok"], summary["failed"]) == (1, 1)
+    assert [e[0] for e in events] == ["a", "b", "c"] and "filler a" in lines
+    first_start = min(e[1] for e in events)
+    started = [json.loads((r.run_dir / "status.json").read_text())["started"] for r in runs]
+    assert all(time.mktime(time.strptime(t, "%Y-%m-%dT%H:%M:%S")) <= first_start for t in started)
+    assert events[0][2].count("running") <= 1  # a worker had freed (the other run may still be running)
+    # nothing left to run: the fillers still run
+    again = sweep.run_sweep(runs, workers=2, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None,
+                            retry_failed=False, fillers=[filler("d")])
+    assert (again["skipped"], again["fillers"]) == (2, ["d"])
 
 
 def test_tutorials_are_executed_into_notebook_and_html(tmp_path):

@@ -41,7 +41,8 @@ def register(sub) -> None:
     p.add_argument("--collect-only", action="store_true", help="only rebuild the tables from the run folders")
     p.add_argument("--no-collect", dest="collect", action="store_false", help="do not build the tables afterwards")
     p.add_argument("--tutorials", default=None, metavar="DIR",
-                   help="afterwards, also execute the tutorials at their defaults into DIR (see `tutorials`)")
+                   help="also execute the tutorials at their defaults into DIR, in the same workers whenever no run "
+                        "can start (see `tutorials`)")
     p.set_defaults(func=run_sweep)
 
     t = sub.add_parser("tutorials", help="execute the tutorial notebooks at their defaults into results/tutorials "
@@ -106,8 +107,10 @@ def run_sweep(args) -> int:
         return 0
     t0 = time.perf_counter()
     stems = sweep.prepare_stems(runs, data, preset=args.preset)
+    # the tutorials take a worker whenever no run can start: they fill the sweep's end
+    tutorials = sweep.tutorial_jobs(args.tutorials) if args.tutorials else []
     summary = sweep.run_sweep(runs, workers=args.workers, retry_failed=args.retry_failed, timeout=args.timeout,
-                               threads=args.threads)
+                               threads=args.threads, fillers=tutorials)
     record = sweep.run_record(runs, summary, preset=args.preset, seeds=args.seeds, workers=args.workers, data_dir=data)
     record["stems"] = stems
     if args.collect:
@@ -116,9 +119,7 @@ def run_sweep(args) -> int:
         collect(args.results, preset=args.preset, only=only)
     failed_tutorials = []
     if args.tutorials:
-        from lego.sweep import execute_tutorials
-
-        tut = execute_tutorials(args.tutorials, workers=args.workers)
+        tut = sweep.tutorial_summary(summary.pop("fillers"), args.tutorials)
         record["tutorials"] = tut
         failed_tutorials = tut["failed"]
     record["wall_seconds_total"] = round(time.perf_counter() - t0, 1)
