@@ -351,7 +351,7 @@ def _tiny() -> LegoConfig:
 
 
 def _small() -> LegoConfig:
-    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in about 45 minutes.
+    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in 52-54 minutes (README).
 
     Tuned for learning on a CPU budget rather than the paper's 80K steps of batch 128 (see README,
     "The small preset"): AdamW instead of Adagrad, factor biases starting at -1 (fewer voxels clipped
