@@ -264,7 +264,7 @@ def relative_cost(run: Run) -> float:
     (`SCHEME_STEP_COST`), and a step of -S costs 1.07x one of -M at 4 views (411 s for 12,000 steps)."""
     cfg = run.config()
     views = 5 if cfg.train_views == 0 else cfg.train_views
-    steps = cfg.max_steps / 1000 if cfg.max_steps > 0 else 1.0  # -S presets train twice as long
+    steps = cfg.max_steps / 1000 if cfg.max_steps > 0 else 1.0  # each preset's own step count (-S trains longer)
     if cfg.stem == "pretrained":
         per_step = 1.07 if cfg.variant == "s" else 1 + 0.03 * (views - 4)  # -S: its one view included
         return steps * per_step * SCHEME_STEP_COST.get(cfg.scheme, 1.0)
@@ -363,7 +363,7 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
         try:
             while todo or inflight or waiting_fillers or filling:
                 while len(inflight) + len(filling) < workers:
-                    pick = next_runnable(todo, training) if todo else None
+                    pick = next_runnable(todo, training)
                     if pick is None:
                         if not waiting_fillers:
                             break
@@ -396,7 +396,7 @@ def run_sweep(runs: list[Run], *, workers: int = 1, retry_failed: bool = True, p
                         msg = f"ok      {run.name} ({status['wall_seconds']:.0f} s, {how})"
                     else:
                         msg = f"FAILED  {run.name}: {status.get('error')}"
-                    (bar.write if progress else log)(msg)
+                    write(msg)
                     ok = sum(s["status"] == "ok" for s in executed)
                     bar.set_postfix(ok=ok, failed=len(executed) - ok, skipped=skipped, refresh=False)
                     bar.update()
