@@ -351,7 +351,7 @@ def _tiny() -> LegoConfig:
 
 
 def _small() -> LegoConfig:
-    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models) in 52-54 minutes (README).
+    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models); its time is in the README.
 
     Tuned for learning on a CPU budget rather than the paper's 80K steps of batch 128 (see README,
     "The small preset"): AdamW instead of Adagrad, factor biases starting at -1 (fewer voxels clipped
@@ -365,11 +365,14 @@ def _small() -> LegoConfig:
     coverage, the share of the object built from blocks visible on their own: 0.454 at 6,000 steps, 0.557
     at 7,500, IoU 0.661 -> 0.674 at 4 views, two seeds; results/TUNING.md). Training delivers an
     exponential moving average of the weights (ema_decay=0.995, chosen on the val split: +0.04 IoU at
-    4 views over the last weights).
+    4 views over the last weights). One decoder layer (n_dec_layers=1, two encoder layers): a step costs 0.80x
+    of two decoder layers' (benchmarks/bench_step_cost.py), and on the val split (two seeds, 7,500 steps, the
+    same stem) it kept IoU (0.673 against 0.678 at 4 views, within the seed spread) and raised block coverage
+    (0.669 against 0.578; results/TUNING.md, last section).
     """
     return LegoConfig(
         backbone="cnn", image_size=48, cnn_width=16, cnn_stages=3, m_channels=64, s_channels=16, s_patch=2,
-        d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=2,
+        d_model=128, n_heads=4, d_ff=256, dropout=0.0, n_enc_layers=2, n_dec_layers=1,
         factor_bias_init=-1.0, vox_patch=8, augment=False, stem="pretrained", stem_steps=2500, ema_decay=0.995,
         optimizer="adamw", lr=0.001, warmup_steps=50, batch_size=16, max_steps=7500, train_views=4, val_views=4,
         val_every_steps=100_000, log_every_steps=25, num_workers=0,
