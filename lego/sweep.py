@@ -250,9 +250,11 @@ def next_runnable(todo: list[Run], training: set[str]) -> Run | None:
 
 
 # Training time per step of the decoding schemes relative to "lego", on a pretrained stem's cached features
-# (`small`, one core each of two workers: train_seconds of the 7,500-step runs in results/*/status.json,
-# naive 509 s, naive_nar 468, naive_full 382, lego 239 at 12 queries and 4 views).
-SCHEME_STEP_COST = {"lego": 1.0, "naive": 2.1, "naive_nar": 1.95, "naive_full": 1.6}
+# (`small`, one core each of two workers: train_seconds of the 7,500-step runs of `make tables` at 53a0619,
+# results/RUN_RECORD.md: naive 411 s, naive_nar 359, naive_full 301, lego 205 at 12 queries and 4 views).
+SCHEME_STEP_COST = {"lego": 1.0, "naive": 2.0, "naive_nar": 1.75, "naive_full": 1.47}
+# A step of -S (one view, 3x3 tokens) relative to one of -M at 4 views, on the same features: 309 s for 12,000 steps.
+S_STEP_COST = 0.94
 
 
 def relative_cost(run: Run) -> float:
@@ -261,12 +263,12 @@ def relative_cost(run: Run) -> float:
     backbone's cost grows with the training views (0 = drawn from [1, 10): 5 on average) and the decoder's
     with its number of outputs. On a pretrained stem's cached features (stem="pretrained") the backbone
     costs nothing and the views little (8 views 1.12x of 4, measured); the scheme sets the cost
-    (`SCHEME_STEP_COST`), and a step of -S costs 1.07x one of -M at 4 views (411 s for 12,000 steps)."""
+    (`SCHEME_STEP_COST`), and a step of -S costs `S_STEP_COST` of one of -M at 4 views."""
     cfg = run.config()
     views = 5 if cfg.train_views == 0 else cfg.train_views
     steps = cfg.max_steps / 1000 if cfg.max_steps > 0 else 1.0  # each preset's own step count (-S trains longer)
     if cfg.stem == "pretrained":
-        per_step = 1.07 if cfg.variant == "s" else 1 + 0.03 * (views - 4)  # -S: its one view included
+        per_step = S_STEP_COST if cfg.variant == "s" else 1 + 0.03 * (views - 4)  # -S: its one view included
         return steps * per_step * SCHEME_STEP_COST.get(cfg.scheme, 1.0)
     return steps * (0.5 + views / 8) * (1 + cfg.n_decoder_queries / 64)
 

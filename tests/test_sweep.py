@@ -130,7 +130,7 @@ def test_scheduling_cost_on_cached_features_follows_scheme_and_steps(fake_data, 
     assert cost["tv8"] < 1.2 * cost["tv4"]
     assert cost["lego"] == cost["tv4"]  # the same model
     steps = resolve("small-s").max_steps / resolve("small").max_steps
-    assert cost["s"] == pytest.approx(steps * 1.07 * cost["tv4"])
+    assert cost["s"] == pytest.approx(steps * sweep.S_STEP_COST * cost["tv4"])
     order = [r.name.split("/")[1].split("-seed")[0] for r in sorted(runs.values(), key=sweep.relative_cost, reverse=True)]
     assert order[:4] == ["naive", "naive_nar", "s", "naive_full"]  # the longest runs start first (as measured)
 
