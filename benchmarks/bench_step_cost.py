@@ -30,7 +30,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_train_speed import cpu_ms, make_step  # noqa: E402
+from bench_train_speed import interleaved_ms, make_step  # noqa: E402
 
 from lego.config import resolve  # noqa: E402
 from lego.data.datamodule import ViewCountBatchSampler  # noqa: E402
@@ -113,12 +113,7 @@ def main() -> None:
             step()  # compiles (in worker processes too: wall time)
             compile_s = time.perf_counter() - start
             steps["torch.compile"], configs["torch.compile"] = step, base
-        for step in steps.values():  # warm-up
-            cpu_ms(step, 3)
-        times: dict[str, list[float]] = {k: [] for k in steps}
-        for _ in range(args.repeats):
-            for name, step in steps.items():
-                times[name].append(cpu_ms(step, args.steps))
+        times = interleaved_ms(steps, args.steps, args.repeats)
         del feats
 
     med = {k: statistics.median(v) for k, v in times.items()}

@@ -64,6 +64,18 @@ def cpu_ms(step, n: int) -> float:
     return (time.process_time() - start) * 1000 / n
 
 
+def interleaved_ms(steps: dict, n: int, repeats: int) -> dict[str, list[float]]:
+    """CPU ms per step of each of `steps` ({name: step()}), after 3 warm-up steps each: `repeats` rounds of `n`
+    steps of every one in turn (a, b, ..., a, b, ...), so that the machine's drift is shared."""
+    for step in steps.values():
+        cpu_ms(step, 3)
+    times: dict[str, list[float]] = {k: [] for k in steps}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            times[name].append(cpu_ms(step, n))
+    return times
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="small")
@@ -97,12 +109,7 @@ def main() -> None:
             views = 1
         specs = ViewCountBatchSampler(len(train), cfg_full.batch_size, views, seed=0, world_size=1).specs(0)
         steps = {"full": make_step(lit_full, train, specs), "features": make_step(lit_feat, feats, specs)}
-        for step in steps.values():  # warm-up
-            cpu_ms(step, 3)
-        times: dict[str, list[float]] = {k: [] for k in steps}
-        for _ in range(args.repeats):
-            for name, step in steps.items():
-                times[name].append(cpu_ms(step, args.steps))
+        times = interleaved_ms(steps, args.steps, args.repeats)
         del feats
 
     b = cfg_full.batch_size
