@@ -4,7 +4,7 @@
         [--variant "KEY=VALUE,KEY=VALUE" ...] [--compile] [--steps 30] [--repeats 5]
 
 `make tables` is training for three quarters of its CPU time, so its length follows the cost of this
-step. Every variant (default: the preset itself, larger batches, a narrower model, the naive schemes)
+step. Every variant (default: the preset itself, larger batches, a narrower model, two decoder layers, the naive schemes)
 is built in this one process on one torch thread and timed interleaved (variant 1, 2, ..., 1, 2, ...),
 --repeats times --steps steps each, on the same batches: what `benchmarks/bench_train_speed.py`'s
 feature path times (building the batch from the feature cache, forward, loss, backward, fused AdamW,
@@ -50,31 +50,15 @@ def batch_specs(cfg, n_objects: int):
 
 
 def compiled_step(lit: LitLegoFormer, dataset, specs):
-    """The feature step with the model's forward and loss under torch.compile (the optimizer and the
-    moving average as in `make_step`)."""
+    """`make_step` with the model's forward and loss under torch.compile."""
     model, cfg = lit.model, lit.cfg
-    model.train()
 
     def loss_of(features, volume):
         out = model.decode(model.embedding.from_features(features), target=volume if cfg.scheme == "naive" else None)
         return clipped_mse_loss(out["volume_sum"], volume) if "volume_sum" in out else mse_loss(out["volume"], volume)
 
     compiled = torch.compile(loss_of)
-    opt = lit.configure_optimizers()["optimizer"]
-    state = {"i": 0}
-
-    def step() -> None:
-        spec = specs[state["i"] % len(specs)]
-        state["i"] += 1
-        batch = dataset.load_batch(spec.indices, spec.n_views, spec.seed)
-        loss = compiled(batch["features"], batch["volume"])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if lit.ema is not None:
-            lit.ema.update_parameters(model)
-
-    return step
+    return make_step(lit, dataset, specs, loss_of=lambda batch: compiled(batch["features"], batch["volume"]))
 
 
 def main() -> None:

@@ -37,7 +37,9 @@ from lego.lit import LegoDataModule, LitLegoFormer
 from lego.stem import FeatureDataset, extract_features, state_hash
 
 
-def make_step(lit: LitLegoFormer, dataset, specs):
+def make_step(lit: LitLegoFormer, dataset, specs, loss_of=None):
+    """One training step on the next batch of `specs`; `loss_of(batch)` replaces the training step's loss
+    (`LitLegoFormer._shared_step`), e.g. a compiled one."""
     opt = lit.configure_optimizers()["optimizer"]  # the optimizer training uses (fused AdamW for small)
     lit.train()
     lit._logging_step = lambda: False  # as 24 of every 25 training steps: no train IoU (it is logged every 25)
@@ -47,7 +49,7 @@ def make_step(lit: LitLegoFormer, dataset, specs):
         spec = specs[state["i"] % len(specs)]
         state["i"] += 1
         batch = dataset.load_batch(spec.indices, spec.n_views, spec.seed)
-        loss = lit._shared_step(batch, "train")[0]
+        loss = lit._shared_step(batch, "train")[0] if loss_of is None else loss_of(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
