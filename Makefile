@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: venv test test-all bench bench-fscore tables clean-venv
+.PHONY: venv test test-all bench bench-fscore tables dag clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,19 +40,28 @@ bench: $(STAMP)
 bench-fscore: $(STAMP)
 	$(PY) benchmarks/bench_fscore.py
 
-# The main job: the synthetic `small` dataset (made if missing), every ablation notebook at the `small`
-# preset with papermill (each unique model trained once, finished runs skipped; SEEDS seeds per setting),
-# the tutorials executed at their defaults into results/tutorials/ (.ipynb and .html; their models come from
-# the same cache) by the same workers whenever no run can start (they fill the sweep's end), then the tables
-# and figures under results/ and results/RUN_RECORD.md.
-# `make tables` again resumes an interrupted sweep.
+# The main job, a Snakemake workflow (workflow/Snakefile; `python -m lego sweep` is its front): the synthetic
+# `small` dataset (made if missing) -> the pretrained stem -> each unique model trained once and evaluated
+# (SEEDS seeds per setting) -> every ablation notebook at the `small` preset executed by papermill as a report
+# of its model -> the tables and figures under results/, the tutorials executed at their defaults into
+# results/tutorials/ (.ipynb and .html), and results/RUN_RECORD.md. A job is done when its output exists:
+# `make tables` again resumes an interrupted run and re-runs exactly what a change of code, data or preset
+# touches. EXECUTOR=slurm submits every job to SLURM (profile workflow/profiles/slurm); CORES bounds the local one.
 SMALL_DATA := data/synthetic-small
 SEEDS ?= 1
+EXECUTOR ?= local
+CORES ?= $(shell nproc)
 tables: $(STAMP)
 	start=$$(date +%s) && \
-	$(PY) -m lego data synth --out $(SMALL_DATA) --preset small --seed 0 && \
-	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --results results --workers 2 --seeds $(SEEDS) \
-		--since $$start --tutorials results/tutorials
+	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --results results --seeds $(SEEDS) \
+		--executor $(EXECUTOR) --cores $(CORES) --since $$start --tutorials results/tutorials
+
+# The engine's drawing of `make tables` (its rule graph) into docs/workflow.svg and .png (needs Graphviz's dot).
+dag: $(STAMP)
+	mkdir -p docs
+	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --tutorials results/tutorials -- --rulegraph --quiet all \
+		| sed -n '/^digraph/,$$p' > docs/workflow.dot
+	dot -Tsvg docs/workflow.dot -o docs/workflow.svg && dot -Tpng -Gdpi=110 docs/workflow.dot -o docs/workflow.png
 
 clean-venv:
 	rm -rf $(VENV)

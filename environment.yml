@@ -28,6 +28,8 @@ dependencies:
       - "ipywidgets>=8.0"
       - "jupyterlab>=4.0"
       - "psutil>=5.9"
+      - "snakemake>=9,<10"
+      - "snakemake-executor-plugin-slurm>=1.0"
       - "pytest>=8.0"
       - "nbval>=0.11"
       - "pytest-timeout>=2.2"

@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "lego.commands.sweep",
     "lego.commands.import_official",
     "lego.commands.stem",
+    "lego.commands.job",
 )
 
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from lego import atomic, discussion
-from lego.ablations import ABLATIONS, ablation_config, params_config, parse_names
+from lego import atomic, discussion, plan
+from lego.ablations import ABLATIONS, parse_names
 from lego.atomic import read_json
 from lego.data.taxonomy import CATEGORIES
 from lego.errors import DataError, UsageError
@@ -99,24 +99,10 @@ def mean_std(vals: list[float]) -> tuple[float | None, float | None, int]:
     return statistics.fmean(vals), (statistics.stdev(vals) if len(vals) > 1 else None), len(vals)
 
 
-def current_model_key(m: dict[str, Any]) -> str | None:
-    """The model key this checkout would train for a finished run (its ablation config, its dataset's
-    fingerprint, today's training code), or None where that cannot be worked out here (the dataset is
-    not on this machine, or the run's parameters name no preset this checkout knows)."""
-    from lego.fingerprint import model_key
-    from lego.paths import project_path
-
-    p = m.get("params") or {}
-    try:
-        return model_key(params_config(m["ablation"], p), project_path(p["DATA_DIR"]))
-    except (KeyError, TypeError, ValueError, UsageError, DataError, OSError):
-        return None
-
-
 def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) -> tuple[list[dict], list[dict], list[dict]]:
     """(metrics.json of finished runs, status.json of failed runs without metrics, metrics.json of stale runs)
     under results/<ablation>/. A finished run is stale when its model is not the one this checkout would
-    train (other training code, data or preset definition: `current_model_key`); `lego sweep` retrains
+    train (other training code, data or preset definition: `lego.plan.current_model_key`); `lego sweep` retrains
     those, and the tables leave them out instead of mixing two recipes. Unchecked where the dataset is absent."""
     finished, failed, stale = [], [], []
     folder = results_dir / ablation
@@ -125,7 +111,7 @@ def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) ->
     for run_dir in sorted(p for p in folder.iterdir() if p.is_dir()):
         m = read_json(run_dir / "metrics.json")
         if m is not None and m.get("ablation") == ablation and "overall" in m:
-            key = current_model_key(m) if check_models else None
+            key = plan.current_model_key(m) if check_models else None
             if key is not None and (m.get("model") or {}).get("key") != key:
                 stale.append(m)
             else:
@@ -232,7 +218,7 @@ def ours_series(ablation: str, groups: dict[Any, Group], paper: list[dict], view
 
 def has_parts(ablation: str, value) -> bool:
     """Whether the setting's model is built from parts (z, y, x blocks: scheme lego); the naive schemes are not."""
-    return ablation_config(ablation, "tiny", value).scheme == "lego"
+    return plan.ablation_config(ablation, "tiny", value).scheme == "lego"
 
 
 def baseline_series(groups: dict[Any, Group], views: list[int], category: str | None = None) -> list[Series]:

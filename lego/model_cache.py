@@ -133,6 +133,12 @@ def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int]
     return results
 
 
+def baselines_path(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> Path:
+    """Where `baselines` keeps the baselines of a dataset at tau (named by the data's and the code's fingerprints)."""
+    return (project_path(cache_dir)
+            / f"baselines-{data_fingerprint(data_dir)}-{code_fingerprint(BASELINE_CODE)[:8]}-tau{tau:g}.json")
+
+
 def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> dict:
     """The trivial baselines on the test split, {name: {"threshold", "rule", "iou", "fscore",
     "per_category": {cat: {"iou", "fscore", "n"}}}} at the threshold fit on the training split
@@ -140,7 +146,7 @@ def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathL
     from lego.baselines import evaluate_baselines
 
     cache = project_path(cache_dir)
-    path = cache / f"baselines-{data_fingerprint(data_dir)}-{code_fingerprint(BASELINE_CODE)[:8]}-tau{tau:g}.json"
+    path = baselines_path(data_dir, tau, cache_dir)
     with file_lock(cache / "baselines.lock"):
         raw = read_json(path)
         if raw is None:

@@ -1,10 +1,11 @@
-"""Each ablation notebook, executed with papermill exactly as `python -m lego sweep` executes it (the
-same `sweep.execute`), on one tiny dataset with 2 training steps, asserting on its metrics.json.
+"""Each ablation notebook, executed by the workflow exactly as `python -m lego sweep` executes it
+(Snakemake on 2 cores: dataset -> model jobs -> report jobs), on one tiny dataset with 2 training
+steps, asserting on its metrics.json.
 
 The settings are chosen so the shared model cache is exercised: query_count (12 queries),
-train_views (4 views) and decoding_schemes (lego) need the same base model, which one of them trains
-and the others reuse; weight_sharing (shared) and main_results (-S) train their own. Two runs at a
-time, as `--workers 2` does. Plus static checks of the notebooks' parameters cells.
+train_views (4 views) and decoding_schemes (lego) need the same base model, which one model job
+trains and the three reports load; weight_sharing (shared) and main_results (-S) have their own.
+Plus static checks of the notebooks' parameters cells.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from lego import ablations, measure, sweep
+from lego import ablations, measure, plan, workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = {  # executed in this order
@@ -35,15 +36,16 @@ def dataset(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def executed(dataset, tmp_path_factory) -> dict[str, tuple[sweep.Run, dict]]:
-    """Every notebook executed once by the sweep, two at a time: {ablation: (its Run, its status.json)}."""
+def executed(dataset, tmp_path_factory) -> dict[str, tuple[plan.Run, dict]]:
+    """Every notebook executed once by the workflow on 2 cores: {ablation: (its Run, its status.json)}."""
     out_dir = tmp_path_factory.mktemp("sweep")
-    runs = sweep.plan("tiny", str(dataset), out_dir / "results", only=list(SETTINGS), eval_views=EVAL_VIEWS,
-                      max_steps=2, model_cache=str(out_dir / "models"))
-    picked = [r for r in runs if r.params[ablations.ABLATIONS[r.ablation].param] == SETTINGS[r.ablation]]
-    summary = sweep.run_sweep(picked, workers=2, threads=1, timeout=300, progress=False, log=lambda *_: None)
-    by_id = {s["run_id"]: s for s in summary["runs"]}
-    return {r.ablation: (r, by_id[r.run_id]) for r in picked}
+    settings = plan.Settings("tiny", str(dataset), str(out_dir / "results"), models=str(out_dir / "models"),
+                             stems=str(out_dir / "stems"), only=tuple(SETTINGS), eval_views=EVAL_VIEWS, max_steps=2)
+    the_plan = plan.Plan.build(settings)
+    picked = [r for r in the_plan.runs if r.value == SETTINGS[r.ablation]]
+    rc = workflow.run(settings, cores=2, extra=[str(r.metrics_path) for r in picked])  # these runs as targets
+    assert rc == 0
+    return {r.ablation: (r, json.loads((r.run_dir / "status.json").read_text())) for r in picked}
 
 
 def _metrics(executed, name) -> dict:
@@ -58,7 +60,7 @@ def test_notebook_writes_its_run_folder(executed, name):
     m = _metrics(executed, name)
     assert m["format"] == measure.METRICS_FORMAT and m["ablation"] == name
     assert m["run_id"] == run.run_id and m["params_hash"] == run.params_hash  # the sweep recognises it as done
-    assert sweep.run_status(run) == "done"
+    assert run.status() == "done"
     assert m["setting"] == {ablations.ABLATIONS[name].param: SETTINGS[name]}
     views = [1] if name == "main_results" else [1, 2]
     assert m["views"] == views and m["n_test_objects"] == 13
@@ -91,9 +93,12 @@ def test_notebook_writes_its_run_folder(executed, name):
 
 def test_the_shared_model_is_trained_once(executed):
     q, tv, schemes = (_metrics(executed, n) for n in ("query_count", "train_views", "decoding_schemes"))
-    # whichever ran first trained it; the sweep held the others back until it was cached
-    assert sorted(m["model"]["reused"] for m in (q, tv, schemes)) == [False, True, True]
+    # one model job trained it before any report started; each report loaded it
+    assert [m["model"]["reused"] for m in (q, tv, schemes)] == [True, True, True]
     assert q["model"]["key"] == tv["model"]["key"] == schemes["model"]["key"]
+    run, _ = executed["query_count"]
+    record = json.loads((Path(q["model"]["path"]).parent / "cache.json").read_text())
+    assert record["key"] == run.model_key and record["resumed"] is False
     assert q["overall"] == tv["overall"]  # the same model on the same test split
     assert _metrics(executed, "weight_sharing")["model"]["key"] != q["model"]["key"]
     folder = Path(q["model"]["path"]).parent
@@ -152,7 +157,7 @@ def test_parameters_cell(name):
         names.append(target)
     assert {"PRESET", "DATA_DIR", "SEED", "EVAL_VIEWS", "RUN_DIR", "MODEL_CACHE", ablations.ABLATIONS[name].param} <= set(names)
     config_cell = nb.cells[i + 1].source
-    assert f'ablations.ablation_config("{name}", PRESET, {ablations.ABLATIONS[name].param}' in config_cell
+    assert f'plan.ablation_config("{name}", PRESET, {ablations.ABLATIONS[name].param}' in config_cell
     code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
     assert "from lego import" in code and "LEGO_TINY" in code and "\nclass " not in code
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")

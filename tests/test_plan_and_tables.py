@@ -1,8 +1,9 @@
-"""The sweep and the tables: grids and run ids, the shared model cache, skip-finished / failed-run
-handling with papermill, the collector on hand-made run folders, and the transcribed paper tables.
+"""The plan and the tables: grids, run ids and model keys (`lego.plan`), the shared model cache, the
+report job's success / failure / timeout with papermill, the run record, the collector on hand-made run
+folders, and the transcribed paper tables.
 
-Fast: no training here (the ablation notebooks themselves run in test_ablation_notebooks.py). The
-papermill tests execute two throw-away notebooks that only write metrics.json or raise.
+Fast: no training here (the workflow and the ablation notebooks run in test_ablation_notebooks.py and
+test_workflow.py). The papermill tests execute throw-away notebooks that only write metrics.json or raise.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import nbformat
 import pytest
 
 from data_fixtures import write_fake_ablation_notebook
-from lego import ablations, atomic, collect, fingerprint, measure, model_cache, sweep, views
+from lego import ablations, atomic, collect, fingerprint, jobs, measure, model_cache, plan, views
+from lego.plan import Plan, Settings
 from lego.cli import main
 from lego.errors import DataError, UsageError
 
@@ -48,29 +50,29 @@ def test_grids_are_the_papers():
 
 def test_run_id_and_hash():
     p = dict(PRESET="tiny", DATA_DIR="data/x", SEED=0, EVAL_VIEWS="1,2", MAX_STEPS=-1, N_QUERIES=6)
-    a = ablations.describe_run("query_count", **p)
-    assert a == ablations.describe_run("query_count", **p, RUN_DIR="/else", MODEL_CACHE="/where")  # not in the hash
+    a = plan.run_identity("query_count", **p)
+    assert a == plan.run_identity("query_count", **p, RUN_DIR="/else", MODEL_CACHE="/where")  # not in the hash
     assert a["run_id"] == f"q6-seed0-{a['params_hash']}" and len(a["params_hash"]) == 8
-    assert ablations.describe_run("query_count", **{**p, "DATA_DIR": "data/x/"})["params_hash"] == a["params_hash"]
+    assert plan.run_identity("query_count", **{**p, "DATA_DIR": "data/x/"})["params_hash"] == a["params_hash"]
     for change in ({"SEED": 1}, {"PRESET": "small"}, {"N_QUERIES": 8}, {"EVAL_VIEWS": "1"}, {"MAX_STEPS": 5}):
-        assert ablations.describe_run("query_count", **{**p, **change})["params_hash"] != a["params_hash"], change
-    assert ablations.describe_run("train_views", **{**p, "TRAIN_VIEWS": 0})["run_id"].startswith("tv1-10-seed0-")
+        assert plan.run_identity("query_count", **{**p, **change})["params_hash"] != a["params_hash"], change
+    assert plan.run_identity("train_views", **{**p, "TRAIN_VIEWS": 0})["run_id"].startswith("tv1-10-seed0-")
     with pytest.raises(UsageError, match="N_QUERIES"):
-        ablations.describe_run("query_count", PRESET="tiny")
+        plan.run_identity("query_count", PRESET="tiny")
     with pytest.raises(UsageError, match="unknown ablation"):
-        ablations.describe_run("nope", PRESET="tiny")
+        plan.run_identity("nope", PRESET="tiny")
 
 
 def test_configs_share_the_base_model(fake_data):
-    key = lambda abl, v: fingerprint.model_key(ablations.ablation_config(abl, "tiny", v), fake_data)  # noqa: E731
+    key = lambda abl, v: fingerprint.model_key(plan.ablation_config(abl, "tiny", v), fake_data)  # noqa: E731
     base = key("query_count", 12)
     assert key("train_views", 4) == key("weight_sharing", False) == key("decoding_schemes", "lego") == base
     assert key("main_results", "m") == key("train_views", 8) != base
     assert len({base, key("query_count", 2), key("weight_sharing", True), key("decoding_schemes", "naive")}) == 4
-    s = ablations.ablation_config("main_results", "tiny", "s")
+    s = plan.ablation_config("main_results", "tiny", "s")
     assert (s.variant, s.train_views, s.n_queries) == ("s", 1, 12)
-    assert ablations.eval_views_for(s, "1,2,4") == [1]
-    cfg = ablations.ablation_config("train_views", "tiny", 0, seed=3, max_steps=7)
+    assert plan.eval_views_for(s, "1,2,4") == [1]
+    cfg = plan.ablation_config("train_views", "tiny", 0, seed=3, max_steps=7)
     assert (cfg.train_views, cfg.seed, cfg.max_steps) == (0, 3, 7)
     # the test-time threshold does not change the trained weights, the data does
     import dataclasses
@@ -81,66 +83,46 @@ def test_configs_share_the_base_model(fake_data):
 
 
 def test_a_change_of_the_training_code_retrains(fake_data, monkeypatch):
-    cfg = ablations.ablation_config("query_count", "tiny", 12)
+    cfg = plan.ablation_config("query_count", "tiny", 12)
     before = fingerprint.model_key(cfg, fake_data)
-    assert fingerprint.code_fingerprint() == fingerprint.code_fingerprint(fingerprint.TRAINING_CODE) != fingerprint.code_fingerprint(("sweep.py",))
+    assert fingerprint.code_fingerprint() == fingerprint.code_fingerprint(fingerprint.TRAINING_CODE) != fingerprint.code_fingerprint(("plan.py",))
     monkeypatch.setattr(fingerprint, "code_fingerprint", lambda patterns=fingerprint.TRAINING_CODE: "edited")
     assert fingerprint.model_key(cfg, fake_data) != before
 
 
 def test_plan_trains_each_unique_model_once(fake_data, tmp_path):
-    runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", model_cache=str(tmp_path / "models"))
+    p = Plan.build(Settings("tiny", str(fake_data), tmp_path / "results", models=str(tmp_path / "models")))
+    runs = p.runs
     assert len(runs) == 7 + 4 + 2 + 4 + 2
-    assert len({r.model_key for r in runs}) == 15  # 19 runs, 4 reuse a model another table trains
+    assert len({r.model_key for r in runs}) == len(p.models) == 15  # 19 runs, 4 reuse a model another table trains
     assert len({r.run_dir for r in runs}) == 19
-    two = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"], seeds=2)
+    assert sorted(n for m in p.models.values() for n in m.runs) == sorted(r.name for r in runs)
+    base = p.models[p.run(runs[5].name).model_key]  # query_count q12: the shared ablation model
+    assert len(base.runs) == 4 and base.folder == tmp_path / "models" / base.key and base.eval_views == list(views.DEFAULT_VIEWS)
+    assert p.models[runs[-1].model_key].eval_views == [1]  # -S: one view
+    # the jobs rebuild the same plan from the sweep's arguments: the same ids and keys
+    from lego.cli import build_parser
+    from lego.commands.job import settings_from_args
+
+    args = build_parser().parse_args(["job", "model", base.key, *p.settings.args()])
+    again = Plan.build(settings_from_args(args))
+    assert [(r.run_id, r.model_key) for r in again.runs] == [(r.run_id, r.model_key) for r in runs]
+    two = Plan.build(Settings("tiny", str(fake_data), tmp_path / "results", only=("weight_sharing",), seeds=2)).runs
     assert [(r.params["SHARE_LAYERS"], r.params["SEED"]) for r in two] == [(False, 0), (False, 1), (True, 0), (True, 1)]
     with pytest.raises(UsageError):
-        sweep.plan("tiny", str(fake_data), tmp_path, only=["bogus"])
-
-
-def test_next_runnable_skips_models_being_trained(fake_data, tmp_path):
-    runs = sweep.plan("tiny", str(fake_data), tmp_path, only=["train_views", "weight_sharing"])
-    tv2, tv4, tv8, tv0, vanilla, shared = runs
-    assert sweep.next_runnable([tv4, vanilla, shared], set()) is tv4
-    assert sweep.next_runnable([vanilla, shared], {tv4.model_key}) is shared  # vanilla would wait for tv4's training
-    assert sweep.next_runnable([vanilla], {tv4.model_key}) is None
-
-
-def test_scheduling_cost_on_images_counts_views_outputs_and_steps(fake_data, tmp_path):
-    runs = {r.name.split("/")[1].split("-seed")[0]: r for r in
-            sweep.plan("tiny", str(fake_data), tmp_path, only=["train_views", "main_results", "decoding_schemes"])}
-    assert all(r.config().stem != "pretrained" for r in runs.values())
-    cost = {name: sweep.relative_cost(r) for name, r in runs.items()}
-    assert cost["tv2"] < cost["tv4"] < cost["tv8"]  # the backbone runs once per training view
-    assert cost["naive"] > cost["lego"]  # one output per 3D patch against 12 queries
-    assert cost["s"] < cost["tv4"]  # -S sees one view (tiny trains both the same number of steps)
-
-
-def test_scheduling_cost_on_cached_features_follows_scheme_and_steps(fake_data, tmp_path):
-    """`small` trains on a pretrained stem's cached features: the scheme and the step count set the cost, the views
-    barely (they once put the 8-view model ahead of the naive schemes, which take twice as long a step)."""
-    from lego.config import resolve
-
-    runs = {r.name.split("/")[1].split("-seed")[0]: r for r in
-            sweep.plan("small", str(fake_data), tmp_path, only=["train_views", "main_results", "decoding_schemes"])}
-    assert all(r.config().stem == "pretrained" for r in runs.values())
-    cost = {name: sweep.relative_cost(r) for name, r in runs.items()}
-    assert cost["naive"] > cost["naive_nar"] > cost["naive_full"] > cost["tv8"] > cost["tv4"] > cost["tv2"]
-    assert cost["tv8"] < 1.2 * cost["tv4"]
-    assert cost["lego"] == cost["tv4"]  # the same model
-    steps = resolve("small-s").max_steps / resolve("small").max_steps
-    assert cost["s"] == pytest.approx(steps * sweep.S_STEP_COST * cost["tv4"])
-    order = [r.name.split("/")[1].split("-seed")[0] for r in sorted(runs.values(), key=sweep.relative_cost, reverse=True)]
-    assert order[:4] == ["naive", "naive_nar", "s", "naive_full"]  # the longest runs start first (as measured)
+        Settings("tiny", str(fake_data), tmp_path, only=("bogus",))
+    with pytest.raises(UsageError, match="--seeds 0"):
+        Settings("tiny", str(fake_data), tmp_path, seeds=0)
+    with pytest.raises(UsageError, match="not in this plan"):
+        p.model("m-lego-q12-nope")
 
 
 def test_tiny_settings_shrink(tmp_path):
     tiny = tmp_path / "tiny"
     tiny.mkdir()
     (tiny / "lego_synth.json").write_text(json.dumps({"objects_per_category": 3}))
-    assert ablations.tiny_settings(str(tiny), "1,2,3,4,5,8", -1) == ("tiny", str(tiny), "1,2,3,4", ablations.TINY_MAX_STEPS)
-    assert ablations.tiny_settings(str(tiny), "8,12", 3)[2:] == ("1", 3)
+    assert plan.tiny_settings(str(tiny), "1,2,3,4,5,8", -1) == ("tiny", str(tiny), "1,2,3,4", plan.TINY_MAX_STEPS)
+    assert plan.tiny_settings(str(tiny), "8,12", 3)[2:] == ("1", 3)
 
 
 # ------------------------------------------------------------------------------------ the model cache
@@ -165,7 +147,7 @@ def fake_training(monkeypatch) -> list:
 
 def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch):
     calls = fake_training(monkeypatch)
-    cfg = ablations.ablation_config("query_count", "tiny", 12)
+    cfg = plan.ablation_config("query_count", "tiny", 12)
     cache = tmp_path / "models"
     model, info = model_cache.train_or_load(cfg, fake_data, cache)
     assert model == "model" and info["reused"] is False and [r for _, r in calls] == [False]
@@ -189,7 +171,7 @@ def test_a_tutorial_reuses_the_model_the_sweep_trained(fake_data, tmp_path, monk
 
     calls = fake_training(monkeypatch)
     monkeypatch.setenv("LEGO_RUNS_DIR", str(tmp_path / "runs"))
-    _, info = model_cache.train_or_load(ablations.ablation_config("query_count", "small", 12), fake_data,
+    _, info = model_cache.train_or_load(plan.ablation_config("query_count", "small", 12), fake_data,
                                         tmp_path / "runs" / "models")
     path = ensure_checkpoint("legoformer-m", resolve("small"), fake_data, preset="small")
     assert path == Path(info["path"]) and len(calls) == 1
@@ -202,84 +184,88 @@ def test_data_fingerprint_names_a_missing_dataset(tmp_path):
         fingerprint.data_fingerprint(tmp_path / "nope")
 
 
-# ------------------------------------------------------------------------------------ papermill runs
+# ------------------------------------------------------------------------------------ the report job
 FAKE = '''import json, os
-from lego import ablations, atomic, fingerprint
-RUN = ablations.describe_run("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED, EVAL_VIEWS=EVAL_VIEWS,
-                         MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
+from lego import atomic, fingerprint, plan
+RUN = plan.run_identity("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED, EVAL_VIEWS=EVAL_VIEWS,
+                        MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
 if SHARE_LAYERS:
     raise ValueError("deliberate failure for the test")
-CFG = ablations.ablation_config("weight_sharing", PRESET, SHARE_LAYERS, seed=SEED, max_steps=MAX_STEPS)
+CFG = plan.ablation_config("weight_sharing", PRESET, SHARE_LAYERS, seed=SEED, max_steps=MAX_STEPS)
 MODEL = {"key": fingerprint.model_key(CFG, DATA_DIR)}
 atomic.write_json(os.path.join(RUN_DIR, "metrics.json"), {**RUN, "overall": {}, "model": MODEL})'''
 
 
 @pytest.fixture()
-def fake_notebooks(tmp_path) -> Path:
-    """A stand-in weight_sharing notebook: writes metrics.json for vanilla, raises for shared."""
-    return write_fake_ablation_notebook(tmp_path / "notebooks", FAKE)
+def fake_notebooks(tmp_path, monkeypatch) -> Path:
+    """A stand-in weight_sharing notebook (writes metrics.json for vanilla, raises for shared), used by the plan."""
+    folder = write_fake_ablation_notebook(tmp_path / "notebooks", FAKE)
+    monkeypatch.setenv("LEGO_ABLATION_NOTEBOOKS", str(folder))
+    return folder
 
 
-def test_a_run_past_its_timeout_is_stopped_and_recorded_as_failed(fake_data, tmp_path):
+def sharing_plan(fake_data, tmp_path) -> Plan:
+    return Plan.build(Settings("tiny", str(fake_data), str(tmp_path / "results"), models=str(tmp_path / "models"),
+                               only=("weight_sharing",)))
+
+
+def test_a_report_past_its_timeout_is_stopped_and_recorded_as_failed(fake_data, tmp_path, monkeypatch):
     slow = write_fake_ablation_notebook(tmp_path / "notebooks", "import time\ntime.sleep(120)")
-    run = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
-                     model_cache=str(tmp_path / "models"))[0]
-    status = sweep.execute(run, timeout=8, notebook_dir=slow, log=lambda *_: None)
-    assert (status["status"], status["returncode"]) == ("failed", -1)
-    assert status["error"] == "TimeoutError: run exceeded 8 s"
-    assert status["wall_seconds"] < 60 and not sweep._CHILDREN  # stopped, and no longer registered
+    monkeypatch.setenv("LEGO_ABLATION_NOTEBOOKS", str(slow))
+    p = sharing_plan(fake_data, tmp_path)
+    t0 = time.monotonic()
+    with pytest.raises(jobs.JobFailed, match="TimeoutError"):
+        jobs.report(p, p.runs[0].name, timeout=8)
+    assert time.monotonic() - t0 < 60
+    status = json.loads((p.runs[0].run_dir / "status.json").read_text())
+    assert (status["status"], status["returncode"]) == ("failed", None)
 
 
-def test_failed_run_is_recorded_and_finished_runs_are_skipped(fake_data, fake_notebooks, tmp_path):
-    runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
-                      model_cache=str(tmp_path / "models"))
-    vanilla, shared = runs
+def test_failed_report_is_recorded_and_a_finished_one_is_done(fake_data, fake_notebooks, tmp_path):
+    p = sharing_plan(fake_data, tmp_path)
+    vanilla, shared = p.runs
+    assert vanilla.notebook == fake_notebooks / "weight_sharing.ipynb"
     before = signal.getsignal(signal.SIGTERM)
-    first = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None)
-    # the sweep's SIGTERM handler is gone again: a kernel that ran a sweep, and the pools it forks later
-    # (which terminate their workers with SIGTERM), keep the handler they had
-    assert signal.getsignal(signal.SIGTERM) is before
-    assert (first["ok"], first["failed"], first["skipped"]) == (1, 1, 0)
-    assert sweep.run_status(vanilla) == "done" and sweep.run_status(shared) == "failed"
+    assert jobs.report(p, vanilla.name)["status"] == "ok"
+    with pytest.raises(jobs.JobFailed, match="deliberate failure for the test"):
+        jobs.report(p, shared.name)
+    assert signal.getsignal(signal.SIGTERM) is before  # the job's handler is gone again
+    assert vanilla.status() == "done" and shared.status() == "failed"
+    assert not shared.metrics_path.exists()
     status = json.loads((shared.run_dir / "status.json").read_text())
     assert status["status"] == "failed" and "deliberate failure for the test" in status["error"]
     assert (vanilla.run_dir / "notebook.ipynb").is_file()
     # a finished run whose model changed since (another preset definition, dataset or training code) is pending
-    metrics = json.loads((vanilla.run_dir / "metrics.json").read_text())
-    atomic.write_json(vanilla.run_dir / "metrics.json", {**metrics, "model": {"key": "m-lego-older-config"}})
-    assert sweep.run_status(vanilla) == "pending"
-    atomic.write_json(vanilla.run_dir / "metrics.json", metrics)
-    assert sweep.run_status(vanilla) == "done"
+    metrics = json.loads(vanilla.metrics_path.read_text())
+    atomic.write_json(vanilla.metrics_path, {**metrics, "model": {"key": "m-lego-older-config"}})
+    assert vanilla.status() == "pending"
+    atomic.write_json(vanilla.metrics_path, metrics)
+    assert vanilla.status() == "done"
     # a run killed mid-way (status "running", no metrics.json) is pending again
-    atomic.write_json(shared.run_dir / "status.json", {**status, "status": "running"})
-    assert sweep.run_status(shared) == "pending"
-    # resume: the finished run is skipped, the failed one is tried again (and fails again) ...
-    again = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None)
-    assert (again["ok"], again["failed"], again["skipped"]) == (0, 1, 1)
-    # ... unless asked to leave it
-    left = sweep.run_sweep(runs, notebook_dir=fake_notebooks, progress=False, retry_failed=False)
-    assert (left["ok"], left["failed"], left["skipped"]) == (0, 0, 2)
-    record = sweep.run_record(runs, first, preset="tiny", seeds=1, workers=1, data_dir=str(fake_data))
-    sweep.write_run_record(record, tmp_path / "results")
+    atomic.write_json(shared.run_dir / "status.json", {**status, "status": "failed", "params_hash": "other"})
+    assert shared.status() == "pending"
+    # the run record: one invocation, then a later one keeps the first in its history
+    from lego.run_record import run_record, write_run_record
+
+    record = run_record(p, started=time.time() - 60, executor="local", cores=2)
+    write_run_record(record, p.settings.results)
     text = (tmp_path / "results" / "RUN_RECORD.md").read_text()
-    assert record["runs_ok"] == 1 and record["runs_failed"] == 1 and record["cores"] >= 1
+    assert record["runs_ok"] == 1 and record["cores"] == 2 and record["threads"]["training"] == plan.TRAIN_THREADS
     assert "torch" in text and record["torch"] in text and vanilla.run_id in text
     assert "Every invocation" not in text  # one invocation: no history table
-    # a later invocation (e.g. adding a seed) keeps the first one's command and timing in the history
-    later = sweep.run_record(runs, left, preset="tiny", seeds=2, workers=1, data_dir=str(fake_data))
+    later = run_record(p, started=time.time(), executor="slurm", cores=1)
     later["wall_seconds_total"] = 12345.0
-    sweep.write_run_record(later, tmp_path / "results")
+    write_run_record(later, p.settings.results)
     saved = json.loads((tmp_path / "results" / "RUN_RECORD.json").read_text())
     first_inv, second_inv = saved["invocations"]
-    assert (first_inv["seeds"], first_inv["runs_executed"], first_inv["wall_seconds_total"]) == (1, 2, record["wall_seconds_total"])
-    assert (second_inv["seeds"], second_inv["runs_executed"], second_inv["wall_seconds_total"]) == (2, 0, 12345.0)
+    assert (first_inv["executor"], second_inv["executor"], second_inv["wall_seconds_total"]) == ("local", "slurm", 12345.0)
     assert "Every invocation" in (tmp_path / "results" / "RUN_RECORD.md").read_text()
 
 
 # ------------------------------------------------------------------------------------ the collector
 def _metrics(ablation: str, value, seed: int, iou: float, *, preset: str = "tiny", views=(1, 2, 4)) -> dict:
     abl = ablations.ABLATIONS[ablation]
-    run = ablations.describe_run(ablation, PRESET=preset, DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
+    run = plan.run_identity(ablation, PRESET=preset, DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
                              **{abl.param: value})
     overall = {str(k): {"iou": iou + 0.01 * k, "fscore": iou / 2, "n": 4} for k in views}
     per_cat = {str(k): {"chair": {"iou": iou, "fscore": iou / 2, "n": 2}, "car": {"iou": iou, "fscore": 0.1, "n": 2}}
@@ -307,7 +293,7 @@ def test_collector_cells_mean_std_missing_failed(tmp_path):
     _write(results, _metrics("query_count", 2, 0, 0.5))
     _write(results, _metrics("query_count", 2, 1, 0.7))
     _write(results, _metrics("query_count", 12, 0, 0.6))
-    failed = ablations.describe_run("query_count", PRESET="tiny", DATA_DIR="d", SEED=0, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
+    failed = plan.run_identity("query_count", PRESET="tiny", DATA_DIR="d", SEED=0, EVAL_VIEWS="1,2,4", MAX_STEPS=-1,
                                 N_QUERIES=4)
     atomic.write_json(results / "query_count" / failed["run_id"] / "status.json",
                             {**failed, "status": "failed", "error": "ValueError: boom"})
@@ -455,7 +441,10 @@ def test_cli(fake_data, tmp_path, capsys):
     assert main(["sweep", "--preset", "tiny", "--data", str(tmp_path / "nope")]) == 1
     assert "ShapeNet.json is missing" in capsys.readouterr().err
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--only", "bogus", "--dry-run"]) == 2
-    assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--workers", "0"]) == 2
+    assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--cores", "0"]) == 2
+    (tmp_path / "afile").write_text("x")
+    assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--results", str(tmp_path / "afile")]) == 2
+    assert main(["collect", "--results", str(tmp_path / "missing")]) == 2 and not (tmp_path / "missing").exists()
     results = tmp_path / "r2"
     _write(results, _metrics("train_views", 4, 0, 0.5))
     assert main(["collect", "--results", str(results), "--only", "train_views"]) == 0
@@ -485,12 +474,15 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
         (results / ablation / run_id / "metrics.json").write_text("{}")
         row = {"ablation": ablation, "run_id": run_id, "status": "done", "executed_now": True, "wall_seconds": 1.0,
                "model_key": "k", "model_reused": False, "train_seconds": 1.0, "error": None}
-        return {"git_commit": "x", "command": "c", "preset": "tiny", "seeds": 1, "workers": 1, "data_dir": "d",
-                "torch": "t", "python": "p", "cores": 2, "platform": "l", "finished": "f", "wall_seconds_total": 1.0,
+        return {"git_commit": "x", "command": "c", "preset": "tiny", "seeds": 1, "executor": "local", "data_dir": "d",
+                "torch": "t", "python": "p", "cores": 2, "machine_cores": 2, "platform": "l", "finished": "f",
+                "wall_seconds_total": 1.0,
                 "runs_total": 1, "runs_ok": 1, "runs_failed": 0, "models_trained": 1, "runs": [row]}
 
-    sweep.write_run_record(record("train_views", "tv4-seed0-a"), results)
-    sweep.write_run_record(record("query_count", "q12-seed0-b"), results)  # as `sweep --only query_count`
+    from lego.run_record import write_run_record
+
+    write_run_record(record("train_views", "tv4-seed0-a"), results)
+    write_run_record(record("query_count", "q12-seed0-b"), results)  # as `sweep --only query_count`
     saved = json.loads((results / "RUN_RECORD.json").read_text())
     assert [(r["ablation"], r["executed_now"]) for r in saved["runs"]] == [("query_count", True), ("train_views", False)]
     assert saved["runs_total"] == 2
@@ -498,60 +490,17 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
     assert "tv4-seed0-a" in md and "q12-seed0-b" in md
 
 
-def test_fillers_take_a_worker_only_when_no_run_can_start(fake_data, fake_notebooks, tmp_path):
-    """The tutorials fill the sweep's end: a filler starts once every run has started, on the worker that frees
-    first, and each runs once, its return value in the summary in the fillers' order."""
-    runs = sweep.plan("tiny", str(fake_data), tmp_path / "results", only=["weight_sharing"],
-                      model_cache=str(tmp_path / "models"))
-    events = []
-
-    def filler(name):
-        def job(log):
-            events.append((name, time.time(), [json.loads((r.run_dir / "status.json").read_text())["status"]
-                                               for r in runs]))
-            log(f"filler {name}")
-            return name
-        return job
-
-    lines = []
-    summary = sweep.run_sweep(runs, workers=2, notebook_dir=fake_notebooks, progress=False, log=lines.append,
-                              fillers=[filler("a"), filler("b"), filler("c")])
-    assert summary["fillers"] == ["a", "b", "c"] and (summary["ok"], summary["failed"]) == (1, 1)
-    assert [e[0] for e in events] == ["a", "b", "c"] and "filler a" in lines
-    first_start = min(e[1] for e in events)
-    started = [json.loads((r.run_dir / "status.json").read_text())["started"] for r in runs]
-    assert all(time.mktime(time.strptime(t, "%Y-%m-%dT%H:%M:%S")) <= first_start for t in started)
-    assert events[0][2].count("running") <= 1  # a worker had freed (the other run may still be running)
-    # nothing left to run: the fillers still run
-    again = sweep.run_sweep(runs, workers=2, notebook_dir=fake_notebooks, progress=False, log=lambda *_: None,
-                            retry_failed=False, fillers=[filler("d")])
-    assert (again["skipped"], again["fillers"]) == (2, ["d"])
-
-
-def test_tutorials_are_executed_into_notebook_and_html(tmp_path):
-    summary = sweep.execute_tutorials(tmp_path / "tutorials", only=["03", "02"], env={"LEGO_TINY": "1"},
-                                      log=lambda *_: None, workers=2)
-    assert summary["ok"] == ["02_blocks", "03_data"] and summary["failed"] == []  # the tutorials' order
-    assert list(summary["seconds"]) == ["02_blocks", "03_data"]
-    assert json.loads((tmp_path / "tutorials" / "summary.json").read_text()) == summary
-    executed = nbformat.read(tmp_path / "tutorials" / "02_blocks.ipynb", as_version=4)
-    assert any(c.get("outputs") for c in executed.cells if c.cell_type == "code")
-    assert (tmp_path / "tutorials" / "02_blocks.html").stat().st_size > 10_000
+def test_tutorials_are_executed_into_notebook_and_html(tmp_path, monkeypatch):
+    monkeypatch.setenv("LEGO_TINY", "1")
+    executed = jobs.tutorial("03_data", tmp_path / "tutorials")
+    assert executed == tmp_path / "tutorials" / "03_data.ipynb"
+    nb = nbformat.read(executed, as_version=4)
+    assert any(c.get("outputs") for c in nb.cells if c.cell_type == "code")
+    assert (tmp_path / "tutorials" / "03_data.html").stat().st_size > 10_000
     with pytest.raises(UsageError, match="no tutorial matches"):
-        sweep.tutorial_notebooks(["99"])
-    with pytest.raises(UsageError, match="--workers 0"):
-        sweep.execute_tutorials(tmp_path / "tutorials", only=["02"], workers=0)
-
-
-def test_an_only_run_keeps_the_other_tutorials_in_the_summary():
-    before = {"ok": ["01_quickstart", "02_blocks"], "failed": ["05_legoformer_s"],
-              "seconds": {"01_quickstart": 148.5, "02_blocks": 34.5, "05_legoformer_s": 9.0}}
-    now = {"ok": ["05_legoformer_s"], "failed": ["02_blocks"], "seconds": {"05_legoformer_s": 52.0, "02_blocks": 3.0}}
-    assert sweep.merged_summary(before, now) == {
-        "ok": ["01_quickstart", "05_legoformer_s"], "failed": ["02_blocks"],
-        "seconds": {"01_quickstart": 148.5, "02_blocks": 3.0, "05_legoformer_s": 52.0}}
-    assert sweep.merged_summary(None, now) == {"ok": ["05_legoformer_s"], "failed": ["02_blocks"],
-                                               "seconds": {"02_blocks": 3.0, "05_legoformer_s": 52.0}}
+        plan.tutorial_notebooks(["99"])
+    with pytest.raises(jobs.JobFailed, match="tutorial 99_nope: no notebooks/99_nope.ipynb"):
+        jobs.tutorial("99_nope", tmp_path / "tutorials")
 
 
 def test_collector_leaves_out_runs_of_another_training_recipe(fake_data, tmp_path):
@@ -561,7 +510,7 @@ def test_collector_leaves_out_runs_of_another_training_recipe(fake_data, tmp_pat
     current, older = (_metrics("query_count", 2, seed, 0.5 + 0.2 * seed) for seed in (0, 1))
     for m in (current, older):
         m["params"]["DATA_DIR"] = str(fake_data)
-    cfg = ablations.ablation_config("query_count", "tiny", 2, seed=0, max_steps=-1)
+    cfg = plan.ablation_config("query_count", "tiny", 2, seed=0, max_steps=-1)
     current["model"] = {"key": fingerprint.model_key(cfg, fake_data)}
     older["model"] = {"key": "m-lego-q2-tv4-seed1-0123456789ab"}
     _write(results, current)

@@ -1,0 +1,143 @@
+"""The main job on its engine: the Snakemake command line of a sweep, run locally or on SLURM.
+
+`python -m lego sweep` (and `make tables`) call `run`: it builds the command for workflow/Snakefile from
+the sweep's settings (`lego.plan.Settings`), runs Snakemake in the project root, then writes the run
+record. Everything a scheduler does (order, parallelism, retries, resuming by outputs, marking
+incomplete outputs after a crash, a log per job, submitting to SLURM) is Snakemake's.
+
+    executor "local"  all cores of this machine (`--cores N`), no daemon
+    executor "slurm"  every job submitted with sbatch (snakemake-executor-plugin-slurm), each with its
+                      rule's resources (threads, mem_mb, runtime, gpu); profile workflow/profiles/slurm
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from lego.errors import UsageError
+from lego.paths import project_root
+from lego.plan import Settings
+
+SNAKEFILE = Path("workflow") / "Snakefile"
+PROFILES = Path("workflow") / "profiles"
+EXECUTORS = ("local", "slurm")
+INFORMATIONAL = {"-n", "--dry-run", "--dag", "--rulegraph", "--filegraph", "--summary", "--detailed-summary",
+                 "--list-changes", "--lc", "--list-rules", "-l"}  # Snakemake options that run nothing
+
+
+def config_args(s: Settings) -> list[str]:
+    """The settings as Snakemake `--config KEY=VALUE` items (read back by `Settings.from_mapping`)."""
+    items = {"preset": s.preset, "data": s.data, "results": s.results, "models": s.models, "stems": s.stems,
+             "seeds": s.seeds, "eval_views": s.eval_views, "max_steps": s.max_steps,
+             "only": ",".join(s.only), "tutorials": s.tutorials}
+    return ["--config", *(f"{k}={v}" for k, v in items.items())]
+
+
+def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
+                      dry_run: bool = False, extra: Sequence[str] = ()) -> list[str]:
+    """The Snakemake command line of a sweep with these settings."""
+    if executor not in EXECUTORS:
+        raise UsageError(f"--executor {executor}: expected one of {', '.join(EXECUTORS)}")
+    root = project_root()
+    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(root / SNAKEFILE), "--directory", str(root),
+           *config_args(s),
+           "--rerun-triggers", "mtime", "params",  # keys name the outputs; Snakemake's code trigger would re-run all
+           "--rerun-incomplete", "--keep-going", "--show-failed-logs"]
+    if executor == "local":
+        cmd += ["--cores", str(cores or os.cpu_count() or 1)]
+    else:
+        cmd += ["--workflow-profile", str(root / PROFILES / executor), "--jobs", str(jobs)]
+    if dry_run:
+        cmd += ["--dry-run"]
+    return cmd + list(extra)
+
+
+def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_run: bool = False,
+        since: float | None = None, extra: Sequence[str] = (), env: dict[str, str] | None = None) -> int:
+    """Run the sweep's workflow; afterwards (not after a dry run) write results/RUN_RECORD.{json,md}.
+    -> Snakemake's exit status."""
+    from lego.plan import Plan
+    from lego.run_record import run_record, write_run_record
+
+    cmd = snakemake_command(s, cores=cores, executor=executor, dry_run=dry_run, extra=extra)
+    t0 = time.time()
+    rc, stopped_by = _run_engine(cmd, env)
+    if dry_run or INFORMATIONAL.intersection(extra):  # nothing ran: no run record
+        return rc
+    from lego.paths import project_path
+
+    if project_path(s.data).exists():
+        record = run_record(Plan.build(s), started=t0, since=since, executor=executor,
+                            cores=cores or os.cpu_count() or 1)
+        print(f"run record: {write_run_record(record, s.results)}")
+    if stopped_by is not None:
+        print(f"python -m lego sweep: stopped by signal {stopped_by}; the jobs that were running were stopped "
+              "and are not done; the same command resumes", file=sys.stderr)
+        return 128 + stopped_by
+    return rc
+
+
+def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | None]:
+    """Run Snakemake in a process group of its own; a SIGINT or SIGTERM to us is passed on as SIGINT to that
+    whole group, as a terminal's Ctrl-C would be: Snakemake stops scheduling and marks the running jobs'
+    outputs incomplete, and each local job stops (`lego.jobs.run_child` stops a notebook's kernel too).
+    The SLURM executor cancels its jobs with scancel. -> (Snakemake's exit status, the signal or None)."""
+    import signal
+
+    # a session of its own: a terminal's Ctrl-C reaches Snakemake and its jobs once, from us, not twice
+    proc = subprocess.Popen(cmd, cwd=project_root(), env={**os.environ, **(env or {})}, start_new_session=True)
+    received: list[int] = []
+
+    def forward(signum, frame):
+        received.append(signum)
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGINT)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while True:
+            try:
+                rc = proc.wait()
+                break
+            except KeyboardInterrupt:  # pragma: no cover - the handler above replaces it
+                continue
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return rc, (received[0] if received else None)
+
+
+def status_lines(plan) -> list[str]:
+    """One line per run of the plan (its state and model) and a summary: what a dry run shows of ours."""
+    lines = []
+    trained = {}
+    for r in plan.runs:
+        m = plan.models[r.model_key]
+        trained.setdefault(r.model_key, m.done_path.is_file())
+        lines.append(f"{r.status():8s} {r.name:50s} model {r.model_key}")
+    todo = sum(not v for v in trained.values())
+    lines.append(f"{len(plan.runs)} runs, {len(trained)} distinct models ({todo} to train), "
+                 f"{len(plan.stems)} pretrained stem(s)")
+    return lines
+
+
+def benchmark_seconds(path: Path) -> float | None:
+    """The wall seconds of one job from its Snakemake benchmark file (a TSV whose first column is `s`)."""
+    try:
+        rows = path.read_text().splitlines()
+        return round(float(rows[1].split("\t")[0]), 1)
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def job_seconds(s: Settings, kind: str, name: str) -> tuple[float | None, float | None]:
+    """(wall seconds, mtime) of the job `kind` ("report", "model", "stem", "tutorial") named `name`."""
+    path = s.benchmarks_dir / f"{kind}-{name.replace('/', '-')}.tsv"
+    return benchmark_seconds(path), (path.stat().st_mtime if path.is_file() else None)

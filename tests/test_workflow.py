@@ -1,0 +1,143 @@
+"""The workflow under Ctrl-C, SIGTERM and a failing job, with real processes and real signals (short, bounded).
+
+`python -m lego sweep` runs Snakemake on a small generated dataset (tiny preset, 2 training steps);
+a stand-in weight_sharing notebook counts its executions, leaves a child process behind (as the
+F-score workers of a real evaluation would be) and sleeps. The tests check that a stop ends the sweep,
+Snakemake, the report job, its kernel and that grandchild within seconds, that nothing counts as done
+afterwards, that the next invocation re-runs exactly the stopped job, and that a failing report is
+recorded while the other runs finish.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from cli_helpers import sigint_as_default
+from data_fixtures import make_r2n2_dataset, write_fake_ablation_notebook
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals and /proc")
+
+WORK = textwrap.dedent('''
+    import json, os, subprocess, sys, time
+    from lego import atomic, fingerprint, plan
+    counter = os.path.join(MODEL_CACHE, "executions.txt")
+    with open(counter, "a") as f:
+        f.write(RUN_DIR + "\\n")
+    if SHARE_LAYERS and os.environ.get("FAKE_FAIL_SHARED"):
+        raise ValueError("deliberate failure for the test")
+    worker = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])  # like an F-score worker
+    with open(os.path.join(MODEL_CACHE, "worker.pid"), "w") as f:
+        f.write(str(worker.pid))
+    time.sleep(float(os.environ.get("FAKE_SECONDS", "60")))
+    RUN = plan.run_identity("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED,
+                            EVAL_VIEWS=EVAL_VIEWS, MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
+    CFG = plan.ablation_config("weight_sharing", PRESET, SHARE_LAYERS, seed=SEED, max_steps=MAX_STEPS)
+    atomic.write_json(os.path.join(RUN_DIR, "metrics.json"),
+                      {**RUN, "overall": {}, "model": {"key": fingerprint.model_key(CFG, DATA_DIR)}})
+''')
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return make_r2n2_dataset(tmp_path_factory.mktemp("data") / "boxes")
+
+
+@pytest.fixture()
+def setup(tmp_path, dataset):
+    notebooks = write_fake_ablation_notebook(tmp_path / "notebooks", WORK)
+    models = tmp_path / "models"
+    started: list[subprocess.Popen] = []
+
+    def start(seconds: float = 60, *, only_first: bool = True, **env) -> subprocess.Popen:
+        env = {**os.environ, "FAKE_SECONDS": str(seconds), "LEGO_ABLATION_NOTEBOOKS": str(notebooks), **env}
+        argv = [sys.executable, "-m", "lego", "sweep", "--preset", "tiny", "--data", str(dataset),
+                "--results", str(tmp_path / "results"), "--models", str(models), "--stems", str(tmp_path / "stems"),
+                "--only", "weight_sharing", "--max-steps", "2", "--eval-views", "1", "--cores", "2"]
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                                start_new_session=True, preexec_fn=sigint_as_default)
+        started.append(proc)
+        return proc
+
+    yield {"start": start, "models": models, "results": tmp_path / "results"}
+    for proc in started:  # nothing this test started may outlive it
+        try:
+            family = [psutil.Process(proc.pid), *psutil.Process(proc.pid).children(recursive=True)]
+        except psutil.NoSuchProcess:
+            family = []
+        for p in family:
+            p.kill()
+        proc.wait(timeout=10)
+    for p in psutil.process_iter(["cmdline"]):
+        if str(tmp_path) in " ".join(p.info["cmdline"] or []):
+            p.kill()
+
+
+def wait_for(predicate, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def executions(models: Path) -> list[str]:
+    counter = models / "executions.txt"
+    return counter.read_text().splitlines() if counter.is_file() else []
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_stop_ends_the_sweep_its_jobs_kernel_and_workers_and_the_next_run_resumes(setup, sig):
+    proc = setup["start"]()
+    worker_pid = setup["models"] / "worker.pid"
+    wait_for(worker_pid.is_file, 180, "a report's notebook to start its worker process")
+    worker = psutil.Process(int(worker_pid.read_text()))
+    family = [psutil.Process(proc.pid), *psutil.Process(proc.pid).children(recursive=True)]
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=60)
+    assert time.monotonic() - t0 < 30, out
+    assert proc.returncode == 128 + sig, out  # a stop is never a success
+    wait_for(lambda: not worker.is_running() or worker.status() == psutil.STATUS_ZOMBIE, 15, "the worker to end")
+    alive = [p for p in family if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    assert not alive, [p.cmdline() for p in alive]  # Snakemake, the job, papermill, the kernel: all gone
+    stopped = Path(executions(setup["models"])[0])
+    assert not (stopped / "metrics.json").exists()  # nothing half-done counts as done
+    # the next invocation runs the stopped report again (and the other one), trains nothing twice
+    again = setup["start"](seconds=1)
+    out, _ = again.communicate(timeout=300)
+    assert again.returncode == 0, out
+    runs = executions(setup["models"])
+    assert runs.count(str(stopped)) == 2 and len(runs) == 3, runs
+    assert sorted(p.name for p in setup["models"].glob("*/cache.json")) == ["cache.json", "cache.json"]
+    assert (setup["results"] / "tables.md").is_file() and (setup["results"] / "RUN_RECORD.md").is_file()
+    third = setup["start"](seconds=1)
+    out, _ = third.communicate(timeout=120)
+    assert third.returncode == 0 and "Nothing to be done" in out, out
+    assert len(executions(setup["models"])) == 3
+
+
+def test_a_failing_report_is_recorded_and_the_others_finish(setup):
+    proc = setup["start"](seconds=1, FAKE_FAIL_SHARED="1")
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 1, out
+    failed = [json.loads(p.read_text()) for p in setup["results"].glob("weight_sharing/*/status.json")]
+    assert sorted(s["status"] for s in failed) == ["failed", "ok"]
+    assert any("deliberate failure for the test" in (s.get("error") or "") for s in failed)
+    record = json.loads((setup["results"] / "RUN_RECORD.json").read_text())
+    assert (record["runs_ok"], record["runs_failed"]) == (1, 1)
+    # fixed: the next invocation runs the failed report only
+    again = setup["start"](seconds=1)
+    out, _ = again.communicate(timeout=300)
+    assert again.returncode == 0, out
+    assert len(executions(setup["models"])) == 3
