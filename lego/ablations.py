@@ -24,11 +24,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from lego.config import SCHEMES
+from lego.config import ABLATION_BASE, SCHEMES
 from lego.errors import UsageError
 from lego.views import DEFAULT_VIEWS
 
-BASE = {"variant": "m", "scheme": "lego", "n_queries": 12, "train_views": 4, "share_layers": False}
+BASE = ABLATION_BASE  # the paper's shared ablation setup (a config fact: lego.config.ABLATION_BASE)
 MAIN_M_TRAIN_VIEWS = 8  # LegoFormer-M of the main table is trained on 8 views (§4.1)
 EVAL_VIEWS = ",".join(map(str, DEFAULT_VIEWS))  # the paper's evaluation view counts, as a notebook parameter
 NOTEBOOK_DIR = Path("notebooks") / "ablations"

@@ -35,6 +35,9 @@ LR_SCHEDULES = ("constant", "cosine")
 PRECISIONS = ("32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64-true", "transformer-engine",
               "transformer-engine-float16", "32", "16", "bf16", "64")
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu")
+# The paper's shared ablation setup (§4.2, Supp.): LegoFormer-M, 12 queries, trained with 4 views, no sharing.
+# Each ablation varies one of these fields (lego.ablations); the pretrained stem is made for it (lego.stem).
+ABLATION_BASE = {"variant": "m", "scheme": "lego", "n_queries": 12, "train_views": 4, "share_layers": False}
 STRATEGIES = ("auto", "ddp", "ddp_spawn", "ddp_fork", "ddp_notebook", "ddp_find_unused_parameters_false",
               "ddp_find_unused_parameters_true", "ddp_spawn_find_unused_parameters_false",
               "ddp_spawn_find_unused_parameters_true", "ddp_fork_find_unused_parameters_false",

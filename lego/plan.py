@@ -124,14 +124,31 @@ def tiny_settings(data_dir: str, eval_views: str, max_steps: int) -> tuple[str, 
 
 
 # ------------------------------------------------------------------------------------ job resources
+# Seconds per training step of the `small` recipe on one core of the 2-core CPU, on a pretrained stem's cached
+# features (train_seconds of `make tables` at 53a0619, results/RUN_RECORD.md: lego 205 s for 7,500 steps, naive
+# 411 s, naive_nar 359 s, naive_full 301 s; -S 309 s for 12,000 steps). They set a CPU training's expected time,
+# which is its time limit on SLURM and its priority in the workflow (the longest trainings start first).
+STEP_SECONDS = {"lego": 0.0273, "naive": 0.0548, "naive_nar": 0.0479, "naive_full": 0.0401}
+S_STEP_SECONDS = 0.0258
+
+
+def expected_training_seconds(cfg: LegoConfig) -> float:
+    """The expected wall time of training `cfg` on one CPU core (`STEP_SECONDS`; -S: `S_STEP_SECONDS`)."""
+    per_step = S_STEP_SECONDS if cfg.variant == "s" else STEP_SECONDS.get(cfg.scheme, STEP_SECONDS["lego"])
+    return max(cfg.max_steps, 0) * per_step
+
+
 def training_resources(cfg: LegoConfig) -> dict[str, Any]:
-    """What one training job asks a scheduler for: CPU presets one core (`TRAIN_THREADS`); a preset
-    that trains on a GPU (accelerator gpu/cuda, or the paper presets, which are GPU jobs) one GPU and
-    8 cores. mem_mb and runtime (minutes) are generous upper bounds, measured on `small` (0.6 GB, 7 min)."""
+    """What one training job asks a scheduler for. A preset that trains on a GPU (accelerator gpu/cuda, or the
+    paper presets, which are GPU jobs): one GPU, 8 cores, 32 GB, 48 h. A CPU preset: one core
+    (`TRAIN_THREADS`), 3 GB (`small` peaks at 0.6 GB), and 3x its expected time plus 30 min. `priority`
+    (seconds expected; 0 on a GPU) lets the engine start the longest trainings first."""
     gpu = cfg.accelerator in ("gpu", "cuda") or cfg.backbone == "vgg16"
     if gpu:
-        return {"threads": 8, "gpu": 1, "mem_mb": 32_000, "runtime": 48 * 60}
-    return {"threads": TRAIN_THREADS, "gpu": 0, "mem_mb": 3_000, "runtime": 120}
+        return {"threads": 8, "gpu": 1, "mem_mb": 32_000, "runtime": 48 * 60, "priority": 0}
+    seconds = expected_training_seconds(cfg)
+    return {"threads": TRAIN_THREADS, "gpu": 0, "mem_mb": 3_000, "runtime": int(30 + 3 * seconds / 60),
+            "priority": int(seconds)}
 
 
 # ------------------------------------------------------------------------------------ the plan

@@ -20,7 +20,7 @@ from lego import atomic
 from lego.ablations import ABLATIONS
 from lego.atomic import read_json
 from lego.paths import project_path
-from lego.plan import STEM_THREADS, TRAIN_THREADS, Plan
+from lego.plan import STEM_THREADS, TRAIN_THREADS, Plan, Settings
 
 
 def run_record(plan: Plan, *, started: float, since: float | None = None, executor: str = "local",
@@ -28,8 +28,6 @@ def run_record(plan: Plan, *, started: float, since: float | None = None, execut
     import torch
 
     from lego.checkpoint import git_commit
-    from lego.workflow import job_seconds
-
     rows = []
     for r in plan.runs:
         m = read_json(r.metrics_path) or {}
@@ -117,3 +115,18 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
         status = r["status"] + ("" if r.get("executed_now") else " (earlier)") if r["status"] == "done" else r["status"]
         lines.append(f"| {r['ablation']} | `{r['run_id']}` | {status} | {wall} | `{r.get('model_key')}` | {train} |")
     return atomic.write_text(results / "RUN_RECORD.md", "\n".join(lines) + "\n")
+
+
+def benchmark_seconds(path: Path) -> float | None:
+    """The wall seconds of one job from its Snakemake benchmark file (a TSV whose first column is `s`)."""
+    try:
+        rows = path.read_text().splitlines()
+        return round(float(rows[1].split("\t")[0]), 1)
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def job_seconds(s: "Settings", kind: str, name: str) -> tuple[float | None, float | None]:
+    """(wall seconds, mtime) of the job `kind` ("report", "model", "stem", "tutorial") named `name`."""
+    path = s.benchmarks_dir / f"{kind}-{name.replace('/', '-')}.tsv"
+    return benchmark_seconds(path), (path.stat().st_mtime if path.is_file() else None)

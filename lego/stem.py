@@ -39,17 +39,16 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from lego.ablations import BASE
 from lego.atomic import file_lock
-from lego.config import LegoConfig, model_identity
+from lego.config import ABLATION_BASE, LegoConfig, model_identity
 from lego.errors import DataError
 from lego.fingerprint import TRAINING_CODE, code_fingerprint, data_fingerprint, short_hash
 from lego.paths import runs_dir
 
 FORMAT = "lego-stem-1"
 FEATURE_SPLITS = ("train", "val")  # training and validation; the sweep adds "test" (lego.model_cache.evaluate_model)
-# The paper's shared ablation setup (lego.ablations.BASE): the one model whose stem every run shares.
-PRETRAIN_SETUP = {**BASE, "val_views": 4, "seed": 0}
+# The paper's shared ablation setup (lego.config.ABLATION_BASE): the one model whose stem every run shares.
+PRETRAIN_SETUP = {**ABLATION_BASE, "val_views": 4, "seed": 0}
 EXTRACT_CHUNK = 16  # objects per stem forward while extracting features
 
 

@@ -40,7 +40,8 @@ def config_args(s: Settings) -> list[str]:
 
 
 def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
-                      dry_run: bool = False, extra: Sequence[str] = ()) -> list[str]:
+                      dry_run: bool = False, extra: Sequence[str] = (), slurm_partition: str | None = None,
+                      slurm_account: str | None = None) -> list[str]:
     """The Snakemake command line of a sweep with these settings."""
     if executor not in EXECUTORS:
         raise UsageError(f"--executor {executor}: expected one of {', '.join(EXECUTORS)}")
@@ -53,19 +54,26 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
         cmd += ["--cores", str(cores or os.cpu_count() or 1)]
     else:
         cmd += ["--workflow-profile", str(root / PROFILES / executor), "--jobs", str(jobs)]
+        partition = slurm_partition or os.environ.get("LEGO_SLURM_PARTITION")
+        account = slurm_account or os.environ.get("LEGO_SLURM_ACCOUNT")
+        defaults = ([f"slurm_partition={partition}"] if partition else []) + ([f"slurm_account={account}"] if account else [])
+        if defaults:
+            cmd += ["--default-resources", *defaults]
     if dry_run:
         cmd += ["--dry-run"]
     return cmd + list(extra)
 
 
 def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_run: bool = False,
-        since: float | None = None, extra: Sequence[str] = (), env: dict[str, str] | None = None) -> int:
+        since: float | None = None, extra: Sequence[str] = (), env: dict[str, str] | None = None,
+        slurm_partition: str | None = None, slurm_account: str | None = None) -> int:
     """Run the sweep's workflow; afterwards (not after a dry run) write results/RUN_RECORD.{json,md}.
     -> Snakemake's exit status."""
     from lego.plan import Plan
     from lego.run_record import run_record, write_run_record
 
-    cmd = snakemake_command(s, cores=cores, executor=executor, dry_run=dry_run, extra=extra)
+    cmd = snakemake_command(s, cores=cores, executor=executor, dry_run=dry_run, extra=extra,
+                            slurm_partition=slurm_partition, slurm_account=slurm_account)
     t0 = time.time()
     rc, stopped_by = _run_engine(cmd, env)
     if dry_run or INFORMATIONAL.intersection(extra):  # nothing ran: no run record
@@ -126,18 +134,3 @@ def status_lines(plan) -> list[str]:
     lines.append(f"{len(plan.runs)} runs, {len(trained)} distinct models ({todo} to train), "
                  f"{len(plan.stems)} pretrained stem(s)")
     return lines
-
-
-def benchmark_seconds(path: Path) -> float | None:
-    """The wall seconds of one job from its Snakemake benchmark file (a TSV whose first column is `s`)."""
-    try:
-        rows = path.read_text().splitlines()
-        return round(float(rows[1].split("\t")[0]), 1)
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-def job_seconds(s: Settings, kind: str, name: str) -> tuple[float | None, float | None]:
-    """(wall seconds, mtime) of the job `kind` ("report", "model", "stem", "tutorial") named `name`."""
-    path = s.benchmarks_dir / f"{kind}-{name.replace('/', '-')}.tsv"
-    return benchmark_seconds(path), (path.stat().st_mtime if path.is_file() else None)

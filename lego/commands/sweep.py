@@ -28,6 +28,10 @@ def register(sub) -> None:
                    help="local executor: cores Snakemake may use (default all); each training uses one")
     p.add_argument("--executor", default="local", choices=EXECUTORS,
                    help="local (this machine) or slurm (sbatch, profile workflow/profiles/slurm)")
+    p.add_argument("--slurm-partition", default=None, metavar="NAME",
+                   help="slurm executor: the partition of every job (default $LEGO_SLURM_PARTITION, else SLURM's)")
+    p.add_argument("--slurm-account", default=None, metavar="NAME",
+                   help="slurm executor: the account of every job (default $LEGO_SLURM_ACCOUNT)")
     p.add_argument("--tutorials", default=None, metavar="DIR",
                    help="also execute the tutorials at their defaults into DIR (.ipynb and .html)")
     p.add_argument("--dry-run", action="store_true", help="list the runs, their state and Snakemake's jobs; run nothing")
@@ -101,4 +105,5 @@ def run_sweep(args) -> int:
     if args.dry_run and project_path(settings.data).exists():
         print("\n".join(workflow.status_lines(Plan.build(settings))))
     return workflow.run(settings, cores=args.cores, executor=args.executor, dry_run=args.dry_run, since=args.since,
-                        extra=args.snakemake_args)
+                        extra=args.snakemake_args, slurm_partition=args.slurm_partition,
+                        slurm_account=args.slurm_account)

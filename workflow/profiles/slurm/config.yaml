@@ -1,0 +1,12 @@
+# `python -m lego sweep --executor slurm` (and `make tables EXECUTOR=slurm`): every job is submitted with sbatch
+# by snakemake-executor-plugin-slurm, with its rule's resources (threads -> cpus-per-task, mem_mb, runtime in
+# minutes, gpu=1 for a training on a GPU preset). The partition and account come from `lego sweep`'s
+# --slurm-partition / --slurm-account (or LEGO_SLURM_PARTITION / LEGO_SLURM_ACCOUNT).
+executor: slurm
+jobs: 100
+# The plugin (2.4 and later) reads states from sacct, where a job ended by scancel reads "CANCELLED by 0" and is
+# taken for a running one: squeue sees it end (needs MinJobAge >= 120 s, the default is 300).
+slurm-status-command: squeue
+slurm-init-seconds-before-status-checks: 5
+seconds-between-status-checks: 5
+latency-wait: 30
