@@ -3,6 +3,9 @@
     {"format": "lego-model-1", "config": cfg.to_dict(), "state_dict": model.state_dict(),
      "preset": str, "git_commit": str, "global_step": int, ...}
 
+(`lego.train.fit` adds "finished": True to the model.pt it writes when training has reached its end; the
+copies it writes at each checkpoint have no such key.)
+
 `load_model` also accepts a Lightning checkpoint of `lego.lit.LitLegoFormer` (e.g. RUN_DIR/checkpoints/
 last.ckpt): its config is in "hyper_parameters" and its weights carry a "model." prefix (those of the weights'
 moving average, "ema.module.", when the run kept one: config field ema_decay).

@@ -27,6 +27,22 @@ class DataError(LegoError):
 
 
 class Interrupted(LegoError):
-    """The user stopped the command (SIGINT, Ctrl-C); the message says what was kept and how to go on."""
+    """A signal stopped the command (SIGINT: Ctrl-C; SIGTERM: `kill`, SLURM's time limit, preemption, scancel);
+    the message says where it stopped, what was kept and how to go on.
+
+    `exit_code` is 128 + the signal's number, what a shell reports for a process that signal ended (130 for
+    SIGINT, 143 for SIGTERM). `lego.train.fit` raises it (it never returns from a stopped training), with
+    `step` (the optimizer steps done; None: stopped before the first), `checkpoint` (the last checkpoint's
+    path, None before the first one), `checkpoint_step` (its step) and `changed` (False: stopped before any
+    file was written) set.
+    """
 
     exit_code = 130  # 128 + SIGINT, what a shell reports for a process ended by Ctrl-C
+
+    def __init__(self, message: str, *, signum: int = 2, step: int | None = None, checkpoint=None,
+                 checkpoint_step: int | None = None, changed: bool = True):
+        super().__init__(message)
+        self.signum, self.exit_code = int(signum), 128 + int(signum)
+        self.step, self.checkpoint, self.checkpoint_step = step, checkpoint, checkpoint_step
+        self.changed = changed  # False: stopped before anything was written
+

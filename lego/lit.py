@@ -287,6 +287,25 @@ class ExportModel(pl.Callback):
                        global_step=int(trainer.global_step))
 
 
+class SignalStop(pl.Callback):
+    """Tells a `lego.stops.StopSignals` when the training loop runs (a signal then stops it after the current
+    batch) and when it has ended (the final files are then written whatever comes)."""
+
+    def __init__(self, stops):
+        self.stops = stops
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.stops.trainer = trainer
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.stops.trainer = None
+        self.stops.finishing = True
+
+    def on_exception(self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException) -> None:
+        self.stops.trainer = None
+        self.stops.step = int(trainer.global_step)
+
+
 # ---------------------------------------------------------------------- data
 def _want_cache(cache: bool | str, dataset: ShapeNetDataset, limit: int) -> bool:
     if cache == "auto":

@@ -6,14 +6,17 @@ RUN_DIR after `fit(cfg, data_root, RUN_DIR)`:
     checkpoints/last.ckpt   the Lightning checkpoint (weights, optimizer, loop and data-loader state) that
                             `resume=True` (`--resume`) continues from; saved every cfg.val_every_steps
                             training steps and at the end
-    model.pt                the trained model as a plain dict (`lego.checkpoint.load_model`), written at the
-                            end and at each checkpoint
+    model.pt                the trained model as a plain dict (`lego.checkpoint.load_model`), written at each
+                            checkpoint and at the end; only the one written at the end has "finished": True
 
 Reproducibility: `seed_everything(cfg.seed, workers=True)` seeds every rank (Lightning adds the rank to the
 worker seeds); the model's own randomness (dropout) is reseeded at every step from (seed, step, rank), so
 a resumed run continues with the same random numbers; `deterministic=True` on CPU. Resuming mid-epoch is
 exact when the training DataLoader is stateful (`state_dict` / `load_state_dict`), which Lightning saves
 in last.ckpt.
+
+Stops: SIGINT (Ctrl-C) and SIGTERM (kill, SLURM's time limit or preemption, scancel) end training after the
+current batch; `fit` then raises `lego.errors.Interrupted` (exit status 130 / 143), never returns (`lego.stops`).
 
 Multi-GPU / multi-node: `--set accelerator=gpu --set devices=4 --set strategy=ddp [--set num_nodes=2]`.
 Checkpoints, model.pt, config.json and metrics.csv are written by rank zero only; validation metrics
@@ -47,7 +50,8 @@ NOISE = (
     r".*Consider setting `persistent_workers=True`.*",
 )
 QUIET_LOGGERS = ("pytorch_lightning.utilities.rank_zero", "lightning_fabric.utilities.seed",
-                 "pytorch_lightning.accelerators.cuda", "lightning_fabric.utilities.distributed")
+                 "pytorch_lightning.accelerators.cuda", "lightning_fabric.utilities.distributed",
+                 "pytorch_lightning.trainer.connectors.signal_connector")  # "Received SIGTERM": lego says it in one line
 
 
 @contextlib.contextmanager
@@ -151,13 +155,68 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     cfg.stem == "pretrained": the dataset's pretrained stem is made or reused first (`lego.stem.ensure_stem`,
     cached under `stem_cache`, default runs/stems), loaded into the model and frozen, and training runs on
     its cached features (`lego.lit.FeatureDataModule`); model.pt holds the stem, so it evaluates on images.
+
+    SIGINT (Ctrl-C) or SIGTERM (kill, SLURM) stops training after the current batch (`lego.stops`) and raises
+    `lego.errors.Interrupted` (exit status 130 / 143) naming the step and the last checkpoint: fit never
+    returns from a stopped run, and the final model.pt (the one with "finished": True) is not written.
     """
+    from lego.stops import StopSignals
+
+    with StopSignals() as stops:
+        try:
+            return _fit(cfg, data_root, out_dir, resume, preset=preset, datamodule=datamodule, callbacks=callbacks,
+                        progress=progress, model_summary=model_summary, stem_cache=stem_cache, overwrite=overwrite,
+                        stops=stops)
+        except BaseException as err:
+            from pytorch_lightning.utilities.exceptions import SIGTERMException
+
+            if stops.signum is None and not isinstance(err, SIGTERMException):
+                raise
+            raise interrupted(stops, Path(out_dir), cfg) from None
+
+
+def last_checkpoint_step(path: str | os.PathLike) -> int | None:
+    """The global step of a Lightning checkpoint (None when it is missing or unreadable)."""
+    import torch
+
+    try:
+        return int(torch.load(path, map_location="cpu", weights_only=True, mmap=True)["global_step"])
+    except Exception:  # a courtesy for messages: whoever resumes reads the file properly
+        return None
+
+
+def interrupted(stops, run_dir: Path, cfg: LegoConfig):
+    """The `Interrupted` error of a training that `stops` (a `lego.stops.StopSignals`) stopped."""
+    import signal
+
+    from lego.errors import Interrupted
+
+    signum = stops.signum if stops.signum is not None else signal.SIGTERM  # Lightning's own SIGTERM handler
+    name = signal.Signals(signum).name
+    if not stops.changed:
+        return Interrupted(f"interrupted by {name} before training started; {run_dir} is as it was", signum=signum,
+                           changed=False)
+    where = f" at step {stops.step}" if stops.step is not None else " before the first step"
+    last = run_dir / "checkpoints" / "last.ckpt"
+    if not last.is_file():
+        return Interrupted(f"interrupted by {name}{where}, before the first checkpoint (written every "
+                           f"val_every_steps={cfg.val_every_steps} steps): nothing to resume", signum=signum,
+                           step=stops.step)
+    step = last_checkpoint_step(last)
+    return Interrupted(f"interrupted by {name}{where}; the last checkpoint is {last}"
+                       + (f" (step {step})" if step is not None else "") + ", which resume=True (`train --resume`) "
+                       "continues", signum=signum, step=stops.step, checkpoint=last, checkpoint_step=step)
+
+
+def _fit(cfg: LegoConfig, data_root, out_dir, resume: bool, *, preset: str, datamodule, callbacks, progress: bool,
+         model_summary: bool, stem_cache, overwrite: bool, stops) -> Path:
+    """`fit` inside its signal handling (`stops`)."""
     import pytorch_lightning as pl
     import torch
     from pytorch_lightning.utilities import rank_zero_only
 
     from lego.checkpoint import git_commit, save_model
-    from lego.lit import ExportModel, LitLegoFormer, ResumableDataModule
+    from lego.lit import ExportModel, LitLegoFormer, ResumableDataModule, SignalStop
 
     cfg.validate()
     run_dir = Path(out_dir)
@@ -212,27 +271,28 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
 
         check_data_root(data_root)
         datamodule = LegoDataModule(cfg, data_root) if stem is None else FeatureDataModule(cfg, stem)
-    if overwrite and held:  # every check has passed: only now remove the old run, so nothing is appended to it
-        import shutil
-
-        for name in held:
-            if (run_dir / name).is_dir():
-                shutil.rmtree(run_dir / name)
-            else:
-                (run_dir / name).unlink()
-
     commit = git_commit()
-    with quiet_lightning():
-        pl.seed_everything(cfg.seed, workers=True)
+    with stops.hold():  # a signal waits until the old run is gone and config.json is whole
+        stops.changed = True
+        if overwrite and held:  # every check has passed: only now remove the old run, so nothing is appended to it
+            import shutil
+
+            for name in held:
+                if (run_dir / name).is_dir():
+                    shutil.rmtree(run_dir / name)
+                else:
+                    (run_dir / name).unlink()
         if rank_zero_only.rank == 0:
             run_dir.mkdir(parents=True, exist_ok=True)
             record = {"preset": preset, "git_commit": commit, "data_root": str(data_root), "config": cfg.to_dict()}
             if stem is not None:
                 record["stem"] = {"key": stem.key, "folder": str(stem.folder), "stem_hash": stem.stem_hash}
             atomic.write_json(run_dir / "config.json", record)
+    with quiet_lightning():
+        pl.seed_everything(cfg.seed, workers=True)
         export = ExportModel(run_dir / "model.pt", cfg, preset, commit)
-        trainer, logger = build_trainer(cfg, run_dir, callbacks=[export, *callbacks], progress=progress,
-                                        model_summary=model_summary)
+        trainer, logger = build_trainer(cfg, run_dir, callbacks=[export, SignalStop(stops), *callbacks],
+                                        progress=progress, model_summary=model_summary)
         lit = LitLegoFormer(cfg, preset=preset)
         if stem is not None:
             lit.model.embedding.load_stem(stem.state_dict())  # frozen (requires_grad False, eval mode)
@@ -240,8 +300,9 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
             step = torch.load(last, map_location="cpu", weights_only=True).get("global_step", 0)
             logger.truncate_from(int(step))
         trainer.fit(lit, datamodule=ResumableDataModule(datamodule), ckpt_path=str(last) if resume else None, weights_only=True)
+        stops.finishing = True  # the loop has ended: a signal now waits for these two files, and the run is finished
         trainer.save_checkpoint(last, weights_only=False)  # the state at the end, for a later --resume
         if trainer.is_global_zero:
             save_model(run_dir / "model.pt", lit.delivered_model(), cfg, preset=preset, commit=commit,
-                       global_step=int(trainer.global_step))
+                       global_step=int(trainer.global_step), finished=True)
     return run_dir / "model.pt"

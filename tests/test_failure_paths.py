@@ -380,8 +380,8 @@ def test_sigint_names_the_checkpoint_and_the_resume_command(data, tmp_path):
         _end(proc)
     assert code == 130, err
     last = err[-1]
-    assert last.startswith("python -m lego train: error: interrupted;"), err
-    assert f"{out / 'checkpoints' / 'last.ckpt'} (step " in last
+    assert last.startswith("python -m lego train: error: interrupted by SIGINT at step "), err
+    assert f"the last checkpoint is {out / 'checkpoints' / 'last.ckpt'} (step " in last
     assert "Traceback" not in "\n".join(err)
     command = shlex.split(last.split("resume with: ", 1)[1])
     assert command[:4] == ["python", "-m", "lego", "train"] and command[-1] == "--resume"
@@ -391,45 +391,6 @@ def test_sigint_names_the_checkpoint_and_the_resume_command(data, tmp_path):
                              capture_output=True, text=True, timeout=180, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert torch.load(out / "model.pt", weights_only=True)["global_step"] == step + 1
-
-
-def test_sigint_before_the_first_checkpoint(capsys, monkeypatch, data, tmp_path):
-    """In this process (fast): a real SIGINT at the first training step, before any checkpoint exists."""
-    from lego.lit import LitLegoFormer
-
-    def interrupted_step(self, batch, batch_idx):
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(30)  # the signal's KeyboardInterrupt ends this sleep
-        raise AssertionError("SIGINT was not delivered")
-
-    monkeypatch.setattr(LitLegoFormer, "training_step", interrupted_step)
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # a terminal's Ctrl-C, even when the
-    try:                                                                  # tests were started with SIGINT ignored
-        handler = signal.getsignal(signal.SIGINT)
-        out = tmp_path / "run"
-        code, err, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--set", "val_every_steps=1000", "--data", data,
-                           "--out", out)
-        assert code == 130, err
-        assert_one_line(err, "interrupted before the first checkpoint", f"--out {out}")
-        assert err[0].endswith("--overwrite")
-        assert not (out / "checkpoints" / "last.ckpt").exists()
-        assert signal.getsignal(signal.SIGINT) is handler  # the command put the previous handler back
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def test_ignored_sigint_stays_ignored(capsys, monkeypatch, data, tmp_path):
-    """A train started with Ctrl-C ignored (nohup, `cmd &` in a script) keeps ignoring it."""
-    import lego.train
-
-    seen = []
-    monkeypatch.setattr(lego.train, "fit", lambda *a, **kw: seen.append(signal.getsignal(signal.SIGINT)) or tmp_path)
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        code, _, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--data", data, "--out", tmp_path / "r")
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    assert code == 0 and seen == [signal.SIG_IGN]
 
 
 def test_trainer_settings_this_machine_cannot_run(capsys, data, tmp_path):

@@ -2,8 +2,10 @@
 
 Writes RUN_DIR/{config.json, metrics.csv, checkpoints/last.ckpt, model.pt} (see lego.train). A folder that
 already holds a run is refused unless --resume continues it or --overwrite replaces it (its run files are
-removed first, so nothing is appended to the old metrics.csv). Ctrl-C (SIGINT) stops with one line naming
-the last checkpoint and the command that resumes from it, exit status 130.
+removed first, so nothing is appended to the old metrics.csv). Ctrl-C (SIGINT) or SIGTERM (kill, SLURM's time
+limit, preemption, scancel) stops after the current batch with one line naming the step, the last checkpoint
+and the command that resumes from it, exit status 130 (SIGINT) or 143 (SIGTERM); the final model.pt is not
+written.
 """
 
 from __future__ import annotations
@@ -37,29 +39,25 @@ def resume_command(args) -> str:
     return shlex.join(argv + ["--resume"])
 
 
-def interrupted_message(args, cfg) -> str:
-    """What an interrupted `train` says: where its last checkpoint is (and its step) and how to go on."""
-    from pathlib import Path
+def interrupted_message(args, cfg, stop) -> str:
+    """What a stopped `train` says, in one line: the signal, the step it stopped at, the last checkpoint (and
+    its step) and the command that resumes from it. `stop` is the `lego.errors.Interrupted` that fit raised."""
+    import signal
 
-    last = Path(args.out) / "checkpoints" / "last.ckpt"
-    if not last.is_file():
+    if not stop.changed:
+        return str(stop)
+    name = signal.Signals(stop.signum).name
+    where = f" at step {stop.step}" if stop.step is not None else " before the first step"
+    if stop.checkpoint is None:
         again = resume_command(args).replace(" --resume", " --overwrite")
-        return (f"interrupted before the first checkpoint (written every val_every_steps={cfg.val_every_steps} "
-                f"steps), nothing to resume; start again with: {again}")
-    step = ""
-    try:
-        import torch
-
-        state = torch.load(last, map_location="cpu", weights_only=True, mmap=True)
-        step = f" (step {int(state['global_step'])})"
-    except Exception:  # the step is a courtesy: the resume command below reads the file properly
-        pass
-    return f"interrupted; the last checkpoint is {last}{step}; resume with: {resume_command(args)}"
+        return (f"interrupted by {name}{where}, before the first checkpoint (written every val_every_steps="
+                f"{cfg.val_every_steps} steps): nothing to resume; start again with: {again}")
+    step = f" (step {stop.checkpoint_step})" if stop.checkpoint_step is not None else ""
+    return f"interrupted by {name}{where}; the last checkpoint is {stop.checkpoint}{step}; resume with: {resume_command(args)}"
 
 
 def run(args) -> int:
     import json
-    import signal
 
     from lego.cli import config_from_args
     from lego.commands.preflight import writable_folder
@@ -69,26 +67,15 @@ def run(args) -> int:
     writable_folder(args.out)
     from lego.train import fit
 
-    # Lightning turns Ctrl-C into a silent exit(1) after its own shutdown; note the signal so that the
-    # user hears what happened instead (Interrupted: one line, exit status 130).
-    seen = []
-
-    def on_sigint(signum, frame):
-        seen.append(signum)
-        raise KeyboardInterrupt
-
-    previous = signal.getsignal(signal.SIGINT)
-    if previous is not signal.SIG_IGN:  # started with Ctrl-C ignored (nohup, `cmd &` in a script): keep it so
-        signal.signal(signal.SIGINT, on_sigint)
+    # SIGINT (Ctrl-C) and SIGTERM (kill, SLURM) stop training after the current batch and make fit raise
+    # Interrupted (lego.stops); the command adds the exact command line that resumes
     try:
         path = fit(cfg, args.data, args.out, resume=args.resume, overwrite=args.overwrite, preset=args.preset,
                    progress=not args.no_progress)
-    except (KeyboardInterrupt, SystemExit):
-        if not seen:
-            raise
-        raise Interrupted(interrupted_message(args, cfg)) from None
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    except Interrupted as stop:
+        raise Interrupted(interrupted_message(args, cfg, stop), signum=stop.signum, step=stop.step,
+                          checkpoint=stop.checkpoint, checkpoint_step=stop.checkpoint_step,
+                          changed=stop.changed) from None
     from pytorch_lightning.utilities import rank_zero_only
 
     if rank_zero_only.rank == 0:  # under DDP every rank runs this command: one summary line

@@ -1,0 +1,179 @@
+"""Every stop honest (issue 25, item 3): SIGTERM (kill, SLURM's time limit, preemption, scancel) and SIGINT stop
+`train` after the current batch with a non-zero exit status (143, 130), one line naming the step, the last
+checkpoint and the resume command, and no finished run left behind; `lego.train.fit` raises `Interrupted`,
+so a caller (`lego.model_cache.train_or_load`) never takes a stopped run for a finished one.
+
+The subprocess test sends a real SIGTERM to a real `python -m lego train`; the others send signals to this
+process from inside a training step, so they are fast. Every process a test starts is ended in a `finally`.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from cli_helpers import assert_one_line, run
+
+from lego.config import resolve
+from lego.errors import Interrupted
+from lego.lit import LitLegoFormer
+from lego.train import fit
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals")
+
+CPU = ["--set", "accelerator=cpu", "--no-progress"]
+KW = dict(preset="tiny", progress=False, model_summary=False)
+
+
+def _signal_at_step(monkeypatch, step: int, *signums: int) -> None:
+    """Training step `step` sends `signums` to this process (then computes its loss as usual)."""
+    original = LitLegoFormer.training_step
+
+    def training_step(self, batch, batch_idx):
+        if self.global_step == step:
+            for signum in signums:
+                os.kill(os.getpid(), signum)
+        return original(self, batch, batch_idx)
+
+    monkeypatch.setattr(LitLegoFormer, "training_step", training_step)
+
+
+@pytest.fixture()
+def sigint_as_terminal():
+    """A terminal's Ctrl-C in this process, even when the tests were started with SIGINT ignored."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_sigterm_makes_fit_raise_and_writes_no_finished_model(monkeypatch, data, tmp_path):
+    before = signal.getsignal(signal.SIGTERM)
+    _signal_at_step(monkeypatch, 3, signal.SIGTERM)
+    out = tmp_path / "run"
+    cfg = resolve("tiny", ["accelerator=cpu", "max_steps=50", "val_every_steps=2"])
+    with pytest.raises(Interrupted) as stop:
+        fit(cfg, data, out, **KW)
+    err = stop.value
+    assert err.exit_code == 143 and err.signum == signal.SIGTERM
+    assert err.step == 4  # the batch that got the signal is finished, then training stops
+    assert err.checkpoint == out / "checkpoints" / "last.ckpt" and err.checkpoint_step == 4
+    assert "interrupted by SIGTERM at step 4" in str(err) and str(err.checkpoint) in str(err)
+    model = torch.load(out / "model.pt", weights_only=True)
+    assert model["global_step"] == 4 and not model.get("finished")  # the checkpoint's export, not a finished run
+    assert signal.getsignal(signal.SIGTERM) is before  # fit put the previous handler back
+    # and it resumes from there to the end, which is then a finished run
+    path = fit(resolve("tiny", ["accelerator=cpu", "max_steps=6", "val_every_steps=2"]), data, out, resume=True, **KW)
+    finished = torch.load(path, weights_only=True)
+    assert finished["global_step"] == 6 and finished["finished"] is True
+
+
+def test_train_or_load_records_no_cache_entry_for_a_stopped_training(monkeypatch, data, tmp_path):
+    from lego import model_cache
+
+    _signal_at_step(monkeypatch, 1, signal.SIGTERM)
+    cfg = resolve("tiny", ["accelerator=cpu", "max_steps=50", "val_every_steps=100"])
+    with pytest.raises(Interrupted) as stop:
+        model_cache.train_or_load(cfg, data, tmp_path / "models", preset="tiny")
+    assert stop.value.exit_code == 143 and stop.value.checkpoint is None
+    assert not list((tmp_path / "models").rglob("cache.json"))
+    assert model_cache.cached_model_path(cfg, data, tmp_path / "models") is None
+
+
+def test_sigint_before_the_first_checkpoint(capsys, monkeypatch, data, tmp_path, sigint_as_terminal):
+    """Ctrl-C at the first step, before any checkpoint exists: exit 130 and the command that starts again."""
+    _signal_at_step(monkeypatch, 0, signal.SIGINT)
+    handler = signal.getsignal(signal.SIGINT)
+    out = tmp_path / "run"
+    code, err, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--set", "val_every_steps=1000", "--data", data,
+                       "--out", out)
+    assert code == 130, err
+    assert_one_line(err, "interrupted by SIGINT at step 1, before the first checkpoint", "nothing to resume",
+                    f"--out {out}")
+    assert err[0].endswith("--overwrite")
+    assert not (out / "checkpoints" / "last.ckpt").exists() and not (out / "model.pt").exists()
+    assert signal.getsignal(signal.SIGINT) is handler  # the previous handler is back
+
+
+def test_a_second_signal_stops_at_once(monkeypatch, data, tmp_path, sigint_as_terminal):
+    """Two Ctrl-C in one step: the second one does not wait for the end of the batch."""
+    seen = []
+    original = LitLegoFormer.training_step
+
+    def training_step(self, batch, batch_idx):
+        if self.global_step == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)  # KeyboardInterrupt here, inside the step
+            seen.append("not stopped")
+        return original(self, batch, batch_idx)
+
+    monkeypatch.setattr(LitLegoFormer, "training_step", training_step)
+    with pytest.raises(Interrupted) as stop:
+        fit(resolve("tiny", ["accelerator=cpu", "max_steps=50", "val_every_steps=100"]), data, tmp_path / "r", **KW)
+    assert stop.value.exit_code == 130 and stop.value.step == 2 and seen == []
+
+
+def test_ignored_sigint_stays_ignored(monkeypatch, data, tmp_path):
+    """A train started with Ctrl-C ignored (nohup, `cmd &` in a script) keeps ignoring it; SIGTERM still stops it."""
+    seen = []
+    original = LitLegoFormer.training_step
+
+    def training_step(self, batch, batch_idx):
+        seen.append(signal.getsignal(signal.SIGINT))
+        return original(self, batch, batch_idx)
+
+    monkeypatch.setattr(LitLegoFormer, "training_step", training_step)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        fit(resolve("tiny", ["accelerator=cpu", "max_steps=1"]), data, tmp_path / "r", **KW)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert seen == [signal.SIG_IGN]
+
+
+def test_sigterm_of_a_real_train_process(data, tmp_path):
+    """`kill PID` of `python -m lego train`: exit 143, one line (step, checkpoint, resume command), and the
+    printed command resumes."""
+    out = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    argv = [sys.executable, "-m", "lego", "train", "--preset", "tiny", *CPU, "--set", "max_steps=100000",
+            "--set", "val_every_steps=2", "--data", str(data), "--out", str(out)]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "checkpoints" / "last.ckpt").exists():
+            assert proc.poll() is None, proc.communicate()[1][-2000:]
+            assert time.monotonic() < deadline, "no checkpoint within 120 s"
+            time.sleep(0.2)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=30)
+    err = [line for line in stderr.splitlines() if line.strip()]
+    assert proc.returncode == 143, stderr[-2000:]
+    assert stdout == ""  # no summary line: nothing finished
+    last = err[-1]
+    assert last.startswith("python -m lego train: error: interrupted by SIGTERM at step "), err
+    assert f"the last checkpoint is {out / 'checkpoints' / 'last.ckpt'} (step " in last
+    assert "Traceback" not in stderr and "Received SIGTERM" not in stderr
+    step = int(last.split("(step ", 1)[1].split(")")[0])
+    model = torch.load(out / "model.pt", weights_only=True)
+    assert model["global_step"] == step and not model.get("finished")
+    command = shlex.split(last.split("resume with: ", 1)[1])
+    assert command[:4] == ["python", "-m", "lego", "train"] and command[-1] == "--resume"
+    resumed = subprocess.run([sys.executable, *command[1:-1], "--set", f"max_steps={step + 1}", "--resume"],
+                             capture_output=True, text=True, timeout=180, env=env)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    done = torch.load(Path(out) / "model.pt", weights_only=True)
+    assert done["global_step"] == step + 1 and done["finished"] is True
