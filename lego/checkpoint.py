@@ -117,15 +117,39 @@ def load_model(path: str | os.PathLike, expected_preset: str | LegoConfig | None
     from lego.model import build_model
 
     raw = read_checkpoint(path)
-    cfg = LegoConfig.from_dict(dict(raw["config"]), source=f"{path} config")
+    cfg = checkpoint_config(path, raw)
     check_config(path, cfg, raw.get("preset", "custom"), expected_preset, overrides)
     # never download weights while rebuilding: the checkpoint holds all of them
     model = build_model(LegoConfig.from_dict({**cfg.to_dict(), "pretrained_backbone": False}, source=str(path)))
-    missing, unexpected = model.load_state_dict(raw["state_dict"], strict=False)
+    state = raw["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise DataError(f"{path}: checkpoint's state_dict is not a dict of tensors; expected a checkpoint written by "
+                        "`python -m lego train`")
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as err:  # a tensor of another shape than the config builds
+        first = next((line.strip() for line in str(err).splitlines() if "size mismatch" in line), str(err)[:200])
+        raise DataError(f"{path}: checkpoint weights do not fit its config ({first.rstrip('.')}); expected a "
+                        "checkpoint whose config is the one it was trained with") from None
     if missing or unexpected:
         raise DataError(f"{path}: checkpoint weights do not fit its config (missing {missing[:3]}, "
                         f"unexpected {unexpected[:3]}); expected a checkpoint written by this version of lego")
+    bad = next((k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
+    if bad is not None:
+        raise DataError(f"{path}: checkpoint weight {bad} holds NaN or infinite values (a diverged training); "
+                        "expected finite weights (an earlier checkpoint, or train again with a lower lr)")
     return model.to(map_location).eval(), cfg
+
+
+def checkpoint_config(path: str | os.PathLike, raw: dict[str, Any]) -> LegoConfig:
+    """The LegoConfig a checkpoint (`read_checkpoint`'s dict) was trained with; DataError (naming the file) when it is
+    not a valid config: unknown fields, values of the wrong type, values the model cannot be built with."""
+    from lego.errors import ConfigError
+
+    try:
+        return LegoConfig.from_dict(raw["config"], source=f"{path}: checkpoint config")
+    except ConfigError as err:
+        raise DataError(f"{err}; expected the config `python -m lego train` saved") from None
 
 
 def checkpoint_info(path: str | os.PathLike) -> dict[str, Any]:

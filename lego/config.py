@@ -141,12 +141,26 @@ class LegoConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, source: str = "config") -> "LegoConfig":
         """Build from a saved dict; unknown keys are an error naming the key and the source."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: a {type(data).__name__}, expected a dict of config fields")
+        types = {f.name: f.type for f in fields(cls)}
+        unknown = sorted(set(data) - set(types))
         if unknown:
-            raise ConfigError(f"{source}: unknown config field(s) {', '.join(unknown)}")
-        cfg = cls(**data)
-        cfg.validate()
+            raise ConfigError(f"{source}: unknown config field(s) {', '.join(map(str, unknown))}")
+        values = {}
+        for key, value in data.items():  # as saved by to_dict: exact types (an int where a float goes is fine)
+            expected = types[key]
+            if expected == "float" and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if type(value).__name__ != expected:
+                raise ConfigError(f"{source}: config field {key}={value!r}: expected a value of type {expected}, "
+                                  f"got {type(value).__name__}")
+            values[key] = value
+        cfg = cls(**values)
+        try:
+            cfg.validate()
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from None
         return cfg
 
     # ---------------------------------------------------------------- derived sizes

@@ -7,7 +7,8 @@ composited on the test background, normalised; `lego.data.transforms.eval_pipeli
   - RGB images: opaque; with `--background R,G,B`, pixels within `--tolerance` of that colour
     (e.g. a white or green-screen backdrop) count as background and get the test background.
   - 16-bit images (e.g. 16-bit grayscale PNGs, mode I;16): scaled from their 0..65535 range to 8 bits
-    (values above 65535 or floating-point images are refused, as are images over MAX_PIXELS pixels).
+    (values above 65535 or floating-point images are refused, as are images over
+    lego.data.transforms.MAX_PIXELS pixels, 8192x8192).
 All images are views of one object: -M attends over all of them; -S is meant for one.
 
 Writes into DIR:
@@ -56,9 +57,6 @@ def parse_background(text: str | None) -> tuple[int, int, int] | None:
     return values  # type: ignore[return-value]
 
 
-MAX_PIXELS = 8192 * 8192  # larger images are refused before they are decoded (a 30000^2 header is a decompression bomb)
-
-
 def _to_rgba(im, path: str):
     """A PIL image -> uint8 (H, W, 4). 16-bit and 32-bit integer grey levels are scaled from 0..65535
     (PIL's own convert would clip them at 255, turning most pixels white); other high-bit images are refused."""
@@ -87,6 +85,7 @@ def read_image(path: str | os.PathLike, background: tuple[int, int, int] | None 
     import torch
     from PIL import Image, UnidentifiedImageError
 
+    from lego.data.transforms import MAX_PIXELS  # the cap every image reader shares
     from lego.errors import DataError
 
     path = str(path)

@@ -25,43 +25,64 @@ class BinvoxHeader:
     scale: float = 1.0
 
 
-def _parse(raw: bytes, path: str) -> tuple[np.ndarray, BinvoxHeader]:
+MAX_HEADER = 4096  # bytes: a binvox header is a few short lines
+
+
+def _parse_header(raw: bytes, path: str) -> tuple[BinvoxHeader, int]:
+    """(header, offset of the run-length data) of a binvox file's bytes (only its header need be there)."""
     header: dict[str, list[str]] = {}
     pos = 0
-    first = True
+    number = 0
     while True:
         end = raw.find(b"\n", pos)
         if end < 0:
             raise DataError(f"{path}: truncated binvox header (no 'data' line)")
         line = raw[pos:end].decode("ascii", "replace").strip()
         pos = end + 1
-        if first:
+        number += 1
+        if number == 1:
             if not line.startswith("#binvox"):
                 raise DataError(f"{path}: not a binvox file (first line {line[:20]!r}, expected '#binvox 1')")
-            first = False
             continue
         if line == "data":
             break
+        if not line:
+            raise DataError(f"{path}: blank line {number} in the binvox header; expected dim, translate and scale "
+                            "lines, then 'data'")
         key, *values = line.split()
         header[key] = values
     try:
         dims = tuple(int(v) for v in header["dim"])
         translate = tuple(float(v) for v in header.get("translate", ["0", "0", "0"]))
         scale = float(header.get("scale", ["1"])[0])
-    except (KeyError, ValueError) as err:
+    except (KeyError, ValueError, IndexError) as err:
         raise DataError(f"{path}: bad binvox header ({err!r}); expected dim, translate and scale lines") from None
     if len(dims) != 3:
         raise DataError(f"{path}: binvox 'dim' has {len(dims)} values, expected 3")
+    if min(dims) < 1:
+        raise DataError(f"{path}: binvox 'dim' is {' '.join(map(str, dims))}, expected three positive sizes")
+    return BinvoxHeader(dims, translate, scale), pos
+
+
+def _check_dims(header: BinvoxHeader, path: str, expected_dim: int | None) -> None:
+    if expected_dim is not None and header.dims != (expected_dim,) * 3:
+        raise DataError(f"{path}: binvox grid is {'x'.join(map(str, header.dims))}, expected {expected_dim}^3")
+
+
+def _parse(raw: bytes, path: str, expected_dim: int | None = None) -> tuple[np.ndarray, BinvoxHeader]:
+    header, pos = _parse_header(raw, path)
+    _check_dims(header, path, expected_dim)  # from the header, before a grid of that size is decoded
+    dims = header.dims
     rle = np.frombuffer(raw, dtype=np.uint8, offset=pos)
     if rle.size % 2:
         raise DataError(f"{path}: truncated binvox data (odd number of run-length bytes)")
     values, counts = rle[0::2], rle[1::2].astype(np.int64)
-    n = int(np.prod(dims))
+    n = int(np.prod(dims, dtype=np.int64))
     if counts.sum() != n:
         raise DataError(f"{path}: binvox data holds {counts.sum()} voxels, expected {n} for dim {dims}")
     flat = np.repeat(values.astype(bool), counts)
     grid = flat.reshape(dims).transpose(0, 2, 1)  # stored x-z-y -> [x, y, z]
-    return np.ascontiguousarray(grid), BinvoxHeader(dims, translate, scale)
+    return np.ascontiguousarray(grid), header
 
 
 def read_binvox(path: str | os.PathLike, expected_dim: int | None = None) -> np.ndarray:
@@ -76,10 +97,23 @@ def read_binvox_with_header(path: str | os.PathLike, expected_dim: int | None = 
         raw = Path(path).read_bytes()
     except OSError as err:
         raise DataError(f"{path}: cannot read binvox ({err.strerror})") from None
-    grid, header = _parse(raw, path)
-    if expected_dim is not None and header.dims != (expected_dim,) * 3:
-        raise DataError(f"{path}: binvox grid is {'x'.join(map(str, header.dims))}, expected {expected_dim}^3")
-    return grid, header
+    return _parse(raw, path, expected_dim)
+
+
+def read_binvox_header(path: str | os.PathLike, expected_dim: int | None = None) -> BinvoxHeader:
+    """The header of a binvox file, read without its data; DataError (naming the file) on any problem, and
+    when `expected_dim` is given and the grid is not expected_dim^3."""
+    path = str(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_HEADER)
+    except FileNotFoundError:
+        raise DataError(f"{path}: binvox missing") from None
+    except OSError as err:
+        raise DataError(f"{path}: cannot read binvox ({err.strerror})") from None
+    header, _ = _parse_header(raw, path)
+    _check_dims(header, path, expected_dim)
+    return header
 
 
 def encode_binvox(grid: np.ndarray, translate=(0.0, 0.0, 0.0), scale: float = 1.0) -> bytes:

@@ -24,13 +24,16 @@ SPLITS = ("train", "val", "test")
 def _check_png(path: Path, size: int) -> list[str]:
     from PIL import Image
 
-    from lego.data.shapenet import rendering_mode_problem
+    from lego.data.shapenet import open_image, rendering_mode_problem, rendering_size_problem
 
     if not path.is_file():
         return [f"{path}: rendering missing"]
     try:
-        with Image.open(path) as im:
+        with open_image(str(path)) as im:
             mode_problem, (w, h) = rendering_mode_problem(path, im), im.size
+            too_large = rendering_size_problem(path, im)
+            if too_large:  # the readers' cap, checked before decoding
+                return [too_large]
             im.load()  # decodes everything: catches truncated files
     except Exception as err:  # PIL raises many kinds for corrupt files
         return [f"{path}: unreadable PNG ({type(err).__name__}: {err})"]
@@ -88,6 +91,8 @@ def _check_binvox(path: Path, n_vox: int) -> list[str]:
         read_binvox(path, expected_dim=n_vox)
     except DataError as err:
         return [str(err)]
+    except Exception as err:  # never stop the report at one file: every problem shows at once
+        return [f"{path}: unreadable binvox ({type(err).__name__}: {err})"]
     return []
 
 

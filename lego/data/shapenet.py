@@ -85,13 +85,46 @@ def rendering_mode_problem(path: str | os.PathLike, im: Image.Image) -> str | No
             "save them as RGBA PNGs)")
 
 
-def read_rendering(path: str | os.PathLike) -> torch.Tensor:
-    """A rendering as uint8 (4, H, W) RGBA; any other mode is refused (`rendering_mode_problem`). DataError
-    names the file."""
+def rendering_size_problem(path: str | os.PathLike, im: Image.Image) -> str | None:
+    """Renderings over `lego.data.transforms.MAX_PIXELS` pixels are refused before they are decoded (the cap
+    `predict` applies to its images too)."""
+    w, h = im.size
+    if w * h <= T.MAX_PIXELS:
+        return None
+    return f"{path}: image is {w}x{h} pixels, expected at most {T.MAX_SIDE_TEXT} ({T.MAX_PIXELS} pixels)"
+
+
+@contextlib.contextmanager
+def open_image(path: str):
+    """PIL's open with its decompression-bomb warning as an error (our own cap, above, is lower anyway)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", Image.DecompressionBombWarning)
+        with Image.open(path) as im:
+            yield im
+
+
+def rendering_header_problem(path: str | os.PathLike) -> str | None:
+    """What is wrong with a rendering that its header shows (missing, unreadable, not RGBA, too many pixels),
+    or None; reads the header only (`read_rendering` decodes)."""
     path = str(path)
     try:
-        with Image.open(path) as im:
-            problem = rendering_mode_problem(path, im)
+        with open_image(path) as im:
+            return rendering_mode_problem(path, im) or rendering_size_problem(path, im)
+    except FileNotFoundError:
+        return f"{path}: rendering missing"
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
+        return f"{path}: unreadable PNG ({err})"
+
+
+def read_rendering(path: str | os.PathLike) -> torch.Tensor:
+    """A rendering as uint8 (4, H, W) RGBA; any other mode is refused (`rendering_mode_problem`), as is one over
+    MAX_PIXELS pixels. DataError names the file."""
+    path = str(path)
+    try:
+        with open_image(path) as im:
+            problem = rendering_mode_problem(path, im) or rendering_size_problem(path, im)
             if problem:
                 raise DataError(problem)
             im.load()
@@ -100,7 +133,7 @@ def read_rendering(path: str | os.PathLike) -> torch.Tensor:
         raise
     except FileNotFoundError:
         raise DataError(f"{path}: rendering missing") from None
-    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as err:
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
         raise DataError(f"{path}: unreadable PNG ({err})") from None
     return torch.from_numpy(arr.copy()).permute(2, 0, 1)  # (4, H, W)
 
@@ -118,16 +151,38 @@ def read_json_list(path: str | os.PathLike, what: str, expected: str) -> list:
     return data
 
 
+def _folder_name_problem(value) -> str | None:
+    """Why `value` cannot be the name of one folder under the data root (ids become paths), or None."""
+    if not isinstance(value, (str, int)) or isinstance(value, bool):
+        return f"a {type(value).__name__}"
+    text = str(value)
+    if not text.strip() or text in (".", "..") or "/" in text or "\\" in text or "\0" in text:
+        return "not a single folder name"
+    return None
+
+
 def read_taxonomy(path: str | os.PathLike) -> list[dict]:
-    """The Pix2Vox taxonomy JSON as a list of entries; DataError names the file and the problem."""
+    """The Pix2Vox taxonomy JSON as a list of entries; DataError names the file and the problem.
+
+    Ids name folders (ShapeNetRendering/<taxonomy_id>/<model_id>/...), so each must be one folder name: an id
+    such as "../x" would make the readers follow a path outside the data root."""
     path = str(path)
     data = read_json_list(path, "taxonomy", f"a Pix2Vox-style {tx.TAXONOMY_FILE}")
     for i, entry in enumerate(data):
         if not isinstance(entry, dict) or "taxonomy_id" not in entry:
             raise DataError(f"{path}: entry {i} has no taxonomy_id")
+        why = _folder_name_problem(entry["taxonomy_id"])
+        if why:
+            raise DataError(f"{path}: entry {i} has taxonomy_id {entry['taxonomy_id']!r} ({why}); expected a folder "
+                            "name such as 03001627")
         for split in SPLITS:
             if not isinstance(entry.get(split, []), list):
                 raise DataError(f"{path}: entry {entry['taxonomy_id']} field {split!r} is not a list of model ids")
+            for mid in entry.get(split, []):
+                why = _folder_name_problem(mid)
+                if why:
+                    raise DataError(f"{path}: entry {entry['taxonomy_id']} lists model id {mid!r} in {split} ({why}); "
+                                    "expected a folder name of ShapeNetRendering/ and ShapeNetVox32/, with no '/' or '..'")
     return data
 
 

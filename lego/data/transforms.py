@@ -39,6 +39,11 @@ import torch
 import torch.nn.functional as F
 
 SOURCE_SIDE = 137  # R2N2 renderings
+# Images over this many pixels are refused before they are decoded, by every reader (renderings in train, eval and
+# `data check`; `predict`'s own images): a 30000^2 header is a decompression bomb, and a rendering that large is no
+# rendering. 8192^2 takes 256 MB as RGBA.
+MAX_PIXELS = 8192 * 8192
+MAX_SIDE_TEXT = "8192x8192"
 CROP_SIDE = 128  # the reference crops 128 of the 137 pixels before resizing
 TRAIN_BACKGROUND = (225, 255)  # inclusive range per channel, uint8 units
 TEST_BACKGROUND = 240
