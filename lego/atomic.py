@@ -75,3 +75,53 @@ def file_lock(path: str | os.PathLike):
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def try_lock(path: str | os.PathLike):
+    """An exclusive advisory lock (fcntl.flock) on `path` (created), taken without waiting: the open file, whose
+    closing releases the lock (as does its holder's death, so a killed process never leaves a stale lock), or
+    None when another process holds it. The holder's pid is written into the file (see `lock_holder`)."""
+    path = Path(path)
+    handle = open(path, "a+")
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no cross-process lock
+        return handle
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        return None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
+    return handle
+
+
+def is_locked(path: str | os.PathLike) -> bool:
+    """Whether another process holds `try_lock(path)` now; creates nothing."""
+    try:
+        handle = open(path)
+    except OSError:
+        return False
+    with handle:
+        try:
+            import fcntl
+        except ImportError:
+            return False
+        try:
+            fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError:
+            return True
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        return False
+
+
+def lock_holder(path: str | os.PathLike) -> str:
+    """"pid N" of the process that last took `try_lock(path)`, or "another process"."""
+    try:
+        pid = Path(path).read_text().split()[0]
+    except (OSError, IndexError):
+        return "another process"
+    return f"pid {pid}" if pid.isdigit() else "another process"

@@ -46,3 +46,9 @@ class Interrupted(LegoError):
         self.step, self.checkpoint, self.checkpoint_step = step, checkpoint, checkpoint_step
         self.changed = changed  # False: stopped before anything was written
 
+
+
+class Busy(LegoError):
+    """Another process holds what this command would write (a run folder's lock); exit status 1."""
+
+    exit_code = 1

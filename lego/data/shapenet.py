@@ -186,6 +186,44 @@ def read_taxonomy(path: str | os.PathLike) -> list[dict]:
     return data
 
 
+def check_data_root(root: str | os.PathLike) -> Path:
+    """DataError unless `root` looks like a dataset in the 3D-R2N2 layout."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: data root is not a folder (expected a dataset in the 3D-R2N2 layout, "
+                        "e.g. made by `python -m lego data synth`)")
+    for need in (tx.TAXONOMY_FILE, "ShapeNetRendering", "ShapeNetVox32"):
+        if not (root / need).exists():
+            raise DataError(f"{root}: not a dataset, {need} is missing (expected {tx.TAXONOMY_FILE}, "
+                            "ShapeNetRendering/ and ShapeNetVox32/)")
+    return root
+
+
+def check_split_lists(root: str | os.PathLike, taxonomy_file: str | os.PathLike | None = None) -> None:
+    """DataError naming the first model listed twice: twice in one split, or in two splits (a train object in
+    the val or test split would be scored on what it was trained on). `data check` reports every such case."""
+    path = _taxonomy_path(root, taxonomy_file)
+    seen: dict[tuple[str, str], str] = {}
+    for entry in read_taxonomy(path):
+        tid = str(entry["taxonomy_id"])
+        for split in SPLITS:
+            for mid in entry.get(split, []):
+                key = (tid, str(mid))
+                if key in seen:
+                    where = f"twice in {split}" if seen[key] == split else f"in both {seen[key]} and {split}"
+                    raise DataError(f"{path}: model {mid} of {tid} is listed {where}; expected every model once, in "
+                                    "one split (`python -m lego data check` lists every such case)")
+                seen[key] = split
+
+
+def _taxonomy_path(root: str | os.PathLike, taxonomy_file: str | os.PathLike | None) -> Path:
+    root = Path(root)
+    tax_path = Path(taxonomy_file) if taxonomy_file is not None else root / tx.TAXONOMY_FILE
+    if not tax_path.is_absolute() and taxonomy_file is not None and not tax_path.exists():
+        tax_path = root / tax_path
+    return tax_path
+
+
 def category_name(taxonomy_id: str, entry: dict | None = None) -> str:
     """Canonical name of a category (the R2N2 names of taxonomy.CATEGORIES; else the JSON's name)."""
     if taxonomy_id in tx.CATEGORIES:
@@ -215,9 +253,7 @@ def list_objects(root: str | os.PathLike, split: str, *, categories: Iterable[st
     if split not in SPLITS:
         raise UsageError(f"split {split!r}: expected one of {', '.join(SPLITS)}")
     root = Path(root)
-    tax_path = Path(taxonomy_file) if taxonomy_file is not None else root / tx.TAXONOMY_FILE
-    if not tax_path.is_absolute() and taxonomy_file is not None and not tax_path.exists():
-        tax_path = root / tax_path
+    tax_path = _taxonomy_path(root, taxonomy_file)
     entries = read_taxonomy(tax_path)
     wanted = None
     if categories is not None:
@@ -326,6 +362,37 @@ class ShapeNetDataset(torch.utils.data.Dataset):
         if self.views == "fixed":
             return self.view_order(index)[:n_views]
         return torch.randperm(self.n_renderings, generator=generator)[:n_views].tolist()
+
+    # ---------------------------------------------------------------- checks before any work
+    def check_files(self, workers: int = 8) -> None:
+        """DataError naming the first unusable file of the split, in object order: a rendering missing,
+        unreadable, not RGBA or over MAX_PIXELS pixels, or a voxel file missing, malformed or not n_vox^3.
+        Reads headers only (seconds for tens of thousands of files); `build_cache` decodes everything."""
+        from lego.data.binvox import read_binvox_header
+
+        def problem(o: ObjectRecord) -> str | None:
+            for path in o.renderings:
+                found = rendering_header_problem(path)
+                if found:
+                    return found
+            try:
+                read_binvox_header(o.voxel, expected_dim=self.n_vox)
+            except DataError as err:
+                return str(err)
+            return None
+
+        with ThreadPoolExecutor(max(1, workers)) as pool:
+            for found in pool.map(problem, self.objects):
+                if found:
+                    raise DataError(found)
+
+    def missing_view(self, n_views: int) -> tuple[ObjectRecord, str] | None:
+        """(object, path) of the first object lacking one of the views its first `n_views` are, or None."""
+        for index, o in enumerate(self.objects):
+            for v in self.view_order(index)[:n_views]:
+                if not os.path.isfile(o.renderings[v]):
+                    return o, o.renderings[v]
+        return None
 
     # ---------------------------------------------------------------- raw data
     def cache_bytes(self) -> int:
