@@ -407,10 +407,16 @@ def _worker_pool() -> ProcessPoolExecutor | None:
     if cores < 2 or multiprocessing.current_process().daemon or "fork" not in multiprocessing.get_all_start_methods():
         return None
     if _POOL is None:
+        import threading
+
         from lego.workers import init_worker
 
+        # forked by the thread that first submits work; its workers die with that thread (PR_SET_PDEATHSIG,
+        # lego.workers), so only the main thread, which lives as long as the process, may create the pool
+        if threading.current_thread() is not threading.main_thread():
+            return None
         _POOL = ProcessPoolExecutor(max_workers=cores, mp_context=multiprocessing.get_context("fork"),
-                                    initializer=init_worker)
+                                    initializer=init_worker, initargs=(os.getpid(),))
     return _POOL
 
 

@@ -833,7 +833,10 @@ def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool
             _job(j)
             bar.update()
     else:
-        with get_context("spawn" if os.name == "nt" else "fork").Pool(workers) as pool:
+        from lego.workers import init_worker  # workers die with this process, ignore Ctrl-C (the parent stops them)
+
+        with get_context("spawn" if os.name == "nt" else "fork").Pool(workers, initializer=init_worker,
+                                                                      initargs=(os.getpid(),)) as pool:
             for _ in pool.imap_unordered(_job, jobs, chunksize=2):
                 bar.update()
     bar.close()
