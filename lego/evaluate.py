@@ -175,33 +175,39 @@ def evaluate_batches(model, cfg: LegoConfig, batches: Iterable[dict], views: Seq
     return records
 
 
-def available_views(dataset) -> int:
-    """Views per object of `dataset`: the renderings present for its first object (24 in R2N2)."""
-    n = 0
-    for path in dataset.objects[0].renderings:
-        if not os.path.isfile(path):
-            break
-        n += 1
-    return n
+def check_views(dataset, n_views: int, data_root) -> None:
+    """UsageError when `n_views` is more than the renderings per object; DataError naming the first object (and
+    file) that lacks one of its first `n_views` views."""
+    if n_views > dataset.n_renderings:
+        raise UsageError(f"--views {n_views}: more than the {dataset.n_renderings} renderings per object in "
+                         f"{data_root}; expected at most {dataset.n_renderings}")
+    missing = dataset.missing_view(n_views)
+    if missing is not None:
+        o, path = missing
+        raise DataError(f"{path}: missing, a view of object {o.taxonomy_id}/{o.model_id} of split {dataset.split!r}; "
+                        f"expected its first {n_views} renderings (--views up to {n_views})")
 
 
 def eval_loader(cfg: LegoConfig, data_root: str | os.PathLike, n_views: int, *, split: str = "test",
                 max_objects: int | None = None, batch_size: int | None = None, num_workers: int | None = None):
     """(loader, n_objects) over `split` with `n_views` fixed nested views per object (test pipeline)."""
     from lego.data import eval_dataset, make_loader
-    from lego.train import check_data_root
+    from lego.data.shapenet import check_data_root, check_split_lists
 
     check_data_root(data_root)
+    check_split_lists(data_root)  # a test object also in train would be scored on what it was trained on
+    if max_objects is not None and max_objects < 1:
+        raise UsageError(f"--max-objects {max_objects}: expected a positive count")
+    if batch_size is not None and batch_size < 1:
+        raise UsageError(f"--batch-size {batch_size}: expected a positive number of objects per batch")
     ds = eval_dataset(data_root, cfg.image_size, 1, split=split)
     if len(ds) == 0:
         raise DataError(f"{data_root}: split {split!r} has no objects (expected a non-empty {split} list)")
-    available = available_views(ds)
-    if n_views > available:
-        raise UsageError(f"--views {n_views}: more than the {available} views per object in {data_root}")
+    if max_objects is not None:
+        ds.objects = ds.objects[:max_objects]
+    check_views(ds, n_views, data_root)
     ds = eval_dataset(data_root, cfg.image_size, n_views, split=split)
     if max_objects is not None:
-        if max_objects < 1:
-            raise UsageError(f"--max-objects {max_objects}: expected a positive count")
         ds.objects = ds.objects[:max_objects]
     bs = batch_size or min(cfg.batch_size, 32)
     loader = make_loader(ds, bs, n_views, seed=cfg.seed, shuffle=False, drop_last=False,
@@ -328,13 +334,47 @@ def to_markdown(results: dict[str, Any], title: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def undefined_values(data: Any, where: str = "") -> list[str]:
+    """Where `data` (nested dicts and lists) holds NaN or infinite floats, as "overall/1/block_coverage" paths."""
+    if isinstance(data, float):
+        return [] if math.isfinite(data) else [where or "(top level)"]
+    if isinstance(data, dict):
+        return [p for k, v in data.items() for p in undefined_values(v, f"{where}/{k}" if where else str(k))]
+    if isinstance(data, (list, tuple)):
+        return [p for i, v in enumerate(data) for p in undefined_values(v, f"{where}/{i}" if where else str(i))]
+    return []
+
+
+def json_safe(data: Any) -> Any:
+    """`data` with every NaN or infinite float replaced by None: valid JSON (bare NaN is not), read as null."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: json_safe(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [json_safe(v) for v in data]
+    return data
+
+
+def undefined_warning(results: dict[str, Any]) -> str | None:
+    """One line saying which results are undefined (written as null), or None when all are numbers."""
+    where = undefined_values(results)
+    if not where:
+        return None
+    more = f" and {len(where) - 1} more" if len(where) > 1 else ""
+    return (f"{len(where)} result value(s) are undefined (NaN: e.g. block coverage where no object predicted a "
+            f"voxel) and are written as null: {where[0]}{more}")
+
+
 def write_results(results: dict[str, Any], path: str | os.PathLike, title: str | None = None) -> dict[str, Path]:
-    """FILE.json plus FILE.csv and FILE.md next to it, each written atomically; returns the paths."""
+    """FILE.json plus FILE.csv and FILE.md next to it, each written atomically; returns the paths. Undefined values
+    (NaN) are null in the JSON (`json_safe`; `undefined_warning` says which) and empty in the CSV and tables."""
     path = Path(path)
     if path.suffix.lower() != ".json":
         raise UsageError(f"--out {path}: expected a .json file name (the .csv and .md go next to it)")
     return {
-        "json": atomic.write_text(path, json.dumps(results, indent=2, sort_keys=False, allow_nan=True) + "\n"),
+        "json": atomic.write_text(path, json.dumps(json_safe(results), indent=2, sort_keys=False, allow_nan=False)
+                                  + "\n"),
         "csv": atomic.write_text(path.with_suffix(".csv"), to_csv(results)),
         "md": atomic.write_text(path.with_suffix(".md"), to_markdown(results, title)),
     }

@@ -34,21 +34,32 @@ def register(sub) -> None:
 
 def run(args) -> int:
     import json
+    import math
+    import sys
 
-    from lego.commands.preflight import check_device, writable_file
+    from pathlib import Path
+
+    from lego.commands.preflight import check_device, dataset_inputs, not_an_input, writable_file
     from lego.errors import UsageError
 
     # before any work: an hour of evaluation must not end in "cannot write --out"
     writable_file(args.out, suffix=".json", what="the .csv and .md go next to it")
+    out = Path(args.out)
+    outputs = [out, out.with_suffix(".md")] + ([] if args.baseline else [out.with_suffix(".csv")])
+    not_an_input(outputs, dataset_inputs(args.data) + ([Path(args.ckpt)] if args.ckpt and not args.baseline else []))
     check_device(args.device)
+    if args.threshold is not None and not 0 < args.threshold < 1:
+        raise UsageError(f"--threshold {args.threshold}: expected a value in (0, 1)")
+    if args.batch_size is not None and args.batch_size < 1:
+        raise UsageError(f"--batch-size {args.batch_size}: expected a positive number of objects per batch")
+    if args.max_objects is not None and args.max_objects < 1:
+        raise UsageError(f"--max-objects {args.max_objects}: expected a positive count")
     if args.baseline:
         return _run_baselines(args)
     if not args.ckpt:
         raise UsageError("--ckpt: required (a model.pt or .ckpt from `train`), unless --baseline is given")
-    if args.threshold is not None and not 0 < args.threshold < 1:
-        raise UsageError(f"--threshold {args.threshold}: expected a value in (0, 1)")
     from lego.checkpoint import checkpoint_info, load_model
-    from lego.evaluate import evaluate, write_results
+    from lego.evaluate import evaluate, undefined_warning, write_results
     from lego.views import DEFAULT_VIEWS, parse_views
     from lego.train import check_data_root
 
@@ -64,16 +75,23 @@ def run(args) -> int:
                        threshold=args.threshold, batch_size=args.batch_size, device=args.device, progress=True,
                        per_object=args.per_object, meta=meta)
     paths = write_results(results, args.out, title=f"{args.ckpt} on {args.data} ({args.split})")
-    summary = {k: {m: round(v, 4) for m, v in o.items() if m != "n"} for k, o in results["overall"].items()}
+    warning = undefined_warning(results)
+    if warning:
+        print(f"python -m lego eval: warning: {warning}", file=sys.stderr)
+    summary = {k: {m: (round(v, 4) if isinstance(v, float) and math.isfinite(v) else None)
+                   for m, v in o.items() if m != "n"} for k, o in results["overall"].items()}
     print(json.dumps({"overall": summary, **{k: str(p) for k, p in paths.items()}}))
     return 0
 
 
 def _run_baselines(args) -> int:
     import json
+    import sys
     from pathlib import Path
 
     from lego.baselines import baselines_markdown, evaluate_baselines
+    from lego.data.shapenet import check_split_lists
+    from lego.evaluate import json_safe, undefined_warning
     from lego.errors import UsageError
     from lego.atomic import write_text
     from lego.train import check_data_root
@@ -82,9 +100,13 @@ def _run_baselines(args) -> int:
     if out.suffix.lower() != ".json":
         raise UsageError(f"--out {out}: expected a .json file name (the .md goes next to it)")
     check_data_root(args.data)
-    results = evaluate_baselines(args.data, split=args.split, tau=args.threshold or 0.3,
+    check_split_lists(args.data)  # the baselines are fit on train: a test object listed there too would leak
+    results = evaluate_baselines(args.data, split=args.split, tau=0.3 if args.threshold is None else args.threshold,
                                  max_objects=args.max_objects, with_fscore=not args.no_fscore)
-    write_text(out, json.dumps(results, indent=2) + "\n")
+    warning = undefined_warning(results)
+    if warning:
+        print(f"python -m lego eval: warning: {warning}", file=sys.stderr)
+    write_text(out, json.dumps(json_safe(results), indent=2, allow_nan=False) + "\n")
     write_text(out.with_suffix(".md"), baselines_markdown(results))
     print(json.dumps({name: {rule: {"threshold": r["threshold"], "iou": round(r["overall"]["all"]["iou"], 4)}
                              for rule, r in rules.items()} for name, rules in results["baselines"].items()}))

@@ -22,8 +22,11 @@ def register(sub) -> None:
 def run(args) -> int:
     import json
 
+    from lego.commands.preflight import not_an_input, writable_file
     from lego.official import import_official
 
+    writable_file(args.out, what="the converted model.pt")  # before the conversion: an existing folder, say
+    not_an_input([args.out], [args.ckpt])
     path = import_official(args.ckpt, args.variant, args.out)
     print(json.dumps({"out": str(path), "variant": args.variant, "preset": f"official-{args.variant}"}))
     return 0

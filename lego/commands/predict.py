@@ -177,12 +177,18 @@ def run(args) -> int:
     from lego.errors import UsageError
     from lego.atomic import write_json
 
-    from lego.commands.preflight import check_device, writable_folder
+    from lego.commands.preflight import check_device, not_an_input, writable_folder
 
     background = parse_background(args.background)
     if args.threshold is not None and not 0 < args.threshold < 1:
         raise UsageError(f"--threshold {args.threshold}: expected a value in (0, 1)")
     writable_folder(args.out)  # before any work: also refuses an --out that is an existing file
+    out = Path(args.out)
+    written = [out / name for name in ("prediction.binvox", "prediction.obj", "prediction.glb", "volume.npy",
+                                       "summary.json", "parts/factors.npz")]
+    not_an_input(written, [*args.images, args.ckpt])
+    if not 0 <= args.tolerance <= 255:
+        raise UsageError(f"--tolerance {args.tolerance}: expected a per-channel difference in 0..255")
     check_device(args.device)
     preset, overrides = expected_config_from_args(args)
     model, cfg = load_model(args.ckpt, preset, overrides=overrides, map_location=args.device)

@@ -1,9 +1,12 @@
-"""Checks a command makes before any work: that its output can be written and its --device exists.
+"""Checks a command makes before any work: that its output can be written, that it replaces none of the
+command's own inputs, and that its --device exists.
 
 A command that computes for an hour and then cannot write its result loses the hour; so every
 command checks its --out first (a temporary file is created and removed in the nearest folder that
 exists, which works as root, on read-only mounts and under a path that is a file), and names the
-path and the problem in one line (UsageError, exit status 2).
+path and the problem in one line (UsageError, exit status 2). An output that is an input of the same
+command (`eval --out DATA/ShapeNet.json`, the checkpoint, a file inside the dataset's folders) is refused
+the same way (`not_an_input`).
 """
 
 from __future__ import annotations
@@ -55,6 +58,34 @@ def _check_can_write(named: Path, folder: Path, option: str) -> None:
     except OSError as err:
         raise UsageError(f"{option} {named}: cannot write in {base} ({err.strerror or err}); expected a writable "
                          "folder") from None
+
+
+def dataset_inputs(root: str | os.PathLike) -> list[Path]:
+    """What a command reading a dataset in the 3D-R2N2 layout reads: its taxonomy file and its two folders."""
+    from lego.data.taxonomy import TAXONOMY_FILE
+
+    root = Path(root)
+    return [root / TAXONOMY_FILE, root / "ShapeNetRendering", root / "ShapeNetVox32"]
+
+
+def not_an_input(outputs, inputs, option: str = "--out") -> None:
+    """UsageError when one of `outputs` (paths the command will write) is one of `inputs` (files or folders it
+    reads) or lies inside an input folder: the command would replace what it reads. Symbolic and hard links
+    count as the same file."""
+    for out in map(Path, outputs):
+        real_out = Path(os.path.realpath(out))
+        for inp in map(Path, inputs):
+            real_in = Path(os.path.realpath(inp))
+            same = real_out == real_in
+            if not same and out.exists() and inp.exists():
+                try:
+                    same = os.path.samefile(out, inp)
+                except OSError:
+                    pass
+            if same or (inp.is_dir() and real_in in real_out.parents):
+                what = "is" if same else "lies inside"
+                raise UsageError(f"{option}: {out} {what} {inp}, an input of this command, which writing it would "
+                                 "replace; expected an output path outside the command's inputs")
 
 
 def check_device(text: str | None, option: str = "--device") -> str | None:
