@@ -154,12 +154,12 @@ def evaluate_batches(model, cfg: LegoConfig, batches: Iterable[dict], views: Seq
                      ) -> list[dict[str, Any]]:
     """Per-object records over `batches` (the batch contract with >= max(views) nested views, of images or of
     cached stem features: `batch_outputs`)."""
-    from tqdm.auto import tqdm
+    from lego.progress import progress as progress_bar
 
     tau = cfg.threshold if threshold is None else threshold
     model = model.to(device).eval()
     records: list[dict[str, Any]] = []
-    for batch in tqdm(batches, total=total, disable=not progress, desc="eval", unit="batch"):
+    for batch in progress_bar(batches, total=total, enabled=progress, desc="eval", unit="batch"):
         outs = batch_outputs(model, batch, views, reuse_features=reuse_features, device=device)
         scores = {k: score(o["volume"], batch["volume"], tau, with_fscore=with_fscore) for k, o in outs.items()}
         cover = {k: coverage(o, tau) for k, o in outs.items()}

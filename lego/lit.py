@@ -306,6 +306,33 @@ class SignalStop(pl.Callback):
         self.stops.step = int(trainer.global_step)
 
 
+class ProgressLines(pl.Callback):
+    """Training progress for a log file or a pipe (where a redrawn bar is thousands of updates on one line): one
+    line at every `lego.progress.LINE_PERCENT` percent of the run's steps, with the last logged loss, rank zero."""
+
+    def __init__(self):
+        self.lines = None
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        from lego.progress import Lines
+
+        if not trainer.is_global_zero:
+            return
+        total = trainer.max_steps if trainer.max_steps > 0 else trainer.estimated_stepping_batches
+        total = int(total) if total and total != float("inf") else None
+
+        def loss() -> str:
+            value = trainer.callback_metrics.get("train_loss")
+            return f"train_loss {float(value):.4f}" if value is not None else ""
+
+        self.lines = Lines(total=total, desc="train", unit="steps", initial=int(trainer.global_step), postfix=loss)
+
+    def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
+        if self.lines is not None and trainer.global_step > self.lines.n:
+            self.lines.update(int(trainer.global_step) - self.lines.n)
+
+
 # ---------------------------------------------------------------------- data
 def _want_cache(cache: bool | str, dataset: ShapeNetDataset, limit: int) -> bool:
     if cache == "auto":

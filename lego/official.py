@@ -367,7 +367,7 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
     """
     import time
 
-    from tqdm.auto import tqdm
+    from lego.progress import progress as progress_bar
 
     from lego.data.shapenet import list_objects, read_rendering
     from lego.evaluate import FSCORE_THRESHOLD, results_dict, score
@@ -395,7 +395,8 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
         if k > len(objects[0].renderings):
             raise UsageError(f"--views {k}: more than the {len(objects[0].renderings)} renderings per object")
         chosen = public_views(len(objects), k, seed, len(objects[0].renderings))
-        for start in tqdm(range(0, len(keep), batch_size), disable=not progress, desc=f"eval k={k}", unit="batch"):
+        for start in progress_bar(range(0, len(keep), batch_size), enabled=progress, desc=f"eval k={k}",
+                                  unit="batch"):
             idx = keep[start:start + batch_size]
             raw = torch.stack([torch.stack([read_rendering(objects[i].renderings[v]) for v in chosen[i]])
                                for i in idx])  # (b, k, 4, 137, 137)

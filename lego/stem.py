@@ -188,7 +188,7 @@ def extract_features(stem: torch.nn.Module, dataset, out_dir: str | os.PathLike,
                      data_fingerprint: str, image_size: int, progress: bool = False) -> Path:
     """Write features-<split>.npy / volumes-<split>.npy / features-<split>.json of `dataset`
     (a ShapeNetDataset, cached or not) under `out_dir`: the stem in eval mode on all its views."""
-    from tqdm.auto import tqdm
+    from lego.progress import progress as progress_bar
 
     from lego.atomic import atomic_path
     from lego.data import transforms as T
@@ -203,7 +203,8 @@ def extract_features(stem: torch.nn.Module, dataset, out_dir: str | os.PathLike,
     with atomic_path(feats_path) as tmp_f, atomic_path(vols_path) as tmp_v:
         feats = np.lib.format.open_memmap(tmp_f, mode="w+", dtype=np.float32, shape=shape)
         vols = np.lib.format.open_memmap(tmp_v, mode="w+", dtype=np.uint8, shape=(n, *([dataset.n_vox] * 3)))
-        for start in tqdm(range(0, n, EXTRACT_CHUNK), disable=not progress, desc=f"stem features {split}"):
+        for start in progress_bar(range(0, n, EXTRACT_CHUNK), enabled=progress, desc=f"stem features {split}",
+                                  unit="chunk"):
             idx = list(range(start, min(n, start + EXTRACT_CHUNK)))
             raw = torch.stack([dataset.load_raw(i, range(v)) for i in idx])  # (b, V, 4, C, C)
             images = T.eval_pipeline(raw, s).float()  # (b, V, 3, S, S)

@@ -25,6 +25,7 @@ NOISE = (
     r".*`isinstance\(treespec, LeafSpec\)` is deprecated.*",
     r".*Consider setting `persistent_workers=True`.*",
     r".*callbacks used to create the checkpoint need to be provided.*",  # --resume with another val_every_steps
+    r".*The `srun` command is available on your system but is not used.*",  # on every machine with SLURM installed
 )
 QUIET_LOGGERS = ("pytorch_lightning.utilities.rank_zero", "lightning_fabric.utilities.seed",
                  "pytorch_lightning.accelerators.cuda", "lightning_fabric.utilities.distributed",
@@ -63,12 +64,22 @@ def devices_arg(value: str):
 
 def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), progress: bool = True,
                   model_summary: bool = True):
-    """The Trainer `fit` uses (and its CSV logger), exposed for notebooks that want to drive it themselves."""
+    """The Trainer `fit` uses (and its CSV logger), exposed for notebooks that want to drive it themselves.
+    progress: Lightning's bar on a terminal; elsewhere (a log file, a pipe) a line every few percent
+    (`lego.lit.ProgressLines`)."""
     import pytorch_lightning as pl
     from pytorch_lightning.callbacks import ModelCheckpoint
 
     from lego.lit import CSVLogger
 
+    from lego.progress import is_terminal
+
+    callbacks = list(callbacks)
+    if progress and not is_terminal():  # a log file or a pipe: a line every few percent, not a redrawn bar
+        from lego.lit import ProgressLines
+
+        callbacks.append(ProgressLines())
+        progress = False
     ckpt = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
                            every_n_train_steps=max(1, cfg.val_every_steps), save_on_train_epoch_end=False)
     logger = CSVLogger(run_dir / "metrics.csv")

@@ -22,7 +22,8 @@ def register(sub) -> None:
     mode.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoints/last.ckpt")
     mode.add_argument("--overwrite", action="store_true",
                       help="replace the run RUN_DIR holds (its model.pt, config.json, metrics.csv, checkpoints/)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (e.g. in log files)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress output (where stderr is not a terminal, progress is a line every 10%%)")
     p.set_defaults(func=run)
 
 
@@ -62,6 +63,7 @@ def run(args) -> int:
     from lego.cli import config_from_args
     from lego.commands.preflight import writable_folder
     from lego.errors import Interrupted
+    from lego.progress import is_terminal
 
     cfg = config_from_args(args)
     writable_folder(args.out)
@@ -71,7 +73,7 @@ def run(args) -> int:
     # Interrupted (lego.stops); the command adds the exact command line that resumes
     try:
         path = fit(cfg, args.data, args.out, resume=args.resume, overwrite=args.overwrite, preset=args.preset,
-                   progress=not args.no_progress)
+                   progress=not args.no_progress, model_summary=not args.no_progress and is_terminal())
     except Interrupted as stop:
         raise Interrupted(interrupted_message(args, cfg, stop), signum=stop.signum, step=stop.step,
                           checkpoint=stop.checkpoint, checkpoint_step=stop.checkpoint_step,

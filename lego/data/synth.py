@@ -806,7 +806,7 @@ def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool
     import shutil
     from multiprocessing import get_context
 
-    from tqdm import tqdm
+    from lego.progress import progress as progress_bar
 
     stamp = _stamp(n, seed)
     if root.exists() and any(root.iterdir()):
@@ -827,7 +827,7 @@ def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool
     work.mkdir(parents=True)
     jobs = [(str(work), tid, i, int(seed)) for tid in taxonomy.CATEGORIES for i in range(n)]
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    bar = tqdm(total=len(jobs), desc="synth", unit="obj", disable=not progress)
+    bar = progress_bar(total=len(jobs), desc="synth", unit="obj", enabled=progress)  # lines when not a terminal
     if workers == 1:
         for j in jobs:
             _job(j)
