@@ -7,6 +7,7 @@ run killed midway) sees either the old file or the new one, never half of one.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import threading
@@ -14,13 +15,44 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from lego.errors import WriteError
+
+# errors that mean "no room for this file", and how a message says them
+NO_ROOM = {errno.ENOSPC: "no space left on the device", errno.EFBIG: "larger than the file-size limit (ulimit -f)",
+           errno.EDQUOT: "the disk quota is exceeded"}
+# torch.save reports a failed write of its zip container as a RuntimeError without an errno
+TORCH_WRITE_FAILED = ("PytorchStreamWriter failed", "inline_container", "file write failed", "unexpected pos")
+
+
+def _room_problem() -> str | None:
+    """A guess at why a write failed without an errno: a file-size limit in force."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    return None if soft == resource.RLIM_INFINITY else f"the file-size limit (ulimit -f) is {soft} bytes"
+
+
+def write_failure(path: str | os.PathLike, err: BaseException) -> WriteError | None:
+    """The one-line WriteError for a write of `path` that failed with `err` for want of room, else None."""
+    if isinstance(err, OSError) and err.errno in NO_ROOM:
+        why = NO_ROOM[err.errno]
+    elif isinstance(err, RuntimeError) and any(text in str(err) for text in TORCH_WRITE_FAILED):
+        why = _room_problem() or "the disk is full, or a quota or file-size limit was reached"
+    else:
+        return None
+    return WriteError(f"{path}: cannot be written ({why}); expected room for it: free disk space, or raise the "
+                      "quota or `ulimit -f`, then run the command again (nothing half-written was left)")
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path to write to; it replaces `path` when the block succeeds, else is removed.
 
     The temporary name keeps the suffix (so e.g. matplotlib infers the format) and is unique per
-    process and thread, so concurrent writers never share one.
+    process and thread, so concurrent writers never share one. A write that fails for want of room (a full
+    disk, a quota, the file-size limit) becomes one WriteError line naming `path`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -28,8 +60,22 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:
+        failure = write_failure(path, err)
+        if failure is None:
+            raise
+        raise failure from None
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def torch_save(obj: Any, path: str | os.PathLike) -> Path:
+    """torch.save, atomically (a reader, or a run killed midway, sees the old file or the new one)."""
+    import torch
+
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+    return Path(path)
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:

@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from lego.atomic import atomic_path
+from lego.atomic import torch_save
 from lego.config import LegoConfig, model_fields, resolve
 from lego.errors import DataError, UsageError
 
@@ -49,9 +49,7 @@ def save_model(path: str | os.PathLike, model: torch.nn.Module, cfg: LegoConfig,
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     payload = {"format": FORMAT, "config": cfg.to_dict(), "state_dict": state, "preset": preset,
                "git_commit": commit if commit is not None else git_commit(), **extra}
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
-    return path
+    return torch_save(payload, path)
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:

@@ -3,7 +3,8 @@
 Each subcommand lives in its own module, which provides `register(subparsers)`; modules keep
 their heavy imports (torch, ...) inside the handler so that `--help` stays fast. Errors derived
 from `lego.errors.LegoError` become one line on stderr and the exit status they carry
-(2: usage, 1: bad data); argparse's own usage errors exit with 2 as well.
+(2: usage, 1: bad data, or no room to write a file: a full disk, a quota, the file-size limit); argparse's own
+usage errors exit with 2 as well.
 """
 
 from __future__ import annotations
@@ -75,6 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     except LegoError as err:
         print(f"python -m lego {args.command}: error: {err}", file=sys.stderr)
         return err.exit_code
+    except OSError as err:  # a write that found no room outside lego.atomic (which names its file itself)
+        from lego.atomic import write_failure
+
+        failure = write_failure(err.filename or "a file", err)
+        if failure is None:
+            raise
+        print(f"python -m lego {args.command}: error: {failure}", file=sys.stderr)
+        return failure.exit_code
     except KeyboardInterrupt:
         print(f"python -m lego {args.command}: interrupted", file=sys.stderr)
         return 130

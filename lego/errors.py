@@ -52,3 +52,10 @@ class Busy(LegoError):
     """Another process holds what this command would write (a run folder's lock); exit status 1."""
 
     exit_code = 1
+
+
+class WriteError(LegoError):
+    """A file could not be written for want of room (a full disk, a quota, the file-size limit); exit status 1.
+    Nothing half-written is left in its place (`lego.atomic`)."""
+
+    exit_code = 1

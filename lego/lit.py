@@ -27,6 +27,7 @@ from typing import Any
 import pytorch_lightning as pl
 import torch
 from pytorch_lightning.loggers import Logger
+from pytorch_lightning.plugins import TorchCheckpointIO
 from pytorch_lightning.utilities import rank_zero_only
 from torch.optim.swa_utils import AveragedModel
 from torchmetrics import MeanMetric
@@ -285,6 +286,18 @@ class ExportModel(pl.Callback):
 
             save_model(self.path, pl_module.delivered_model(), self.cfg, preset=self.preset, commit=self.commit,
                        global_step=int(trainer.global_step))
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint writer, atomic (`lego.atomic.torch_save`): a run killed while it saves last.ckpt
+    leaves the previous one whole, and a full disk is one line naming the file."""
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
+        if storage_options is not None:
+            return super().save_checkpoint(checkpoint, path, storage_options)
+        from lego.atomic import torch_save
+
+        torch_save(checkpoint, path)
 
 
 class SignalStop(pl.Callback):

@@ -274,10 +274,10 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
             model_state = torch.load(run_dir / "model.pt", map_location="cpu", weights_only=True)["state_dict"]
             state = {k[len("embedding.stem."):]: v for k, v in model_state.items() if k.startswith("embedding.stem.")}
             digest = state_hash(state)
-            from lego.atomic import atomic_path
+            from lego.atomic import torch_save
 
-            with atomic_path(folder / "stem.pt") as tmp:
-                torch.save({"format": FORMAT, "state_dict": state, "stem_hash": digest, "config": pre.to_dict()}, tmp)
+            torch_save({"format": FORMAT, "state_dict": state, "stem_hash": digest, "config": pre.to_dict()},
+                       folder / "stem.pt")
             record = {"format": FORMAT, "key": key, "data_root": str(data_root), "data_fingerprint": fingerprint,
                       "stem_hash": digest, "pretraining_config": pre.to_dict(), "train_split_only": True,
                       "train_seconds": seconds, "resumed": resume,

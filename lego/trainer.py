@@ -70,7 +70,7 @@ def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), p
     import pytorch_lightning as pl
     from pytorch_lightning.callbacks import ModelCheckpoint
 
-    from lego.lit import CSVLogger
+    from lego.lit import AtomicCheckpointIO, CSVLogger
 
     from lego.progress import is_terminal
 
@@ -83,6 +83,8 @@ def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), p
     ckpt = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
                            every_n_train_steps=max(1, cfg.val_every_steps), save_on_train_epoch_end=False)
     logger = CSVLogger(run_dir / "metrics.csv")
+    # checkpoints written atomically where Lightning's own writer saves them (not DeepSpeed's, FSDP's sharded ones)
+    plugins = [AtomicCheckpointIO()] if cfg.strategy == "auto" or cfg.strategy.startswith(("ddp", "single")) else []
     trainer = pl.Trainer(
         accelerator=cfg.accelerator, devices=devices_arg(cfg.devices), num_nodes=cfg.num_nodes, strategy=cfg.strategy,
         precision=cfg.precision, max_steps=cfg.max_steps, max_epochs=cfg.max_epochs,
@@ -91,6 +93,7 @@ def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), p
         callbacks=[ckpt, *callbacks], logger=logger, default_root_dir=str(run_dir),
         enable_progress_bar=progress, enable_model_summary=model_summary,
         use_distributed_sampler=False,  # lego.data's batch sampler shards itself across ranks
+        plugins=plugins,
     )
     return trainer, logger
 
