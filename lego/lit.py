@@ -27,6 +27,7 @@ from typing import Any
 import pytorch_lightning as pl
 import torch
 from pytorch_lightning.loggers import Logger
+from pytorch_lightning.plugins import TorchCheckpointIO
 from pytorch_lightning.utilities import rank_zero_only
 from torch.optim.swa_utils import AveragedModel
 from torchmetrics import MeanMetric
@@ -287,6 +288,18 @@ class ExportModel(pl.Callback):
                        global_step=int(trainer.global_step))
 
 
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint writer, atomic (`lego.atomic.torch_save`): a run killed while it saves last.ckpt
+    leaves the previous one whole, and a full disk is one line naming the file."""
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
+        if storage_options is not None:
+            return super().save_checkpoint(checkpoint, path, storage_options)
+        from lego.atomic import torch_save
+
+        torch_save(checkpoint, path)
+
+
 class SignalStop(pl.Callback):
     """Tells a `lego.stops.StopSignals` when the training loop runs (a signal then stops it after the current
     batch) and when it has ended (the final files are then written whatever comes)."""
@@ -304,6 +317,33 @@ class SignalStop(pl.Callback):
     def on_exception(self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException) -> None:
         self.stops.trainer = None
         self.stops.step = int(trainer.global_step)
+
+
+class ProgressLines(pl.Callback):
+    """Training progress for a log file or a pipe (where a redrawn bar is thousands of updates on one line): one
+    line at every `lego.progress.LINE_PERCENT` percent of the run's steps, with the last logged loss, rank zero."""
+
+    def __init__(self):
+        self.lines = None
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        from lego.progress import Lines
+
+        if not trainer.is_global_zero:
+            return
+        total = trainer.max_steps if trainer.max_steps > 0 else trainer.estimated_stepping_batches
+        total = int(total) if total and total != float("inf") else None
+
+        def loss() -> str:
+            value = trainer.callback_metrics.get("train_loss")
+            return f"train_loss {float(value):.4f}" if value is not None else ""
+
+        self.lines = Lines(total=total, desc="train", unit="steps", initial=int(trainer.global_step), postfix=loss)
+
+    def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
+        if self.lines is not None and trainer.global_step > self.lines.n:
+            self.lines.update(int(trainer.global_step) - self.lines.n)
 
 
 # ---------------------------------------------------------------------- data

@@ -85,13 +85,46 @@ def rendering_mode_problem(path: str | os.PathLike, im: Image.Image) -> str | No
             "save them as RGBA PNGs)")
 
 
-def read_rendering(path: str | os.PathLike) -> torch.Tensor:
-    """A rendering as uint8 (4, H, W) RGBA; any other mode is refused (`rendering_mode_problem`). DataError
-    names the file."""
+def rendering_size_problem(path: str | os.PathLike, im: Image.Image) -> str | None:
+    """Renderings over `lego.data.transforms.MAX_PIXELS` pixels are refused before they are decoded (the cap
+    `predict` applies to its images too)."""
+    w, h = im.size
+    if w * h <= T.MAX_PIXELS:
+        return None
+    return f"{path}: image is {w}x{h} pixels, expected at most {T.MAX_SIDE_TEXT} ({T.MAX_PIXELS} pixels)"
+
+
+@contextlib.contextmanager
+def open_image(path: str):
+    """PIL's open with its decompression-bomb warning as an error (our own cap, above, is lower anyway)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", Image.DecompressionBombWarning)
+        with Image.open(path) as im:
+            yield im
+
+
+def rendering_header_problem(path: str | os.PathLike) -> str | None:
+    """What is wrong with a rendering that its header shows (missing, unreadable, not RGBA, too many pixels),
+    or None; reads the header only (`read_rendering` decodes)."""
     path = str(path)
     try:
-        with Image.open(path) as im:
-            problem = rendering_mode_problem(path, im)
+        with open_image(path) as im:
+            return rendering_mode_problem(path, im) or rendering_size_problem(path, im)
+    except FileNotFoundError:
+        return f"{path}: rendering missing"
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
+        return f"{path}: unreadable PNG ({err})"
+
+
+def read_rendering(path: str | os.PathLike) -> torch.Tensor:
+    """A rendering as uint8 (4, H, W) RGBA; any other mode is refused (`rendering_mode_problem`), as is one over
+    MAX_PIXELS pixels. DataError names the file."""
+    path = str(path)
+    try:
+        with open_image(path) as im:
+            problem = rendering_mode_problem(path, im) or rendering_size_problem(path, im)
             if problem:
                 raise DataError(problem)
             im.load()
@@ -100,7 +133,7 @@ def read_rendering(path: str | os.PathLike) -> torch.Tensor:
         raise
     except FileNotFoundError:
         raise DataError(f"{path}: rendering missing") from None
-    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as err:
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
         raise DataError(f"{path}: unreadable PNG ({err})") from None
     return torch.from_numpy(arr.copy()).permute(2, 0, 1)  # (4, H, W)
 
@@ -118,17 +151,77 @@ def read_json_list(path: str | os.PathLike, what: str, expected: str) -> list:
     return data
 
 
+def _folder_name_problem(value) -> str | None:
+    """Why `value` cannot be the name of one folder under the data root (ids become paths), or None."""
+    if not isinstance(value, (str, int)) or isinstance(value, bool):
+        return f"a {type(value).__name__}"
+    text = str(value)
+    if not text.strip() or text in (".", "..") or "/" in text or "\\" in text or "\0" in text:
+        return "not a single folder name"
+    return None
+
+
 def read_taxonomy(path: str | os.PathLike) -> list[dict]:
-    """The Pix2Vox taxonomy JSON as a list of entries; DataError names the file and the problem."""
+    """The Pix2Vox taxonomy JSON as a list of entries; DataError names the file and the problem.
+
+    Ids name folders (ShapeNetRendering/<taxonomy_id>/<model_id>/...), so each must be one folder name: an id
+    such as "../x" would make the readers follow a path outside the data root."""
     path = str(path)
     data = read_json_list(path, "taxonomy", f"a Pix2Vox-style {tx.TAXONOMY_FILE}")
     for i, entry in enumerate(data):
         if not isinstance(entry, dict) or "taxonomy_id" not in entry:
             raise DataError(f"{path}: entry {i} has no taxonomy_id")
+        why = _folder_name_problem(entry["taxonomy_id"])
+        if why:
+            raise DataError(f"{path}: entry {i} has taxonomy_id {entry['taxonomy_id']!r} ({why}); expected a folder "
+                            "name such as 03001627")
         for split in SPLITS:
             if not isinstance(entry.get(split, []), list):
                 raise DataError(f"{path}: entry {entry['taxonomy_id']} field {split!r} is not a list of model ids")
+            for mid in entry.get(split, []):
+                why = _folder_name_problem(mid)
+                if why:
+                    raise DataError(f"{path}: entry {entry['taxonomy_id']} lists model id {mid!r} in {split} ({why}); "
+                                    "expected a folder name of ShapeNetRendering/ and ShapeNetVox32/, with no '/' or '..'")
     return data
+
+
+def check_data_root(root: str | os.PathLike) -> Path:
+    """DataError unless `root` looks like a dataset in the 3D-R2N2 layout."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: data root is not a folder (expected a dataset in the 3D-R2N2 layout, "
+                        "e.g. made by `python -m lego data synth`)")
+    for need in (tx.TAXONOMY_FILE, "ShapeNetRendering", "ShapeNetVox32"):
+        if not (root / need).exists():
+            raise DataError(f"{root}: not a dataset, {need} is missing (expected {tx.TAXONOMY_FILE}, "
+                            "ShapeNetRendering/ and ShapeNetVox32/)")
+    return root
+
+
+def check_split_lists(root: str | os.PathLike, taxonomy_file: str | os.PathLike | None = None) -> None:
+    """DataError naming the first model listed twice: twice in one split, or in two splits (a train object in
+    the val or test split would be scored on what it was trained on). `data check` reports every such case."""
+    path = _taxonomy_path(root, taxonomy_file)
+    seen: dict[tuple[str, str], str] = {}
+    for entry in read_taxonomy(path):
+        tid = str(entry["taxonomy_id"])
+        for split in SPLITS:
+            for mid in entry.get(split, []):
+                key = (tid, str(mid))
+                if key in seen:
+                    where = f"twice in {split}" if seen[key] == split else f"in both {seen[key]} and {split}"
+                    raise DataError(f"{path}: model {mid} of {tid} is listed {where}; expected every model once, in "
+                                    "one split (`python -m lego data check` lists every such case)")
+                seen[key] = split
+
+
+def _taxonomy_path(root: str | os.PathLike, taxonomy_file: str | os.PathLike | None) -> Path:
+    root = Path(root)
+    tax_path = Path(taxonomy_file) if taxonomy_file is not None else root / tx.TAXONOMY_FILE
+    if not tax_path.is_absolute() and taxonomy_file is not None and not tax_path.exists():
+        tax_path = root / tax_path
+    return tax_path
 
 
 def category_name(taxonomy_id: str, entry: dict | None = None) -> str:
@@ -160,9 +253,7 @@ def list_objects(root: str | os.PathLike, split: str, *, categories: Iterable[st
     if split not in SPLITS:
         raise UsageError(f"split {split!r}: expected one of {', '.join(SPLITS)}")
     root = Path(root)
-    tax_path = Path(taxonomy_file) if taxonomy_file is not None else root / tx.TAXONOMY_FILE
-    if not tax_path.is_absolute() and taxonomy_file is not None and not tax_path.exists():
-        tax_path = root / tax_path
+    tax_path = _taxonomy_path(root, taxonomy_file)
     entries = read_taxonomy(tax_path)
     wanted = None
     if categories is not None:
@@ -271,6 +362,37 @@ class ShapeNetDataset(torch.utils.data.Dataset):
         if self.views == "fixed":
             return self.view_order(index)[:n_views]
         return torch.randperm(self.n_renderings, generator=generator)[:n_views].tolist()
+
+    # ---------------------------------------------------------------- checks before any work
+    def check_files(self, workers: int = 8) -> None:
+        """DataError naming the first unusable file of the split, in object order: a rendering missing,
+        unreadable, not RGBA or over MAX_PIXELS pixels, or a voxel file missing, malformed or not n_vox^3.
+        Reads headers only (seconds for tens of thousands of files); `build_cache` decodes everything."""
+        from lego.data.binvox import read_binvox_header
+
+        def problem(o: ObjectRecord) -> str | None:
+            for path in o.renderings:
+                found = rendering_header_problem(path)
+                if found:
+                    return found
+            try:
+                read_binvox_header(o.voxel, expected_dim=self.n_vox)
+            except DataError as err:
+                return str(err)
+            return None
+
+        with ThreadPoolExecutor(max(1, workers)) as pool:
+            for found in pool.map(problem, self.objects):
+                if found:
+                    raise DataError(found)
+
+    def missing_view(self, n_views: int) -> tuple[ObjectRecord, str] | None:
+        """(object, path) of the first object lacking one of the views its first `n_views` are, or None."""
+        for index, o in enumerate(self.objects):
+            for v in self.view_order(index)[:n_views]:
+                if not os.path.isfile(o.renderings[v]):
+                    return o, o.renderings[v]
+        return None
 
     # ---------------------------------------------------------------- raw data
     def cache_bytes(self) -> int:
