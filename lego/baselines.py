@@ -9,7 +9,7 @@ Each is reported at two thresholds:
                 the TRAINING set itself (the grid predicted for each training object against it); a
                 baseline may fairly tune this, since it is fit on training data only;
   "tau"         cfg.threshold (0.3, the paper's tau), as for the model.
-IoU and F-score@1% come from `lego.metrics` via `lego.evaluate.score`, summarised per category and
+IoU and F-score@1% come from `lego.metrics` via `lego.scoring.score`, summarised per category and
 overall (sample and category means) exactly like `lego.evaluate`.
 """
 
@@ -73,7 +73,7 @@ def evaluate_baselines(data_root: str | os.PathLike, *, split: str = "test", tau
                        max_objects: int | None = None, with_fscore: bool = True) -> dict[str, Any]:
     """Score both baselines on `split` at the best training threshold and at `tau`. Returns
     {"meta": {...}, "baselines": {name: {rule: {"threshold", "overall": {"all": ...}, "per_category": {"all": ...}}}}}."""
-    from lego.evaluate import score, summarize
+    from lego.scoring import score, summarize
 
     fitted = fit_baselines(data_root)
     gts, objects = load_grids(data_root, split, max_objects)

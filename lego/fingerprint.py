@@ -17,8 +17,8 @@ from lego.errors import DataError
 from lego.paths import project_path
 
 TRAINING_CODE = ("model/*.py", "data/*.py", "lit.py", "train.py", "losses.py", "stem.py")  # what a trained model depends on
-EVAL_CODE = ("evaluate.py", "metrics.py", "data/*.py")  # what its test results depend on
-BASELINE_CODE = ("baselines.py", "evaluate.py", "metrics.py", "data/*.py")
+EVAL_CODE = ("evaluate.py", "scoring.py", "metrics.py", "data/*.py")  # what its test results depend on
+BASELINE_CODE = ("baselines.py", "scoring.py", "evaluate.py", "metrics.py", "data/*.py")
 
 
 def canonical_json(data: Any) -> str:

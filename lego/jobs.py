@@ -67,8 +67,10 @@ def model(plan: Plan, key: str) -> dict[str, Any]:
     if not m.resources["gpu"]:
         _threads(m.resources["threads"])
     data = plan.settings.data
-    net, info = model_cache.train_or_load(m.config, data, plan.settings.models, preset=m.preset)
-    model_cache.evaluate_model(net, m.config, data, m.eval_views, cache_dir=plan.settings.models, key=key)
+    net, info = model_cache.train_or_load(m.config, data, plan.settings.models, preset=m.preset,
+                                          stem_cache=plan.settings.stems)
+    model_cache.evaluate_model(net, m.config, data, m.eval_views, cache_dir=plan.settings.models, key=key,
+                               stem_cache=plan.settings.stems)
     return info
 
 

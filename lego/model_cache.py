@@ -44,7 +44,7 @@ def cached_model_path(cfg, data_dir, cache_dir) -> Path | None:
 
 
 def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike = "runs/models", *,
-                  preset: str = "custom", progress: bool = False):
+                  preset: str = "custom", progress: bool = False, stem_cache: str | os.PathLike | None = None):
     """-> (model in eval mode, info). Trains `cfg` on `data_dir` once per cache; later calls load it.
 
     info: {"key", "path", "reused" (bool), "train_seconds" (of the training that made it), "global_step"}.
@@ -52,7 +52,7 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
     interrupted midway (checkpoints/last.ckpt without cache.json) is resumed.
     """
     from lego.checkpoint import load_model
-    from lego.train import fit
+    from lego.stem import fit_with_stem
 
     cache = project_path(cache_dir)
     key = model_key(cfg, data_dir)
@@ -66,7 +66,8 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
             if folder.exists() and not resume:
                 shutil.rmtree(folder)  # a training that died before its first checkpoint
             start = time.perf_counter()
-            fit(cfg, project_path(data_dir), folder, resume=resume, preset=preset, progress=progress,
+            fit_with_stem(cfg, project_path(data_dir), folder, resume=resume, preset=preset, progress=progress,
+                          stem_cache=None if stem_cache is None else project_path(stem_cache),
                 model_summary=False)
             record = {"key": key, "config": cfg.to_dict(), "data_dir": str(data_dir), "preset": preset,
                       "data_fingerprint": data_fingerprint(data_dir), "resumed": resume,
@@ -103,7 +104,8 @@ def cached_test_features(model, cfg, data_dir: str | os.PathLike, stem_cache: st
 
 
 def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int], *,
-                   cache_dir: str | os.PathLike | None = None, key: str | None = None) -> dict[str, Any]:
+                   cache_dir: str | os.PathLike | None = None, key: str | None = None,
+                   stem_cache: str | os.PathLike | None = None) -> dict[str, Any]:
     """The test split (F-score included) at each view count -> `lego.evaluate`'s results dict.
 
     A model on a pretrained stem is evaluated on that stem's cached test features (`cached_test_features`,
@@ -115,7 +117,7 @@ def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int]
     from lego.evaluate import evaluate, evaluate_features
 
     def run() -> dict[str, Any]:
-        features = cached_test_features(model, cfg, data_dir)
+        features = cached_test_features(model, cfg, data_dir, None if stem_cache is None else project_path(stem_cache))
         if features is None:
             return evaluate(model, cfg, project_path(data_dir), list(views), split="test")
         return evaluate_features(model, cfg, features, list(views), data_root=project_path(data_dir))

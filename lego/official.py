@@ -370,7 +370,7 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
     from lego.progress import progress as progress_bar
 
     from lego.data.shapenet import list_objects, read_rendering
-    from lego.evaluate import FSCORE_THRESHOLD, results_dict, score
+    from lego.scoring import FSCORE_THRESHOLD, results_dict, score
     from lego.views import parse_views
 
     views = parse_views(views)

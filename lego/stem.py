@@ -242,7 +242,8 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
     """
     from lego.atomic import write_json
     from lego.lit import LegoDataModule
-    from lego.train import check_data_root, fit
+    from lego.data.shapenet import check_data_root
+    from lego.train import fit
 
 
     if cfg.backbone != "cnn":
@@ -305,3 +306,15 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
             record = {**record, f"extract_seconds_{split}": round(time.perf_counter() - start, 2)}
             write_json(folder / "stem.json", record)
     return PretrainedStem(key=key, folder=folder, stem_hash=digest, data_fingerprint=fingerprint, reused=reused)
+
+
+def fit_with_stem(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
+                  stem_cache: str | os.PathLike | None = None, preset: str = "custom", progress: bool = True,
+                  **kwargs) -> Path:
+    """`lego.train.fit`, with cfg's pretrained stem made or found first (`ensure_stem`, cached under `stem_cache`,
+    default runs/stems) when cfg.stem == "pretrained": what `train`, the model cache and the workflow's model
+    jobs call."""
+    from lego.train import fit
+
+    stem = ensure_stem(cfg, data_root, stem_cache, preset=preset, progress=progress) if cfg.stem == "pretrained" else None
+    return fit(cfg, data_root, out_dir, resume, preset=preset, progress=progress, stem=stem, **kwargs)

@@ -41,7 +41,7 @@ from lego.trainer import build_trainer, quiet_lightning  # noqa: F401  (build_tr
 
 def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
         preset: str = "custom", datamodule=None, callbacks: Iterable = (), progress: bool = True,
-        model_summary: bool = True, stem_cache: str | os.PathLike | None = None, overwrite: bool = False) -> Path:
+        model_summary: bool = True, stem=None, overwrite: bool = False) -> Path:
     """Train LegoFormer on the dataset at `data_root`, writing the run folder `out_dir` (see the module
     docstring). Returns the path of the plain model checkpoint (out_dir/model.pt).
 
@@ -53,9 +53,10 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     split that gives some process no batch, a view count above the renderings per object, an unreadable file
     included) and Busy when another process holds the folder, before anything is written (`lego.run_folder`).
 
-    cfg.stem == "pretrained": the dataset's pretrained stem is made or reused first (`lego.stem.ensure_stem`,
-    cached under `stem_cache`, default runs/stems), loaded into the model and frozen, and training runs on
-    its cached features (`lego.lit.FeatureDataModule`); model.pt holds the stem, so it evaluates on images.
+    cfg.stem == "pretrained": `stem` is the dataset's pretrained stem (a `lego.stem.PretrainedStem`; fit is the
+    training loop only, so the caller makes or finds it: `lego.stem.fit_with_stem` does both), loaded into the
+    model and frozen; training runs on its cached features (`lego.lit.FeatureDataModule`); model.pt holds the
+    stem, so it evaluates on images.
 
     SIGINT (Ctrl-C) or SIGTERM (kill, SLURM) stops training after the current batch (`lego.stops`) and raises
     `lego.errors.Interrupted` (exit status 130 / 143) naming the step and the last checkpoint: fit never
@@ -66,7 +67,7 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     with StopSignals() as stops:
         try:
             return _fit(cfg, data_root, out_dir, resume, preset=preset, datamodule=datamodule, callbacks=callbacks,
-                        progress=progress, model_summary=model_summary, stem_cache=stem_cache, overwrite=overwrite,
+                        progress=progress, model_summary=model_summary, stem=stem, overwrite=overwrite,
                         stops=stops)
         except BaseException as err:
             from pytorch_lightning.utilities.exceptions import SIGTERMException
@@ -110,7 +111,7 @@ def interrupted(stops, run_dir: Path, cfg: LegoConfig):
 
 
 def _fit(cfg: LegoConfig, data_root, out_dir, resume: bool, *, preset: str, datamodule, callbacks, progress: bool,
-         model_summary: bool, stem_cache, overwrite: bool, stops) -> Path:
+         model_summary: bool, stem, overwrite: bool, stops) -> Path:
     """`fit` inside its signal handling (`stops`)."""
     import pytorch_lightning as pl
     from pytorch_lightning.utilities import rank_zero_only
@@ -121,11 +122,11 @@ def _fit(cfg: LegoConfig, data_root, out_dir, resume: bool, *, preset: str, data
 
     run = prepare_run(cfg, data_root, out_dir, resume=resume, overwrite=overwrite, datamodule=datamodule)
     run_dir, last = run.path, run.last
-    stem = None
-    if cfg.stem == "pretrained":  # made (or found) in its own cache, not in the run folder
-        from lego.stem import ensure_stem
-
-        stem = ensure_stem(cfg, data_root, stem_cache, preset=preset, progress=progress)
+    if cfg.stem == "pretrained" and stem is None:
+        raise UsageError("config field stem='pretrained': fit needs the dataset's pretrained stem "
+                         "(expected stem=lego.stem.ensure_stem(...); lego.stem.fit_with_stem makes or finds it)")
+    if cfg.stem != "pretrained":
+        stem = None
     if datamodule is None:
         from lego.lit import FeatureDataModule, LegoDataModule
 

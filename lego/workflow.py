@@ -51,7 +51,8 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
            "--rerun-triggers", "mtime", "params",  # keys name the outputs; Snakemake's code trigger would re-run all
            "--rerun-incomplete", "--keep-going", "--show-failed-logs"]
     if executor == "local":
-        cmd += ["--cores", str(cores or os.cpu_count() or 1)]
+        # one GPU training at a time: it takes every visible GPU through Lightning's DDP (devices="auto")
+        cmd += ["--cores", str(cores or os.cpu_count() or 1), "--resources", "gpu=1"]
     else:
         cmd += ["--workflow-profile", str(root / PROFILES / executor), "--jobs", str(jobs)]
         partition = slurm_partition or os.environ.get("LEGO_SLURM_PARTITION")

@@ -127,9 +127,10 @@ def test_tiny_settings_shrink(tmp_path):
 
 # ------------------------------------------------------------------------------------ the model cache
 def fake_training(monkeypatch) -> list:
-    """lego.train.fit writes a stand-in model.pt and records (cfg, resume); loading returns "model"."""
+    """lego.stem.fit_with_stem (the stem, then lego.train.fit) writes a stand-in model.pt and records (cfg, resume);
+    loading returns "model"."""
     import lego.checkpoint
-    import lego.train
+    import lego.stem
 
     calls = []
 
@@ -139,7 +140,7 @@ def fake_training(monkeypatch) -> list:
         (Path(out_dir) / "model.pt").write_text("weights")
         return Path(out_dir) / "model.pt"
 
-    monkeypatch.setattr(lego.train, "fit", fake_fit)
+    monkeypatch.setattr(lego.stem, "fit_with_stem", fake_fit)
     monkeypatch.setattr(lego.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
     monkeypatch.setattr(lego.checkpoint, "checkpoint_info", lambda path: {"global_step": 7})
     return calls

@@ -17,7 +17,7 @@ from lego.data import transforms as T
 from lego.data.shapenet import ShapeNetDataset
 from lego.errors import ConfigError, DataError
 from lego.metrics import block_coverage
-from lego.stem import FeatureDataset, ensure_stem, pretraining_config
+from lego.stem import FeatureDataset, ensure_stem, fit_with_stem, pretraining_config
 from lego.train import fit
 
 OVERRIDES = ["stem=pretrained", "stem_steps=2", "max_steps=3", "batch_size=4", "val_every_steps=100"]
@@ -45,7 +45,7 @@ def stem(cfg, data, cache):
 @pytest.fixture(scope="module")
 def trained(cfg, data, cache, tmp_path_factory, stem):
     run = tmp_path_factory.mktemp("run") / "run"
-    return fit(cfg, data, run, stem_cache=cache, **KW)
+    return fit_with_stem(cfg, data, run, stem_cache=cache, **KW)
 
 
 def stem_module(cfg, state):
@@ -202,7 +202,7 @@ def test_evaluating_on_cached_test_features_equals_the_images(trained, stem, cfg
 def test_resume_on_features(trained, cfg, data, cache):
     run = trained.parent
     more = resolve("tiny", [*OVERRIDES[:-2], "max_steps=5", "batch_size=4", "val_every_steps=100"])
-    path = fit(more, data, run, resume=True, stem_cache=cache, **KW)
+    path = fit_with_stem(more, data, run, resume=True, stem_cache=cache, **KW)
     assert torch.load(path, weights_only=True)["global_step"] == 5
 
 

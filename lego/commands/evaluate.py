@@ -61,7 +61,7 @@ def run(args) -> int:
     from lego.checkpoint import checkpoint_info, load_model
     from lego.evaluate import evaluate, undefined_warning, write_results
     from lego.views import DEFAULT_VIEWS, parse_views
-    from lego.train import check_data_root
+    from lego.data.shapenet import check_data_root
 
     preset, overrides = expected_config_from_args(args)
     model, cfg = load_model(args.ckpt, preset, overrides=overrides)
@@ -94,7 +94,7 @@ def _run_baselines(args) -> int:
     from lego.evaluate import json_safe, undefined_warning
     from lego.errors import UsageError
     from lego.atomic import write_text
-    from lego.train import check_data_root
+    from lego.data.shapenet import check_data_root
 
     out = Path(args.out)
     if out.suffix.lower() != ".json":

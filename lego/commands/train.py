@@ -67,12 +67,12 @@ def run(args) -> int:
 
     cfg = config_from_args(args)
     writable_folder(args.out)
-    from lego.train import fit
+    from lego.stem import fit_with_stem
 
     # SIGINT (Ctrl-C) and SIGTERM (kill, SLURM) stop training after the current batch and make fit raise
     # Interrupted (lego.stops); the command adds the exact command line that resumes
     try:
-        path = fit(cfg, args.data, args.out, resume=args.resume, overwrite=args.overwrite, preset=args.preset,
+        path = fit_with_stem(cfg, args.data, args.out, resume=args.resume, overwrite=args.overwrite, preset=args.preset,
                    progress=not args.no_progress, model_summary=not args.no_progress and is_terminal())
     except Interrupted as stop:
         raise Interrupted(interrupted_message(args, cfg, stop), signum=stop.signum, step=stop.step,
