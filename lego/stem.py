@@ -317,4 +317,4 @@ def fit_with_stem(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | 
     from lego.train import fit
 
     stem = ensure_stem(cfg, data_root, stem_cache, preset=preset, progress=progress) if cfg.stem == "pretrained" else None
-    return fit(cfg, data_root, out_dir, resume, preset=preset, progress=progress, stem=stem, **kwargs)
+    return fit(cfg, data_root, out_dir, resume=resume, preset=preset, progress=progress, stem=stem, **kwargs)
