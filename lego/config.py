@@ -46,6 +46,23 @@ MAX_SEED = 2**32 - 1  # numpy's (and so Lightning's seed_everything's) upper bou
 S_TOKEN_LAYOUTS = ("paper", "public")
 EVAL_PIPELINES = ("lego", "public")
 
+# Upper bounds of the size fields: each far above the paper's value (in brackets), and beyond what fits in memory
+# once combined with the others; a larger value is a typo, refused in one line instead of an allocation traceback.
+UPPER_BOUNDS = {
+    "d_model": 8192,  # [768]
+    "n_heads": 256,  # [8]
+    "d_ff": 65536,  # [4096]
+    "n_enc_layers": 128, "n_dec_layers": 128,  # [8]
+    "n_queries": 4096,  # [12]
+    "n_vox": 256,  # [32]
+    "image_size": 2048,  # [224]
+    "cnn_width": 2048, "m_channels": 8192, "s_channels": 8192,  # [-, 64, 48]
+    "cnn_stages": 10,
+    "batch_size": 1 << 20,  # [128]
+    "val_views": 1024, "train_views": 1024, "train_views_high": 1025,  # [4 / 8 / 10]; the data has 24
+    "num_workers": 1024,
+}
+
 MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION = "model", "training", "hardware", "logging", "evaluation"
 ROLES = (MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION)
 
@@ -225,6 +242,9 @@ class LegoConfig:
                 raise bad(name, "a positive integer")
         if self.cnn_stages < 1:
             raise bad("cnn_stages", "a positive integer")
+        for name, limit in UPPER_BOUNDS.items():
+            if getattr(self, name) > limit:
+                raise bad(name, f"at most {limit} (larger would not fit in memory; see lego.config.UPPER_BOUNDS)")
         if self.d_model % self.n_heads:
             raise bad("d_model", f"a multiple of n_heads={self.n_heads}")
         if self.d_model % 4:

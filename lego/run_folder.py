@@ -2,10 +2,12 @@
 lock that holds the folder for the run's life.
 
 `lego.train.fit` (so `train`, `stem`, `lego.model_cache` and `lego.stem`: every writer of a run folder) goes
-through here first. The checks, none of which writes anything:
+through here first. The checks, none of which writes in the run folder:
   `prepare_run`
-    1. the mode: --resume needs RUN_DIR/checkpoints/last.ckpt; a folder holding a run (`RUN_FILES`) needs
-       --resume or --overwrite; a folder whose lock another process holds is refused (`lego.errors.Busy`);
+    1. the config: valid, a model whose weights fit in memory, the ImageNet weights at hand for
+       pretrained_backbone (downloaded into the torch hub cache if missing); the mode: --resume needs
+       RUN_DIR/checkpoints/last.ckpt; a folder holding a run (`RUN_FILES`) needs --resume or --overwrite; a
+       folder whose lock another process holds is refused (`lego.errors.Busy`);
     2. --resume: last.ckpt is a training checkpoint whose config is valid and whose weights fit it, and the
        requested config equals the checkpoint's in every field that may not change on resume
        (`lego.config.resumable_fields`): the checkpoint is the truth, not config.json;
@@ -97,7 +99,14 @@ def prepare_run(cfg: LegoConfig, data_root: str | os.PathLike, run_dir: str | os
     (its root and layout are checked), anything else skips the data checks (a caller's own data)."""
     from pytorch_lightning.utilities import rank_zero_only
 
+    from lego.model.legoformer import check_fits_memory
+
     cfg.validate()
+    check_fits_memory(cfg)
+    if cfg.backbone == "vgg16" and cfg.pretrained_backbone:  # the ImageNet weights, fetched now or one line
+        from lego.model.backbone import fetch_vgg16_weights
+
+        fetch_vgg16_weights()
     run_dir = Path(run_dir)
     last = run_dir / "checkpoints" / "last.ckpt"
     rank_zero = rank_zero_only.rank == 0

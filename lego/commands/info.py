@@ -15,10 +15,12 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from lego.cli import config_from_args
-    from lego.model import build_model, count_parameters
+    from lego.model import count_parameters
+    from lego.model.legoformer import meta_model
 
     cfg = config_from_args(args)
-    total, trainable = count_parameters(build_model(cfg))
+    # counted on the meta device: nothing allocated, and no ImageNet weights downloaded for pretrained_backbone
+    total, trainable = count_parameters(meta_model(cfg))
     print(json.dumps({"preset": args.preset, "params_total": total, "params_trainable": trainable,
                       "config": cfg.to_dict()}, indent=2))
     return 0

@@ -778,6 +778,9 @@ def is_current(out: str | os.PathLike, objects_per_category: int, seed: int = 0)
     return stamp == _stamp(objects_per_category, seed) and (root / taxonomy.TAXONOMY_FILE).is_file()
 
 
+MAX_OBJECTS_PER_CATEGORY = 50_000
+
+
 def partial_dir(out: str | os.PathLike) -> Path:
     """The folder a dataset is built in before it is renamed to `out`."""
     out = Path(out)
@@ -796,9 +799,15 @@ def generate(out: str | os.PathLike, objects_per_category: int, seed: int = 0, w
     n = int(objects_per_category)
     if n < 1:
         raise UsageError(f"objects per category: {n}, expected at least 1")
-    root.parent.mkdir(parents=True, exist_ok=True)
-    with file_lock(root.parent / f".{root.name}.lock"):
-        return _generate(root, n, seed, workers, progress)
+    if n > MAX_OBJECTS_PER_CATEGORY:
+        raise UsageError(f"objects per category: {n}, expected at most {MAX_OBJECTS_PER_CATEGORY} (ShapeNet's largest "
+                         "category has about 8,500; each object is 24 renderings on disk)")
+    absolute = Path(os.path.abspath(root))  # "." and "x/.." have a name only once made absolute
+    if absolute == absolute.parent:  # "/": no folder beside it to build in, and its lock would be "/..lock"
+        raise UsageError(f"--out {out}: the root of the file system; expected a folder to create the dataset in")
+    absolute.parent.mkdir(parents=True, exist_ok=True)
+    with file_lock(absolute.parent / f".{absolute.name}.lock"):
+        return _generate(root if root.name not in ("", ".", "..") else absolute, n, seed, workers, progress)
 
 
 def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool) -> Path:

@@ -33,14 +33,46 @@ def init_conv_weights(module: nn.Module) -> None:
         nn.init.zeros_(module.bias)
 
 
+def fetch_vgg16_weights():
+    """The path of torchvision's ImageNet VGG16 weights in the torch hub cache, downloaded there first if missing.
+    DataError (one line) when they cannot be fetched (offline, a proxy, a truncated download), saying where to
+    put the file by hand."""
+    import os
+    from pathlib import Path
+
+    import torch
+    import torchvision
+
+    from lego.errors import DataError
+
+    url = torchvision.models.VGG16_Weights.IMAGENET1K_V1.url
+    cached = Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(url)
+    if cached.is_file():
+        return cached
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        found = torch.hub.HASH_REGEX.search(cached.name)  # "vgg16-397923af.pth": checked as torchvision checks it
+        torch.hub.download_url_to_file(url, str(cached), hash_prefix=found.group(1) if found else None,
+                                       progress=False)
+    except (OSError, RuntimeError, ValueError) as err:  # urllib's URLError is an OSError
+        why = str(getattr(err, "reason", "") or err).strip().splitlines()[0][:160] or type(err).__name__
+        raise DataError(f"config field pretrained_backbone=True: torchvision's ImageNet VGG16 weights could not be "
+                        f"fetched from {url} ({why}); expected network access, or that file placed as {cached} "
+                        "(the torch hub cache, torch.hub.get_dir(); TORCH_HOME moves it), or --set "
+                        "pretrained_backbone=false") from None
+    return cached
+
+
 def vgg16_stem(pretrained: bool) -> nn.Sequential:
     """VGG16 features[:18]: conv1_1 ... conv4_1, (3, H, W) -> (512, H/8, W/8).
 
-    pretrained=True downloads torchvision's ImageNet weights (once, into the torch hub cache);
-    pretrained=False builds the same architecture with random weights, e.g. for tests.
+    pretrained=True uses torchvision's ImageNet weights (downloaded once into the torch hub cache,
+    `fetch_vgg16_weights`); pretrained=False builds the same architecture with random weights, e.g. for tests.
     """
     import torchvision
 
+    if pretrained:
+        fetch_vgg16_weights()  # one line if they cannot be had; torchvision then reads them from the cache
     weights = torchvision.models.VGG16_Weights.IMAGENET1K_V1 if pretrained else None
     return torchvision.models.vgg16(weights=weights).features[:18]
 

@@ -63,5 +63,45 @@ def count_parameters(model: nn.Module) -> tuple[int, int]:
     return sum(p.numel() for p in params), sum(p.numel() for p in params if p.requires_grad)
 
 
+def meta_model(cfg: LegoConfig) -> LegoFormer:
+    """The model of `cfg` on the meta device: its shapes and parameter counts, with no memory allocated and no
+    weights downloaded (pretrained_backbone is ignored), e.g. for `python -m lego info`."""
+    import dataclasses
+
+    with torch.device("meta"):
+        return LegoFormer(dataclasses.replace(cfg, pretrained_backbone=False))
+
+
+def weight_bytes(cfg: LegoConfig) -> int:
+    """Bytes the parameters and buffers of `cfg`'s model take (counted on the meta device)."""
+    model = meta_model(cfg)
+    tensors = [*model.parameters(), *model.buffers()]
+    return sum(t.numel() * t.element_size() for t in tensors)
+
+
+def _available_memory() -> int | None:
+    try:
+        import psutil
+    except ImportError:
+        return None
+    return int(psutil.virtual_memory().available)
+
+
+def check_fits_memory(cfg: LegoConfig) -> None:
+    """ConfigError (one line) when the weights of `cfg`'s model alone would not fit in this machine's free memory.
+    Checked on the meta device, since an allocation that large may instead be granted and then end the process
+    (the kernel's out-of-memory killer) when its pages are touched."""
+    need, free = weight_bytes(cfg), _available_memory()
+    if free is not None and need > free:
+        from lego.errors import ConfigError
+
+        sizes = ", ".join(f"{k}={getattr(cfg, k)}" for k in ("d_model", "d_ff", "n_enc_layers", "n_dec_layers",
+                                                                 "n_queries", "image_size"))
+        raise ConfigError(f"config ({sizes}): the model's weights take {need / 2**30:.1f} GiB, more than the "
+                          f"{free / 2**30:.1f} GiB of free memory; expected smaller sizes")
+
+
 def build_model(cfg: LegoConfig) -> LegoFormer:
+    """The model of `cfg` (ConfigError, one line, when its weights would not fit in memory: `check_fits_memory`)."""
+    check_fits_memory(cfg)
     return LegoFormer(cfg)
