@@ -179,11 +179,17 @@ def check_views(dataset, n_views: int, data_root) -> None:
     """UsageError when `n_views` is more than the renderings per object; DataError naming the first object (and
     file) that lacks one of its first `n_views` views."""
     if n_views > dataset.n_renderings:
-        raise UsageError(f"--views {n_views}: more than the {dataset.n_renderings} renderings per object in "
+        raise UsageError(f"--views {n_views}: more than the {dataset.n_renderings} views per object in "
                          f"{data_root}; expected at most {dataset.n_renderings}")
-    missing = dataset.missing_view(n_views)
-    if missing is not None:
-        o, path = missing
+    present = dataset.views_present(n_views)
+    counts = {count for count, _ in present}
+    if len(counts) == 1 and 0 < min(counts) < n_views:  # every object has the same fewer views: the dataset's count
+        have = min(counts)
+        raise UsageError(f"--views {n_views}: more than the {have} views per object in {data_root}; expected at "
+                         f"most {have}")
+    short = next(((o, path) for o, (count, path) in zip(dataset.objects, present) if path is not None), None)
+    if short is not None:
+        o, path = short
         raise DataError(f"{path}: missing, a view of object {o.taxonomy_id}/{o.model_id} of split {dataset.split!r}; "
                         f"expected its first {n_views} renderings (--views up to {n_views})")
 

@@ -111,7 +111,7 @@ def test_eval_names_the_object_whose_renderings_are_missing(capsys, data, tmp_pa
     assert_one_line(err, f"object {tid}/{mid}", "00.png: missing", "first 2 renderings")
     code, err, _ = run(capsys, *base, "--views", "30")
     assert code == 2
-    assert_one_line(err, "--views 30", "more than the 24 renderings per object")
+    assert_one_line(err, "--views 30", "more than the 24 views per object")
 
 
 @pytest.mark.parametrize("how", ["twice-in-train", "train-and-test"])

@@ -386,13 +386,19 @@ class ShapeNetDataset(torch.utils.data.Dataset):
                 if found:
                     raise DataError(found)
 
-    def missing_view(self, n_views: int) -> tuple[ObjectRecord, str] | None:
-        """(object, path) of the first object lacking one of the views its first `n_views` are, or None."""
+    def views_present(self, n_views: int) -> list[tuple[int, str | None]]:
+        """Per object: (how many of its first `n_views` views are there before the first missing one, the path of
+        that missing one or None)."""
+        out = []
         for index, o in enumerate(self.objects):
+            count, missing = 0, None
             for v in self.view_order(index)[:n_views]:
                 if not os.path.isfile(o.renderings[v]):
-                    return o, o.renderings[v]
-        return None
+                    missing = o.renderings[v]
+                    break
+                count += 1
+            out.append((count, missing))
+        return out
 
     # ---------------------------------------------------------------- raw data
     def cache_bytes(self) -> int:
