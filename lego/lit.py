@@ -12,7 +12,9 @@ autoregressively, as §3.2 describes.
 
 Also here: `LegoDataModule` (the LightningDataModule over `lego.data`'s pure-torch loaders),
 `FeatureDataModule` (the same over a pretrained stem's cached features, `lego.stem`) and `CSVLogger`, which appends one row per logged step to RUN_DIR/metrics.csv and survives
-`--resume` (Lightning's own CSV logger deletes an existing metrics.csv).
+`--resume` (Lightning's own CSV logger deletes an existing metrics.csv); the callbacks `ExportModel` (model.pt at
+each checkpoint), `SignalStop` (tells `lego.stops` when the loop runs) and `ProgressLines` (progress for log files);
+`AtomicCheckpointIO` (Lightning's checkpoints written atomically).
 """
 
 from __future__ import annotations
