@@ -4,7 +4,9 @@ Every field declares its role once, where it is declared (`_f(default, ROLE)`), 
 fields matter here" list is derived from those tags:
   model       shapes the network or what its outputs mean: a checkpoint is evaluated only with these equal
   training    changes what training computes (optimiser, steps, data, seed, initialisation, precision)
-  hardware    where and how fast training runs, not what it computes (devices, workers)
+  hardware    where and how training runs (devices, nodes, strategy, workers); part of a model's identity all
+              the same, since it can change the numbers: under DDP the global batch is batch_size x devices x
+              num_nodes, each data-loader worker draws its own augmentations, accelerators round differently
   logging     what is logged and validated along the way
   evaluation  test-time settings (the occupancy threshold)
 `model_fields()`, `same_model_fields()` (the sweep's model key and the tutorial's run hash) and

@@ -176,7 +176,14 @@ class Settings:
         if int(self.seeds) < 1:
             raise UsageError(f"--seeds {self.seeds}: expected at least 1")
         parse_names(self.only or None)
-        parse_views(self.eval_views, name="--eval-views")
+        views = parse_views(self.eval_views, name="--eval-views")
+        from lego.data.taxonomy import N_RENDERINGS
+
+        if views[-1] > N_RENDERINGS:  # else every run would fail after its training
+            raise UsageError(f"--eval-views {self.eval_views}: {views[-1]} views is more than the {N_RENDERINGS} "
+                             "renderings per object of the 3D-R2N2 layout")
+        if int(self.max_steps) == 0 or int(self.max_steps) < -1:
+            raise UsageError(f"--max-steps {self.max_steps}: expected a positive count, or -1 for the preset's own")
 
     @property
     def logs_dir(self) -> Path:

@@ -446,6 +446,11 @@ def test_cli(fake_data, tmp_path, capsys):
     (tmp_path / "afile").write_text("x")
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--results", str(tmp_path / "afile")]) == 2
     assert main(["collect", "--results", str(tmp_path / "missing")]) == 2 and not (tmp_path / "missing").exists()
+    for bad in (["--max-steps", "0"], ["--max-steps", "-5"], ["--eval-views", "1,30"], ["--seeds", "0"]):
+        capsys.readouterr()
+        assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--dry-run", *bad]) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and bad[0] in err[0], err  # one line naming the option, before any job
     results = tmp_path / "r2"
     _write(results, _metrics("train_views", 4, 0, 0.5))
     assert main(["collect", "--results", str(results), "--only", "train_views"]) == 0
