@@ -48,11 +48,10 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
     root = project_root()
     cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(root / SNAKEFILE), "--directory", str(root),
            *config_args(s),
-           "--rerun-triggers", "mtime", "params",  # keys name the outputs; Snakemake's code trigger would re-run all
-           "--rerun-incomplete", "--keep-going", "--show-failed-logs"]
+           "--rerun-triggers", "mtime", "params"]  # keys name the outputs; Snakemake's code trigger would re-run all
     if executor == "local":
         # one GPU training at a time: it takes every visible GPU through Lightning's DDP (devices="auto")
-        cmd += ["--cores", str(cores or os.cpu_count() or 1), "--resources", "gpu=1"]
+        cmd += ["--resources", "gpu=1", "--cores", str(cores or os.cpu_count() or 1)]
     else:
         cmd += ["--workflow-profile", str(root / PROFILES / executor), "--jobs", str(jobs)]
         partition = slurm_partition or os.environ.get("LEGO_SLURM_PARTITION")
@@ -60,6 +59,9 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
         defaults = ([f"slurm_partition={partition}"] if partition else []) + ([f"slurm_account={account}"] if account else [])
         if defaults:
             cmd += ["--default-resources", *defaults]
+    # flags last: an option of several values (--config, --resources, ...) ends at the next option, so the
+    # targets in `extra` are never taken for its values
+    cmd += ["--rerun-incomplete", "--keep-going", "--show-failed-logs"]
     if dry_run:
         cmd += ["--dry-run"]
     return cmd + list(extra)
@@ -92,6 +94,12 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
     return rc
 
 
+def _default_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | None]:
     """Run Snakemake in a process group of its own; a SIGINT or SIGTERM to us is passed on as SIGINT to that
     whole group, as a terminal's Ctrl-C would be: Snakemake stops scheduling and marks the running jobs'
@@ -100,7 +108,10 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | 
     import signal
 
     # a session of its own: a terminal's Ctrl-C reaches Snakemake and its jobs once, from us, not twice
-    proc = subprocess.Popen(cmd, cwd=project_root(), env={**os.environ, **(env or {})}, start_new_session=True)
+    # and SIGINT restored: a sweep started in the background by a script (`cmd &`, nohup) inherits SIGINT ignored,
+    # and Snakemake and its jobs would ignore the stop we pass on
+    proc = subprocess.Popen(cmd, cwd=project_root(), env={**os.environ, **(env or {})}, start_new_session=True,
+                            preexec_fn=_default_sigint)
     received: list[int] = []
 
     def forward(signum, frame):

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from lego import ablations, atomic, collect, discussion
+from lego import ablations, atomic, collect, discussion, plan
 from lego.discussion import Comparison
 
 
 def _run(results, value, seed: int, iou4: float) -> None:
     abl = ablations.ABLATIONS["weight_sharing"]
-    run = ablations.describe_run("weight_sharing", PRESET="tiny", DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,4",
+    run = plan.run_identity("weight_sharing", PRESET="tiny", DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,4",
                                  MAX_STEPS=-1, SHARE_LAYERS=value)
     overall = {"1": {"iou": 0.5, "fscore": 0.3, "n": 4}, "4": {"iou": iou4, "fscore": 0.3, "n": 4}}
     base = {"category_mean": {"best_train": {"threshold": 0.3, "iou": 0.45, "fscore": 0.2, "per_category": {}}}}

@@ -58,13 +58,14 @@ def setup(tmp_path, dataset):
     models = tmp_path / "models"
     started: list[subprocess.Popen] = []
 
-    def start(seconds: float = 60, *, only_first: bool = True, **env) -> subprocess.Popen:
+    def start(seconds: float = 60, *, only_first: bool = True, sigint_ignored: bool = False, **env) -> subprocess.Popen:
         env = {**os.environ, "FAKE_SECONDS": str(seconds), "LEGO_ABLATION_NOTEBOOKS": str(notebooks), **env}
         argv = [sys.executable, "-m", "lego", "sweep", "--preset", "tiny", "--data", str(dataset),
                 "--results", str(tmp_path / "results"), "--models", str(models), "--stems", str(tmp_path / "stems"),
                 "--only", "weight_sharing", "--max-steps", "2", "--eval-views", "1", "--cores", "2"]
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                                start_new_session=True, preexec_fn=sigint_as_default)
+                                start_new_session=True,
+                                preexec_fn=sigint_ignored_fn if sigint_ignored else sigint_as_default)
         started.append(proc)
         return proc
 
@@ -82,6 +83,11 @@ def setup(tmp_path, dataset):
             p.kill()
 
 
+def sigint_ignored_fn() -> None:
+    """As a non-interactive shell starts `cmd &`: SIGINT ignored (inherited by everything the sweep starts)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def wait_for(predicate, timeout: float, what: str) -> None:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -96,9 +102,10 @@ def executions(models: Path) -> list[str]:
     return counter.read_text().splitlines() if counter.is_file() else []
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
-def test_a_stop_ends_the_sweep_its_jobs_kernel_and_workers_and_the_next_run_resumes(setup, sig):
-    proc = setup["start"]()
+@pytest.mark.parametrize("sig, ignored", [(signal.SIGINT, False), (signal.SIGTERM, True)],
+                         ids=["ctrl-c", "sigterm-of-a-background-sweep"])
+def test_a_stop_ends_the_sweep_its_jobs_kernel_and_workers_and_the_next_run_resumes(setup, sig, ignored):
+    proc = setup["start"](sigint_ignored=ignored)  # a sweep started with `&` by a script ignores SIGINT
     worker_pid = setup["models"] / "worker.pid"
     wait_for(worker_pid.is_file, 180, "a report's notebook to start its worker process")
     worker = psutil.Process(int(worker_pid.read_text()))
