@@ -14,6 +14,8 @@ import time
 
 import pytest
 
+from cli_helpers import sigint_as_default
+
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")
 
 # a stand-in for `eval`: scores a batch (which forks the F-score pool), prints the workers' pids, then waits
@@ -48,8 +50,10 @@ def driver():
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("one core: the F-score runs in the calling process, no pool")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    # its own process group with SIGINT at its default, like a job in a terminal (a test run started in the
+    # background by a script inherits SIGINT ignored, and the Ctrl-C test would then wait for nothing)
     proc = subprocess.Popen([sys.executable, "-c", DRIVER], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
-                            start_new_session=True)  # its own process group, like a job in a terminal
+                            start_new_session=True, preexec_fn=sigint_as_default)
     workers: list[int] = []
     try:
         line = proc.stdout.readline().decode()
