@@ -16,8 +16,8 @@ import time
 
 import torch
 
-from lego.config import resolve
-from lego.evaluate import score, volumes_for_views
+from lego.base.config import resolve
+from lego.engine.evaluate import score, volumes_for_views
 from lego.model import build_model
 
 

@@ -1,4 +1,4 @@
-"""F-score: `lego.metrics.fscore` against the public protocol (PyMCubes + Open3D), values and speed.
+"""F-score: `lego.compute.metrics.fscore` against the public protocol (PyMCubes + Open3D), values and speed.
 
     .venv/bin/python benchmarks/bench_fscore.py [--shapenet ROOT] [--repeats 2]
 
@@ -206,7 +206,7 @@ def build_pairs(shapenet_root: str | None, seed: int = 0):
 
 
 def _time_ours(preds, gts):
-    from lego.metrics import fscore
+    from lego.compute.metrics import fscore
 
     t0, c0 = time.perf_counter(), time.process_time()
     values = fscore(preds, gts).double().numpy()

@@ -22,8 +22,8 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from lego.config import resolve
-from lego.lit import LegoDataModule
+from lego.base.config import resolve
+from lego.engine.datamodules import LegoDataModule
 from lego.data.taxonomy import CATEGORIES
 from lego.model import build_model
 

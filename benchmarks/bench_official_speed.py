@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/bench_official_speed.py [--variant m] [--repeats 5] [--threads 2]
 
-Both models hold the same random weights (the reference gets ours through lego.official's key map)
+Both models hold the same random weights (the reference gets ours through lego.engine.official's key map)
 and run the same batch (2 x 4 views at 224 px for -M, 2 x 1 for -S). Rounds alternate which model
 goes first; each figure is the median over `--repeats` rounds after one warm-up. Inference runs
 under torch.inference_mode in eval mode; a training step is forward + MSE backward + Adagrad step on
@@ -36,7 +36,7 @@ import torchvision
 from torch import nn
 
 from lego.model import build_model
-from lego.official import official_config, public_key
+from lego.engine.official import official_config, public_key
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from public_reference import public_s_tokens, sincos_1d_ref

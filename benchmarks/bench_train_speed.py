@@ -31,10 +31,11 @@ from pathlib import Path
 
 import torch
 
-from lego.config import resolve
+from lego.base.config import resolve
 from lego.data.datamodule import ViewCountBatchSampler
-from lego.lit import LegoDataModule, LitLegoFormer
-from lego.stem import FeatureDataset, extract_features, state_hash
+from lego.engine.datamodules import LegoDataModule
+from lego.engine.lit import LitLegoFormer
+from lego.engine.stem import FeatureDataset, extract_features, state_hash
 
 
 def make_step(lit: LitLegoFormer, dataset, specs, loss_of=None):

@@ -1,5 +1,5 @@
 import sys
 
-from lego.cli import main
+from lego.commands.cli import main
 
 sys.exit(main())

@@ -6,7 +6,7 @@
 For scheme "lego" checkpoints. A part is *visible* in an object where it alone reaches tau somewhere
 (`lego.viz.figures.part_summary`: not one of its "faint" parts). Prints, per query, the share of objects in
 which it is visible and its mean maximum; then the mean number of visible parts per object and the block
-coverage (`lego.metrics.block_coverage`). results/TUNING.md uses it to show where block coverage comes from.
+coverage (`lego.compute.metrics.block_coverage`). results/TUNING.md uses it to show where block coverage comes from.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import sys
 import numpy as np
 import torch
 
-from lego.checkpoint import load_model
-from lego.errors import LegoError, UsageError
-from lego.evaluate import batch_outputs, coverage, eval_loader
+from lego.engine.checkpoint import load_model
+from lego.base.errors import LegoError, UsageError
+from lego.engine.evaluate import batch_outputs, coverage, eval_loader
 from lego.viz.figures import part_summary
 
 

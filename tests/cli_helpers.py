@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from lego.cli import main
+from lego.commands.cli import main
 
 
 def run(capsys, *argv):

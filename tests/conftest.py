@@ -29,8 +29,8 @@ def data(request, tmp_path_factory):
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
     """An untrained `tiny` model.pt."""
-    from lego.checkpoint import save_model
-    from lego.config import resolve
+    from lego.engine.checkpoint import save_model
+    from lego.base.config import resolve
     from lego.model import build_model
 
     cfg = resolve("tiny")

@@ -18,7 +18,8 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from lego import ablations, measure, plan, workflow
+from lego.experiments import ablations, measure, plan
+from lego.commands import workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = {  # executed in this order
@@ -127,7 +128,7 @@ def test_each_notebook_ends_with_a_discussion_of_its_numbers(executed):
 
 
 def test_tables_from_the_executed_runs(executed):
-    from lego import collect
+    from lego.experiments import collect
 
     results = executed["query_count"][0].run_dir.parent.parent
     collect.collect(results)
@@ -159,5 +160,5 @@ def test_parameters_cell(name):
     config_cell = nb.cells[i + 1].source
     assert f'plan.ablation_config("{name}", PRESET, {ablations.ABLATIONS[name].param}' in config_cell
     code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
-    assert "from lego import" in code and "LEGO_TINY" in code and "\nclass " not in code
+    assert "from lego.experiments import" in code and "LEGO_TINY" in code and "\nclass " not in code
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")

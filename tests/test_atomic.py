@@ -2,7 +2,7 @@
 
 import pytest
 
-from lego import atomic
+from lego.base import atomic
 
 
 def test_write_replaces_and_leaves_no_temporary_file(tmp_path):

@@ -7,7 +7,7 @@ import pytest
 
 from lego.data import camera
 from lego.data.camera import View
-from lego.errors import DataError
+from lego.base.errors import DataError
 
 
 def reference_extrinsic(azimuth, elevation, distance):

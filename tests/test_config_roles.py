@@ -1,5 +1,5 @@
 """Every config field declares its role once; the lists that decide what a checkpoint, a resume and a
-cached model must agree on are derived from those roles (lego.config)."""
+cached model must agree on are derived from those roles (lego.base.config)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 import torch
 from PIL import Image
 
-from lego import config as C
-from lego.checkpoint import load_model, save_model
-from lego.cli import main
-from lego.errors import UsageError
+from lego.base import config as C
+from lego.engine.checkpoint import load_model, save_model
+from lego.commands.cli import main
+from lego.base.errors import UsageError
 from lego.model import build_model
 
 # A value other than the tiny preset's for every field that is not a model field (str fields need one

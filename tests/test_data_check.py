@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 from data_fixtures import make_r2n2_dataset
-from lego.cli import main
+from lego.commands.cli import main
 from lego.data.binvox import encode_binvox
 
 TID = "03001627"

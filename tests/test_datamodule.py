@@ -4,11 +4,11 @@ import pytest
 import torch
 
 from data_fixtures import make_r2n2_dataset
-from lego.config import resolve
+from lego.base.config import resolve
 from lego.data.datamodule import ViewCountBatchSampler, make_loader
-from lego.lit import LegoDataModule
+from lego.engine.datamodules import LegoDataModule
 from lego.data.shapenet import ShapeNetDataset
-from lego.errors import DataError
+from lego.base.errors import DataError
 
 
 @pytest.fixture(scope="module")

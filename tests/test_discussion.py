@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from lego import ablations, atomic, collect, discussion, plan
-from lego.discussion import Comparison
+from lego.experiments import ablations, collect, discussion, plan
+from lego.base import atomic
+from lego.experiments.discussion import Comparison
 
 
 def _run(results, value, seed: int, iou4: float) -> None:

@@ -10,10 +10,10 @@ import pytest
 import torch
 from PIL import Image
 
-from lego.checkpoint import load_model, save_model
-from lego.config import resolve
-from lego.evaluate import evaluate, volumes_for_views, write_results
-from lego.views import parse_views
+from lego.engine.checkpoint import load_model, save_model
+from lego.base.config import resolve
+from lego.engine.evaluate import evaluate, volumes_for_views, write_results
+from lego.base.views import parse_views
 from lego.model import build_model
 
 
@@ -77,7 +77,7 @@ def test_parse_views():
 
 
 def test_checkpoint_round_trip_and_preset_check(tiny):
-    from lego.errors import UsageError
+    from lego.base.errors import UsageError
 
     model, cfg, path = tiny
     raw = torch.load(path, weights_only=True)
@@ -90,8 +90,8 @@ def test_checkpoint_round_trip_and_preset_check(tiny):
 
 
 def test_baselines(data):
-    from lego.baselines import THRESHOLDS, evaluate_baselines, load_grids
-    from lego.metrics import iou
+    from lego.jobs.baselines import THRESHOLDS, evaluate_baselines, load_grids
+    from lego.compute.metrics import iou
 
     res = evaluate_baselines(data, tau=0.3, with_fscore=False)
     train, _ = load_grids(data, "train")
@@ -107,7 +107,7 @@ def test_baselines(data):
 
 
 def test_predict_writes_grid_mesh_and_parts(tiny, tmp_path):
-    from lego.cli import main
+    from lego.commands.cli import main
     from lego.data.binvox import read_binvox
 
     _, cfg, path = tiny
@@ -134,7 +134,7 @@ def test_predict_input_matches_test_pipeline(tmp_path):
     """A 137px RGBA rendering gives the same model input as the eval dataset's pipeline."""
     from lego.commands.predict import images_to_input, read_image
     from lego.data import transforms as T
-    from lego.data.shapenet import read_rendering
+    from lego.data.layout import read_rendering
 
     rgba = np.zeros((137, 137, 4), np.uint8)
     rgba[30:100, 40:90] = (120, 50, 220, 255)

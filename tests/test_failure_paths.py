@@ -26,9 +26,9 @@ from cli_helpers import assert_one_line, run, sigint_as_default
 from data_fixtures import make_r2n2_dataset
 from PIL import Image
 
-from lego.checkpoint import save_model
-from lego.cli import main
-from lego.config import resolve
+from lego.engine.checkpoint import save_model
+from lego.commands.cli import main
+from lego.base.config import resolve
 from lego.model import build_model
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
@@ -68,7 +68,7 @@ def test_lightning_values_pass(override):
 
 
 def test_accepted_values_are_lightnings():
-    """The lists in lego.config are Lightning's own (so a Lightning upgrade that changes them fails here)."""
+    """The lists in lego.base.config are Lightning's own (so a Lightning upgrade that changes them fails here)."""
     from lightning_fabric.connector import (
         _PRECISION_INPUT_STR,
         _PRECISION_INPUT_STR_ALIAS,
@@ -76,7 +76,7 @@ def test_accepted_values_are_lightnings():
     from pytorch_lightning.accelerators import AcceleratorRegistry
     from pytorch_lightning.strategies import StrategyRegistry
 
-    from lego.config import ACCELERATORS, PRECISIONS, STRATEGIES
+    from lego.base.config import ACCELERATORS, PRECISIONS, STRATEGIES
 
     assert set(PRECISIONS) == set(typing.get_args(_PRECISION_INPUT_STR)) | set(typing.get_args(_PRECISION_INPUT_STR_ALIAS))
     assert set(STRATEGIES) == {"auto", *StrategyRegistry.available_strategies()}
@@ -188,9 +188,9 @@ def test_summary_line_printed_by_rank_zero_only(capsys, monkeypatch, data, tmp_p
     """Under DDP every rank runs the command; only rank zero prints the final JSON line."""
     from pytorch_lightning.utilities import rank_zero_only
 
-    import lego.train
+    import lego.engine.train
 
-    monkeypatch.setattr(lego.train, "fit", lambda cfg, data_root, out, **kw: Path(out) / "model.pt")
+    monkeypatch.setattr(lego.engine.train, "fit", lambda cfg, data_root, out, **kw: Path(out) / "model.pt")
     printed = []
     for rank in (0, 1):
         monkeypatch.setattr(rank_zero_only, "rank", rank)
@@ -213,8 +213,8 @@ def test_jpeg_named_png_is_refused_everywhere(capsys, data, tmp_path, ckpt):
     """One rule for data check, train and eval: renderings are RGBA (alpha marks the background)."""
     import shutil
 
-    from lego.data.shapenet import read_rendering
-    from lego.errors import DataError
+    from lego.data.layout import read_rendering
+    from lego.base.errors import DataError
 
     root = tmp_path / "jpeg"
     shutil.copytree(data, root)

@@ -134,16 +134,16 @@ def test_models_listed_twice_are_refused_by_train_and_eval(capsys, data, tmp_pat
 
 # ---------------------------------------------------------------------------- item 7: undefined results
 def test_undefined_results_are_null_with_a_warning(capsys, monkeypatch, data, tmp_path, ckpt):
-    import lego.evaluate
+    import lego.engine.evaluate
 
-    real = lego.evaluate.evaluate
+    real = lego.engine.evaluate.evaluate
 
     def with_nan(*args, **kwargs):
         results = real(*args, **kwargs)
         results["overall"]["1"]["block_coverage"] = float("nan")
         return results
 
-    monkeypatch.setattr(lego.evaluate, "evaluate", with_nan)
+    monkeypatch.setattr(lego.engine.evaluate, "evaluate", with_nan)
     out = tmp_path / "r.json"
     code, err, stdout = run(capsys, "eval", "--ckpt", ckpt, "--data", data, "--views", "1", "--no-fscore",
                             "--device", "cpu", "--out", out)

@@ -1,5 +1,5 @@
 """Sizes and environments that used to end in allocation tracebacks or downloads (issue 25, item 7): config sizes
-are bounded (lego.config.UPPER_BOUNDS) and a model whose weights would not fit in memory is refused before it is
+are bounded (lego.base.config.UPPER_BOUNDS) and a model whose weights would not fit in memory is refused before it is
 allocated; `data synth` bounds --objects-per-category and refuses the file-system root; pretrained_backbone
 offline is one line saying where the ImageNet weights go; `info` never downloads them.
 """
@@ -13,7 +13,7 @@ import pytest
 import torch
 from cli_helpers import assert_one_line, run
 
-from lego.config import resolve
+from lego.base.config import resolve
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
 VGG = ["--set", "backbone=vgg16", "--set", "image_size=64", "--set", "pretrained_backbone=true"]

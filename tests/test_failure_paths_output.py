@@ -9,7 +9,7 @@ import os
 import subprocess
 import sys
 
-from lego.progress import Lines
+from lego.base.progress import Lines
 
 
 def _run(*argv: str, cwd) -> subprocess.CompletedProcess:

@@ -12,13 +12,12 @@ import struct
 import zlib
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from cli_helpers import assert_one_line, run
 
-from lego.data.binvox import encode_binvox, read_binvox
-from lego.errors import DataError
+from lego.data.binvox import read_binvox
+from lego.base.errors import DataError
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
 
@@ -87,7 +86,7 @@ def _header_only_png(path: Path, side: int) -> None:
 def test_renderings_share_predicts_pixel_cap(capsys, monkeypatch, data, tmp_path, ckpt):
     import PIL.Image
 
-    from lego.data.shapenet import read_rendering
+    from lego.data.layout import read_rendering
 
     monkeypatch.setattr(PIL.Image, "MAX_IMAGE_PIXELS", None)  # PIL's own bomb check off: ours must hold alone
     root = _copy(data, tmp_path, "big")

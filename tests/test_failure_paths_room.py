@@ -14,8 +14,8 @@ import sys
 import pytest
 from cli_helpers import assert_one_line, run
 
-from lego import atomic
-from lego.errors import WriteError
+from lego.base import atomic
+from lego.base.errors import WriteError
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_FSIZE")
 
@@ -61,15 +61,15 @@ def test_a_full_disk_is_one_line(capsys, monkeypatch, data, tmp_path, code, word
             raise OSError(code, os.strerror(code))
     assert not target.exists() and not list(tmp_path.iterdir())
 
-    import lego.evaluate
+    import lego.engine.evaluate
 
     def full(*args, **kwargs):
-        raise OSError(code, os.strerror(code), str(target))  # a write outside lego.atomic
+        raise OSError(code, os.strerror(code), str(target))  # a write outside lego.base.atomic
 
-    monkeypatch.setattr(lego.evaluate, "write_results", full)
-    monkeypatch.setattr(lego.evaluate, "evaluate", lambda *a, **k: {"overall": {}})
-    from lego.checkpoint import save_model
-    from lego.config import resolve
+    monkeypatch.setattr(lego.engine.evaluate, "write_results", full)
+    monkeypatch.setattr(lego.engine.evaluate, "evaluate", lambda *a, **k: {"overall": {}})
+    from lego.engine.checkpoint import save_model
+    from lego.base.config import resolve
     from lego.model import build_model
 
     cfg = resolve("tiny")

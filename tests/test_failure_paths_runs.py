@@ -1,5 +1,5 @@
 """Nothing lost, nothing orphaned (issue 25, items 1, 5 and 6): every check of `train` runs before any file of its
-run folder changes (lego.run_folder), the folder is locked for the run's life, and --resume trusts the
+run folder changes (lego.engine.run_folder), the folder is locked for the run's life, and --resume trusts the
 checkpoint's own config, not config.json.
 
 A finished two-step run is made once per module; each test copies it, so every test sees the same run.
@@ -19,9 +19,9 @@ import torch
 from cli_helpers import assert_one_line, run
 from PIL import Image
 
-from lego import atomic
-from lego.config import resolve
-from lego.train import fit
+from lego.base import atomic
+from lego.base.config import resolve
+from lego.engine.train import fit
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
 SHORT = ["--set", "max_steps=2", "--set", "val_every_steps=1"]
@@ -105,7 +105,7 @@ def test_overwrite_keeps_the_old_run_when_a_train_file_is_bad(capsys, data, old_
 
 def test_uncached_splits_are_checked_file_by_file(capsys, monkeypatch, data, old_run, tmp_path):
     """A split too large for the in-memory cache is not decoded up front: each file's header is read instead."""
-    from lego import lit
+    from lego.engine import lit
 
     monkeypatch.setattr(lit, "DEFAULT_CACHE_LIMIT", 0)
     root = _broken(data, tmp_path, "rgb-png")
@@ -119,7 +119,7 @@ def test_uncached_splits_are_checked_file_by_file(capsys, monkeypatch, data, old
 # ---------------------------------------------------------------------------- item 5: one process per run folder
 HOLD = textwrap.dedent("""
     import sys, time
-    from lego import atomic
+    from lego.base import atomic
     handle = atomic.try_lock(sys.argv[1])
     print("locked" if handle else "busy", flush=True)
     time.sleep(120)

@@ -1,7 +1,7 @@
 """Every stop honest (issue 25, item 3): SIGTERM (kill, SLURM's time limit, preemption, scancel) and SIGINT stop
 `train` after the current batch with a non-zero exit status (143, 130), one line naming the step, the last
-checkpoint and the resume command, and no finished run left behind; `lego.train.fit` raises `Interrupted`,
-so a caller (`lego.model_cache.train_or_load`) never takes a stopped run for a finished one.
+checkpoint and the resume command, and no finished run left behind; `lego.engine.train.fit` raises `Interrupted`,
+so a caller (`lego.jobs.model_cache.train_or_load`) never takes a stopped run for a finished one.
 
 The subprocess test sends a real SIGTERM to a real `python -m lego train`; the others send signals to this
 process from inside a training step, so they are fast. Every process a test starts is ended in a `finally`.
@@ -21,10 +21,10 @@ import pytest
 import torch
 from cli_helpers import assert_one_line, run
 
-from lego.config import resolve
-from lego.errors import Interrupted
-from lego.lit import LitLegoFormer
-from lego.train import fit
+from lego.base.config import resolve
+from lego.base.errors import Interrupted
+from lego.engine.lit import LitLegoFormer
+from lego.engine.train import fit
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals")
 
@@ -77,7 +77,7 @@ def test_sigterm_makes_fit_raise_and_writes_no_finished_model(monkeypatch, data,
 
 
 def test_train_or_load_records_no_cache_entry_for_a_stopped_training(monkeypatch, data, tmp_path):
-    from lego import model_cache
+    from lego.jobs import model_cache
 
     _signal_at_step(monkeypatch, 1, signal.SIGTERM)
     cfg = resolve("tiny", ["accelerator=cpu", "max_steps=50", "val_every_steps=100"])

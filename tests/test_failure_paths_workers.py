@@ -22,7 +22,7 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR
 DRIVER = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from lego import metrics
+    from lego.compute import metrics
     grids = np.zeros((4, 8, 8, 8), bool)
     grids[:, 2:5, 2:5, 2:5] = True
     metrics.fscore(grids, grids)

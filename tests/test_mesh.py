@@ -5,9 +5,9 @@ import pytest
 import trimesh
 
 import data_fixtures
-from lego.errors import UsageError
-from lego.mesh import export_mesh, voxels_to_mesh
-from lego.metrics import surface_triangles
+from lego.base.errors import UsageError
+from lego.compute.mesh import export_mesh, voxels_to_mesh
+from lego.compute.metrics import surface_triangles
 
 N = 16
 

@@ -12,8 +12,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 import data_fixtures
-from lego.errors import UsageError
-from lego.metrics import close_flags, fscore, fscore_points, iou, sample_surface, surface_triangles
+from lego.base.errors import UsageError
+from lego.compute.metrics import close_flags, fscore, fscore_points, iou, sample_surface, surface_triangles
 
 N = 32
 
@@ -205,7 +205,7 @@ def test_the_fscore_pool_workers_end_on_sigterm_whatever_their_parent_installed(
     # a worker would be interrupted at random points by the pool's terminate() instead of ending
     import signal
 
-    from lego import metrics
+    from lego.compute import metrics
 
     monkeypatch.setattr(metrics, "_POOL", None)
     if len(os.sched_getaffinity(0)) < 2:

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from lego.config import PRESETS, SCHEMES, LegoConfig, resolve
-from lego.errors import ConfigError
+from lego.base.config import PRESETS, SCHEMES, LegoConfig, resolve
+from lego.base.errors import ConfigError
 from lego.model import build_model, compose_volume, count_parameters, part_volumes
 from lego.model.schemes import causal_mask, no_self_mask, patches_to_volume, volume_to_patches
 
@@ -237,7 +237,7 @@ def test_gradients_reach_every_trainable_parameter():
 
 
 def test_clipped_mse_from_the_sum_equals_mse_of_the_clipped_volume():
-    from lego.losses import clipped_mse_loss, mse_loss
+    from lego.compute.losses import clipped_mse_loss, mse_loss
 
     torch.manual_seed(0)
     z, y, x = (torch.rand(3, 8, 8, dtype=torch.float64, requires_grad=True) for _ in range(3))
@@ -291,8 +291,8 @@ def test_a_preset_is_not_shared_state():
 
 
 def test_overrides_parse_by_field_type_and_reject_bad_values():
-    from lego.config import apply_overrides, get_preset
-    from lego.errors import UsageError
+    from lego.base.config import apply_overrides, get_preset
+    from lego.base.errors import UsageError
 
     cfg = apply_overrides(get_preset("tiny"), ["n_queries=6", "lr=1", "share_layers=true", "scheme=naive_nar"])
     assert (cfg.n_queries, cfg.lr, cfg.share_layers, cfg.scheme) == (6, 1.0, True, "naive_nar")

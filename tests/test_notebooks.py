@@ -4,7 +4,7 @@ Executing them is the job of nbval: `LEGO_TINY=1 pytest --nbval-lax notebooks/` 
 Here: committed without outputs or execution counts; tutorials open with what the student will learn, end with
 exercises (collapsed solutions) and what they saw; no class definitions in the ablation notebooks; no `sys.path`
 tricks or `!pip` anywhere. And the statements of fact a tutorial makes with a number (the F-score threshold, the
-paper's numbers, step counts, the authors) are checked against their one source: lego.metrics, the transcribed
+paper's numbers, step counts, the authors) are checked against their one source: lego.compute.metrics, the transcribed
 paper tables, the presets.
 """
 
@@ -62,7 +62,7 @@ def tutorial_problems(nb) -> list[str]:
     if not re.search(r"^\s*(from|import) lego\b", code, re.M):
         out.append("no import from the lego package")
     if "is_tiny()" not in code and "LEGO_TINY" not in code:
-        out.append("does not read the LEGO_TINY switch (lego.tutorial.is_tiny)")
+        out.append("does not read the LEGO_TINY switch (lego.experiments.tutorial.is_tiny)")
     return out
 
 
@@ -122,7 +122,7 @@ def test_checks_catch_bad_notebooks():
 
     good = v4.new_notebook(cells=[
         v4.new_markdown_cell("# T\n**What you will learn**"),
-        v4.new_code_cell("from lego.tutorial import is_tiny\nTINY = is_tiny()\n    class Inline: pass"),
+        v4.new_code_cell("from lego.experiments.tutorial import is_tiny\nTINY = is_tiny()\n    class Inline: pass"),
         v4.new_markdown_cell("## What you saw"),
     ])
     assert stored_problems(good) == tutorial_problems(good) == ablation_problems(good) == []
@@ -189,7 +189,7 @@ def _markdown(name: str) -> str:
 
 def test_fscore_threshold_stated_as_lego_metrics_uses_it():
     """The F-score threshold is 0.01 of the unit cube (about a third of a 32^3 voxel), not '1% of the object size'."""
-    from lego.metrics import FSCORE_THRESHOLD
+    from lego.compute.metrics import FSCORE_THRESHOLD
 
     stated = {}
     for name in TUTORIALS:
@@ -205,14 +205,14 @@ def test_fscore_threshold_stated_as_lego_metrics_uses_it():
 def _paper_row(setting: str) -> dict:
     import pandas as pd
 
-    table = pd.read_csv(files("lego") / "paper_tables" / "training_view_counts.csv")
+    table = pd.read_csv(files("lego") / "experiments" / "paper_tables" / "training_view_counts.csv")
     rows = table[table["setting"] == setting]
     return {(m, int(v)): float(x) for m, v, x in zip(rows["metric"], rows["views"], rows["value"])}
 
 
 def test_04_compares_with_the_papers_model_trained_on_as_many_views():
     """04 trains on cfg.train_views views; the paper numbers it quotes must be that row of the training-view table."""
-    from lego.config import resolve
+    from lego.base.config import resolve
 
     train_views = resolve("small").train_views
     row = _paper_row(f"train_views={train_views}")
@@ -229,7 +229,7 @@ def test_04_compares_with_the_papers_model_trained_on_as_many_views():
 
 
 def test_readme_step_counts_are_the_notebooks():
-    from lego.config import resolve
+    from lego.base.config import resolve
 
     rows = {name: line for line in (ROOT / "README.md").read_text().splitlines()
             for name in TUTORIALS if line.startswith(f"| [{name}.ipynb]")}
@@ -251,7 +251,7 @@ def test_tutorials_name_all_four_authors():
 
 
 def test_03_says_where_each_augmentation_comes_from():
-    from lego.config import resolve
+    from lego.base.config import resolve
 
     text = _markdown("03_data")
     assert "Pix2Vox" in text and "public" in text
@@ -260,7 +260,7 @@ def test_03_says_where_each_augmentation_comes_from():
 
 
 def test_step_counts_in_04_and_05_are_the_presets():
-    from lego.config import resolve
+    from lego.base.config import resolve
 
     small, small_s = resolve("small").max_steps, resolve("small-s").max_steps
     assert f"{small:,} steps" in _markdown("04_legoformer_m")
@@ -278,8 +278,8 @@ def test_04_inline_legoformer_is_the_package_beyond_tiny(overrides):
     import torch.nn.functional as F
     from einops import rearrange
 
-    from lego.config import resolve
-    from lego.losses import mse_loss
+    from lego.base.config import resolve
+    from lego.compute.losses import mse_loss
     from lego.model import build_model
 
     cells = {c.get("id"): c.source for c in _read(ROOT / "04_legoformer_m.ipynb").cells}

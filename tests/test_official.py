@@ -32,12 +32,12 @@ from public_reference import (
 )
 from torch import nn
 
-from lego.checkpoint import load_model
-from lego.cli import main
-from lego.config import get_preset
-from lego.errors import ConfigError
+from lego.engine.checkpoint import load_model
+from lego.commands.cli import main
+from lego.base.config import get_preset
+from lego.base.errors import ConfigError
 from lego.model.positional import patch_encoding, patch_tokens
-from lego.official import (
+from lego.engine.official import (
     RestrictedUnpickler,
     import_official,
     load_official,
@@ -263,7 +263,7 @@ def test_every_key_mapped_at_published_widths(tmp_path):
         shapes = public_shapes(variant, get_preset(f"paper-{variant}"))
         state = OrderedDict((k, torch.zeros(()).expand(s)) for k, s in shapes.items())
         ckpt = write_public(tmp_path / f"{variant}.ckpt", variant, None, state=state)
-        from lego.official import map_state_dict, public_state_dict
+        from lego.engine.official import map_state_dict, public_state_dict
 
         mapped = map_state_dict(public_state_dict(safe_load(ckpt), ckpt), variant, official_config(variant), ckpt)
         assert len(mapped) == len(shapes)
@@ -472,9 +472,9 @@ def test_public_views_are_eval_py_random_samples():
 def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     from data_fixtures import make_r2n2_dataset
 
-    from lego.config import resolve
+    from lego.base.config import resolve
     from lego.model import build_model
-    from lego.official import evaluate_public
+    from lego.engine.official import evaluate_public
 
     root = make_r2n2_dataset(tmp_path / "r2n2", n_train=1, n_val=1, n_test=2)
     cfg = dataclasses.replace(resolve("tiny"), eval_pipeline="public")
@@ -484,7 +484,7 @@ def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     assert one["overall"]["1"]["n"] == 3 and one["per_object"][0]["iou"]["1"] == res["per_object"][0]["iou"]["1"]
     assert res["overall"]["1"]["n"] == 6 and set(res["views"]) == {1, 2}
     assert all(set(r["iou"]) == {"1", "2"} for r in res["per_object"])
-    from lego.evaluate import evaluate
+    from lego.engine.evaluate import evaluate
 
     via_eval = evaluate(model, cfg, root, [1, 2], with_fscore=False, per_object=True)  # eval dispatches on the config
     assert [r["iou"] for r in via_eval["per_object"]] == [r["iou"] for r in res["per_object"]]

@@ -12,8 +12,8 @@ DATA_OBJECTS = (1, 2, 1)
 
 
 def test_reports_the_evaluations_block_coverage(data, ckpt):
-    from lego.checkpoint import load_model
-    from lego.evaluate import evaluate
+    from lego.engine.checkpoint import load_model
+    from lego.engine.evaluate import evaluate
 
     out = subprocess.run([sys.executable, str(SCRIPT), "--ckpt", str(ckpt), "--data", str(data), "--split", "val",
                           "--views", "2"], capture_output=True, text=True, check=True).stdout

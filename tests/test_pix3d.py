@@ -7,7 +7,7 @@ import torch
 
 from data_fixtures import make_pix3d_dataset
 from lego.data.pix3d import Pix3DDataset, downsample_voxels, segment_and_crop
-from lego.errors import DataError
+from lego.base.errors import DataError
 
 BG = (240 / 255 - 0.5) / 0.5
 

@@ -1,4 +1,4 @@
-"""The plan and the tables: grids, run ids and model keys (`lego.plan`), the shared model cache, the
+"""The plan and the tables: grids, run ids and model keys (`lego.experiments.plan`), the shared model cache, the
 report job's success / failure / timeout with papermill, the run record, the collector on hand-made run
 folders, and the transcribed paper tables.
 
@@ -19,10 +19,14 @@ import nbformat
 import pytest
 
 from data_fixtures import write_fake_ablation_notebook
-from lego import ablations, atomic, collect, fingerprint, jobs, measure, model_cache, plan, views
-from lego.plan import Plan, Settings
-from lego.cli import main
-from lego.errors import DataError, UsageError
+from lego.experiments import ablations, collect, measure, plan
+from lego.base import atomic, views
+from lego.compute import fingerprint
+from lego.experiments import tasks as jobs
+from lego.jobs import model_cache
+from lego.experiments.plan import Plan, Settings
+from lego.commands.cli import main
+from lego.base.errors import DataError, UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = collect.PAPER_DIR
@@ -66,9 +70,13 @@ def test_run_id_and_hash():
 def test_configs_share_the_base_model(fake_data):
     key = lambda abl, v: fingerprint.model_key(plan.ablation_config(abl, "tiny", v), fake_data)  # noqa: E731
     base = key("query_count", 12)
-    assert key("train_views", 4) == key("weight_sharing", False) == key("decoding_schemes", "lego") == base
+    assert key("train_views", 4) == key("decoding_schemes", "lego") == base
     assert key("main_results", "m") == key("train_views", 8) != base
-    assert len({base, key("query_count", 2), key("weight_sharing", True), key("decoding_schemes", "naive")}) == 4
+    assert len({base, key("query_count", 2), key("weight_sharing", False), key("weight_sharing", True),
+                key("decoding_schemes", "naive")}) == 5
+    for shared in (False, True):  # both weight-sharing arms are deeper than the shared setup, and differ only in sharing
+        arm = plan.ablation_config("weight_sharing", "tiny", shared)
+        assert (arm.n_enc_layers, arm.n_dec_layers, arm.share_layers) == (4, 4, shared)
     s = plan.ablation_config("main_results", "tiny", "s")
     assert (s.variant, s.train_views, s.n_queries) == ("s", 1, 12)
     assert plan.eval_views_for(s, "1,2,4") == [1]
@@ -94,14 +102,14 @@ def test_plan_trains_each_unique_model_once(fake_data, tmp_path):
     p = Plan.build(Settings("tiny", str(fake_data), tmp_path / "results", models=str(tmp_path / "models")))
     runs = p.runs
     assert len(runs) == 7 + 4 + 2 + 4 + 2
-    assert len({r.model_key for r in runs}) == len(p.models) == 15  # 19 runs, 4 reuse a model another table trains
+    assert len({r.model_key for r in runs}) == len(p.models) == 16  # 19 runs, 3 reuse a model another table trains
     assert len({r.run_dir for r in runs}) == 19
     assert sorted(n for m in p.models.values() for n in m.runs) == sorted(r.name for r in runs)
     base = p.models[p.run(runs[5].name).model_key]  # query_count q12: the shared ablation model
     assert len(base.runs) == 4 and base.folder == tmp_path / "models" / base.key and base.eval_views == list(views.DEFAULT_VIEWS)
     assert p.models[runs[-1].model_key].eval_views == [1]  # -S: one view
     # the jobs rebuild the same plan from the sweep's arguments: the same ids and keys
-    from lego.cli import build_parser
+    from lego.commands.cli import build_parser
     from lego.commands.job import settings_from_args
 
     args = build_parser().parse_args(["job", "model", base.key, *p.settings.args()])
@@ -127,10 +135,10 @@ def test_tiny_settings_shrink(tmp_path):
 
 # ------------------------------------------------------------------------------------ the model cache
 def fake_training(monkeypatch) -> list:
-    """lego.stem.fit_with_stem (the stem, then lego.train.fit) writes a stand-in model.pt and records (cfg, resume);
+    """lego.engine.stem.fit_with_stem (the stem, then lego.engine.train.fit) writes a stand-in model.pt and records (cfg, resume);
     loading returns "model"."""
-    import lego.checkpoint
-    import lego.stem
+    import lego.engine.checkpoint
+    import lego.engine.stem
 
     calls = []
 
@@ -140,9 +148,9 @@ def fake_training(monkeypatch) -> list:
         (Path(out_dir) / "model.pt").write_text("weights")
         return Path(out_dir) / "model.pt"
 
-    monkeypatch.setattr(lego.stem, "fit_with_stem", fake_fit)
-    monkeypatch.setattr(lego.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
-    monkeypatch.setattr(lego.checkpoint, "checkpoint_info", lambda path: {"global_step": 7})
+    monkeypatch.setattr(lego.engine.stem, "fit_with_stem", fake_fit)
+    monkeypatch.setattr(lego.engine.checkpoint, "load_model", lambda path, expected=None: ("model", expected))
+    monkeypatch.setattr(lego.engine.checkpoint, "checkpoint_info", lambda path: {"global_step": 7})
     return calls
 
 
@@ -167,8 +175,8 @@ def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch)
 
 def test_a_tutorial_reuses_the_model_the_sweep_trained(fake_data, tmp_path, monkeypatch):
     """notebook 04's `resolve("small")` is the ablations' shared model: one training serves both."""
-    from lego.config import resolve
-    from lego.tutorial import ensure_checkpoint
+    from lego.base.config import resolve
+    from lego.experiments.tutorial import ensure_checkpoint
 
     calls = fake_training(monkeypatch)
     monkeypatch.setenv("LEGO_RUNS_DIR", str(tmp_path / "runs"))
@@ -187,7 +195,9 @@ def test_data_fingerprint_names_a_missing_dataset(tmp_path):
 
 # ------------------------------------------------------------------------------------ the report job
 FAKE = '''import json, os
-from lego import atomic, fingerprint, plan
+from lego.base import atomic
+from lego.compute import fingerprint
+from lego.experiments import plan
 RUN = plan.run_identity("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED, EVAL_VIEWS=EVAL_VIEWS,
                         MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
 if SHARE_LAYERS:
@@ -246,7 +256,7 @@ def test_failed_report_is_recorded_and_a_finished_one_is_done(fake_data, fake_no
     atomic.write_json(shared.run_dir / "status.json", {**status, "status": "failed", "params_hash": "other"})
     assert shared.status() == "pending"
     # the run record: one invocation, then a later one keeps the first in its history
-    from lego.run_record import run_record, write_run_record
+    from lego.experiments.run_record import run_record, write_run_record
 
     record = run_record(p, started=time.time() - 60, executor="local", cores=2)
     write_run_record(record, p.settings.results)
@@ -438,7 +448,7 @@ def test_cli(fake_data, tmp_path, capsys):
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--results", str(tmp_path / "r"),
                  "--models", str(tmp_path / "m"), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "19 runs, 15 distinct models (15 to train)" in out and "pending" in out
+    assert "19 runs, 16 distinct models (16 to train)" in out and "pending" in out
     assert main(["sweep", "--preset", "tiny", "--data", str(tmp_path / "nope")]) == 1
     assert "ShapeNet.json is missing" in capsys.readouterr().err
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--only", "bogus", "--dry-run"]) == 2
@@ -485,7 +495,7 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
                 "wall_seconds_total": 1.0,
                 "runs_total": 1, "runs_ok": 1, "runs_failed": 0, "models_trained": 1, "runs": [row]}
 
-    from lego.run_record import write_run_record
+    from lego.experiments.run_record import write_run_record
 
     write_run_record(record("train_views", "tv4-seed0-a"), results)
     write_run_record(record("query_count", "q12-seed0-b"), results)  # as `sweep --only query_count`

@@ -9,8 +9,9 @@ import torch
 
 from data_fixtures import DEFAULT_CATEGORIES, make_r2n2_dataset
 from lego.data.binvox import read_binvox
-from lego.data.shapenet import ShapeNetDataset, eval_dataset, list_objects, read_rendering
-from lego.errors import DataError, UsageError
+from lego.data.shapenet import ShapeNetDataset, eval_dataset, list_objects
+from lego.data.layout import read_rendering
+from lego.base.errors import DataError, UsageError
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The pretrained stem (stem="pretrained", lego.stem): cache, features, training on them, block coverage."""
+"""The pretrained stem (stem="pretrained", lego.engine.stem): cache, features, training on them, block coverage."""
 
 from __future__ import annotations
 
@@ -11,14 +11,13 @@ import torch
 from torch.testing import assert_close
 
 from data_fixtures import make_r2n2_dataset
-from lego.checkpoint import load_model
-from lego.config import resolve
+from lego.engine.checkpoint import load_model
+from lego.base.config import resolve
 from lego.data import transforms as T
 from lego.data.shapenet import ShapeNetDataset
-from lego.errors import ConfigError, DataError
-from lego.metrics import block_coverage
-from lego.stem import FeatureDataset, ensure_stem, fit_with_stem, pretraining_config
-from lego.train import fit
+from lego.base.errors import ConfigError, DataError
+from lego.compute.metrics import block_coverage
+from lego.engine.stem import FeatureDataset, ensure_stem, fit_with_stem, pretraining_config
 
 OVERRIDES = ["stem=pretrained", "stem_steps=2", "max_steps=3", "batch_size=4", "val_every_steps=100"]
 KW = dict(preset="tiny", progress=False, model_summary=False)
@@ -147,7 +146,7 @@ def test_trained_model_holds_the_frozen_stem_and_evaluates(trained, stem, cfg, d
     saved = json.loads((trained.parent / "config.json").read_text())
     assert saved["stem"]["stem_hash"] == stem.stem_hash
 
-    from lego.evaluate import evaluate
+    from lego.engine.evaluate import evaluate
 
     results = evaluate(model, got, data, [1, 2], with_fscore=False, device="cpu")
     assert 0.0 <= results["overall"]["2"]["iou"] <= 1.0
@@ -165,15 +164,15 @@ def test_forward_on_images_equals_decode_of_cached_features(trained, stem, cfg, 
 
 
 def test_evaluating_on_cached_test_features_equals_the_images(trained, stem, cfg, data, cache, tmp_path, monkeypatch):
-    from lego.evaluate import evaluate
-    from lego.model_cache import cached_test_features, evaluate_model
+    from lego.engine.evaluate import evaluate
+    from lego.jobs.model_cache import cached_test_features, evaluate_model
 
     model, got = load_model(trained)
     assert not (stem.folder / "features-test.json").exists()  # made by the first evaluation that needs them
     features = cached_test_features(model, got, data, cache)
     assert features is not None and features.split == "test" and (stem.folder / "features-test.npy").is_file()
     on_images = evaluate(model, got, data, [1, 3], device="cpu", per_object=True)
-    from lego.evaluate import evaluate_features
+    from lego.engine.evaluate import evaluate_features
 
     on_features = evaluate_features(model, got, features, [1, 3], data_root=data, per_object=True)
     assert on_features["meta"]["inputs"] == "cached stem features" and "inputs" not in on_images["meta"]

@@ -9,11 +9,11 @@ import pytest
 import pytorch_lightning as pl
 import torch
 
-from lego.config import resolve
-from lego.errors import ConfigError
-from lego.lit import LitLegoFormer, lr_factor
-from lego.losses import NonFiniteLossError
-from lego.train import fit
+from lego.base.config import resolve
+from lego.base.errors import ConfigError
+from lego.engine.lit import LitLegoFormer, lr_factor
+from lego.compute.losses import NonFiniteLossError
+from lego.engine.train import fit
 
 # 9 training objects, batch 4 -> 2 batches per epoch, so step 3 and step 5 are mid-epoch
 BASE = ["batch_size=4", "val_every_steps=3", "log_every_steps=1", "train_views=0", "train_views_low=1",
@@ -177,7 +177,7 @@ class RawWeights(pl.Callback):
 
 
 def test_weight_average_is_what_training_delivers(data, tmp_path):
-    from lego.checkpoint import load_model
+    from lego.engine.checkpoint import load_model
 
     decay = 0.3  # below the warm-up's (1 + n) / (10 + n) from the third update on
     raw = RawWeights()
@@ -200,7 +200,7 @@ def test_weight_average_is_what_training_delivers(data, tmp_path):
 def test_run_folder_contents(data, tmp_path):
     import json
 
-    from lego.checkpoint import load_model
+    from lego.engine.checkpoint import load_model
 
     path = fit(resolve("tiny", ["batch_size=4", "max_steps=2", "val_every_steps=1"]), data, tmp_path / "r", **KW)
     saved = json.loads((tmp_path / "r" / "config.json").read_text())
@@ -212,7 +212,7 @@ def test_run_folder_contents(data, tmp_path):
 
 
 def test_nan_loss_stops_with_step(data, tmp_path, monkeypatch, capsys):
-    from lego.cli import main
+    from lego.commands.cli import main
     from lego.model.legoformer import LegoFormer
 
     forward = LegoFormer.forward

@@ -1,7 +1,7 @@
 """Static checks of tutorial 2 (notebooks/02_blocks.ipynb) beyond the shape every tutorial has (test_notebooks.py).
 
 Its statements about what blocks can express are asserted inside the notebook (nbval runs it); here: the threshold it
-quotes is the one lego.config uses, its numbers are measured rather than typed, and the claims issue 24 retracted
+quotes is the one lego.base.config uses, its numbers are measured rather than typed, and the claims issue 24 retracted
 (a sphere "stays approximate", "no single outer product is an L", fits that "saturate", a six-block chair) stay out.
 """
 
@@ -21,13 +21,13 @@ def _cells(kind: str) -> list[str]:
 
 
 def test_tau_is_lego_configs():
-    from lego.config import resolve
+    from lego.base.config import resolve
 
     tau = resolve("paper-m").threshold
     stated = {float(v) for v in re.findall(r"(?:\\tau|τ)\s*=\s*(0\.\d+)", "\n".join(_cells("markdown")))}
-    assert stated == {tau}, f"02 states tau = {sorted(stated)}; lego.config's threshold is {tau}"
+    assert stated == {tau}, f"02 states tau = {sorted(stated)}; lego.base.config's threshold is {tau}"
     code = "\n".join(_cells("code"))
-    assert re.search(r"^TAU = PAPER\.threshold\b", code, re.M), "02 must read tau from lego.config, not type it"
+    assert re.search(r"^TAU = PAPER\.threshold\b", code, re.M), "02 must read tau from lego.base.config, not type it"
     pin = "assert (N, TAU, PAPER.n_queries) == (32, 0.3, 12)"  # the one line that pins the quoted value
     typed = [line for line in code.splitlines() if re.search(r"\b0\.3\b", line) and not line.startswith(pin)]
     assert typed == [], f"02's code types tau instead of using TAU: {typed}"

@@ -29,7 +29,9 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PO
 
 WORK = textwrap.dedent('''
     import json, os, subprocess, sys, time
-    from lego import atomic, fingerprint, plan
+    from lego.base import atomic
+    from lego.compute import fingerprint
+    from lego.experiments import plan
     counter = os.path.join(MODEL_CACHE, "executions.txt")
     with open(counter, "a") as f:
         f.write(RUN_DIR + "\\n")

@@ -26,11 +26,31 @@ def register(sub) -> None:
 
 
 def run_synth(args) -> int:
+    """`python -m lego data synth --out DIR --preset NAME --seed S [--workers K] [--objects-per-category N]`."""
+    import time
+
+    from lego.base.errors import UsageError
     from lego.commands.preflight import writable_folder
-    from lego.data.synth import run
+    from lego.data import taxonomy
+    from lego.data.synth import PRESETS, generate, is_current
 
     writable_folder(args.out)  # before generating anything
-    return run(args)
+    if args.objects_per_category is not None:
+        n = args.objects_per_category
+    elif args.preset in PRESETS:
+        n = PRESETS[args.preset]
+    else:
+        raise UsageError(f"--preset {args.preset!r}: unknown dataset preset, expected one of {', '.join(PRESETS)}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: expected at least 1")
+    total = n * len(taxonomy.CATEGORIES)
+    if is_current(args.out, n, args.seed):
+        print(f"{args.out}: already holds these {total} objects ({n} per category, seed {args.seed}); nothing to do")
+        return 0
+    start = time.perf_counter()
+    root = generate(args.out, n, args.seed, args.workers)
+    print(f"{root}: {total} objects ({n} per category, seed {args.seed}) in {time.perf_counter() - start:.1f} s")
+    return 0
 
 
 def run_check(args) -> int:

@@ -1,14 +1,14 @@
 """`python -m lego eval --ckpt CKPT --data DIR --views 1,2,3,4,5,8,12,16,20 --out FILE.json`.
 
 IoU at tau and F-score@1% per category and overall, for each view count; writes FILE.json,
-FILE.csv and FILE.md (see lego.evaluate). `--baseline` instead scores the trivial baselines
-(mean training grid, per-category mean grid; lego.baselines) and needs no checkpoint.
+FILE.csv and FILE.md (see lego.engine.evaluate). `--baseline` instead scores the trivial baselines
+(mean training grid, per-category mean grid; lego.jobs.baselines) and needs no checkpoint.
 """
 
 from __future__ import annotations
 
 
-from lego.cli import add_expected_config_args, expected_config_from_args
+from lego.commands.cli import add_expected_config_args, expected_config_from_args
 
 
 def register(sub) -> None:
@@ -40,7 +40,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from lego.commands.preflight import check_device, dataset_inputs, not_an_input, writable_file
-    from lego.errors import UsageError
+    from lego.base.errors import UsageError
 
     # before any work: an hour of evaluation must not end in "cannot write --out"
     writable_file(args.out, suffix=".json", what="the .csv and .md go next to it")
@@ -58,10 +58,10 @@ def run(args) -> int:
         return _run_baselines(args)
     if not args.ckpt:
         raise UsageError("--ckpt: required (a model.pt or .ckpt from `train`), unless --baseline is given")
-    from lego.checkpoint import checkpoint_info, load_model
-    from lego.evaluate import evaluate, undefined_warning, write_results
-    from lego.views import DEFAULT_VIEWS, parse_views
-    from lego.data.shapenet import check_data_root
+    from lego.engine.checkpoint import checkpoint_info, load_model
+    from lego.engine.evaluate import evaluate, undefined_warning, write_results
+    from lego.base.views import DEFAULT_VIEWS, parse_views
+    from lego.data.layout import check_data_root
 
     preset, overrides = expected_config_from_args(args)
     model, cfg = load_model(args.ckpt, preset, overrides=overrides)
@@ -89,12 +89,12 @@ def _run_baselines(args) -> int:
     import sys
     from pathlib import Path
 
-    from lego.baselines import baselines_markdown, evaluate_baselines
-    from lego.data.shapenet import check_split_lists
-    from lego.evaluate import json_safe, undefined_warning
-    from lego.errors import UsageError
-    from lego.atomic import write_text
-    from lego.data.shapenet import check_data_root
+    from lego.jobs.baselines import baselines_markdown, evaluate_baselines
+    from lego.data.layout import check_split_lists
+    from lego.engine.evaluate import json_safe, undefined_warning
+    from lego.base.errors import UsageError
+    from lego.base.atomic import write_text
+    from lego.data.layout import check_data_root
 
     out = Path(args.out)
     if out.suffix.lower() != ".json":

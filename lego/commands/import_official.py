@@ -2,8 +2,8 @@
 
 CKPT is the public repository's Lightning checkpoint (`legoformer_m.ckpt` or `legoformer_s.ckpt`,
 faridyagubbayli/LegoFormer, "Pre-trained models"). Every public key is mapped onto our modules
-(lego.official); the written model.pt holds the config that computes what the public code computes
-(`lego.official.official_config`) and is read by `eval`, `predict` and `lego.checkpoint.load_model`.
+(lego.engine.official); the written model.pt holds the config that computes what the public code computes
+(`lego.engine.official.official_config`) and is read by `eval`, `predict` and `lego.engine.checkpoint.load_model`.
 A wrong variant, a truncated file, missing or extra keys, or tensors of another width: one line on
 stderr, exit status 1, nothing written. The file is read without running code from it.
 """
@@ -23,7 +23,7 @@ def run(args) -> int:
     import json
 
     from lego.commands.preflight import not_an_input, writable_file
-    from lego.official import import_official
+    from lego.engine.official import import_official
 
     writable_file(args.out, what="the converted model.pt")  # before the conversion: an existing folder, say
     not_an_input([args.out], [args.ckpt])

@@ -6,7 +6,7 @@ import json
 
 
 def register(sub) -> None:
-    from lego.cli import add_config_args
+    from lego.commands.cli import add_config_args
 
     p = sub.add_parser("info", help="print a preset's resolved config and parameter counts as JSON")
     add_config_args(p)
@@ -14,7 +14,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from lego.cli import config_from_args
+    from lego.commands.cli import config_from_args
     from lego.model import count_parameters
     from lego.model.legoformer import meta_model
 

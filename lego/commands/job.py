@@ -7,14 +7,14 @@
     python -m lego job tutorial NAME --out DIR    execute one tutorial
 
 PLAN-ARGS are the sweep's own (--preset, --data, --results, --models, --stems, --seeds, --only,
---eval-views, --max-steps): the job rebuilds the same `lego.plan.Plan` and looks its work up there.
+--eval-views, --max-steps): the job rebuilds the same `lego.experiments.plan.Plan` and looks its work up there.
 """
 
 from __future__ import annotations
 
 
 def add_plan_args(p) -> None:
-    from lego.ablations import ABLATIONS, EVAL_VIEWS
+    from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS
 
     p.add_argument("--preset", required=True, metavar="NAME", help="config preset of every run (tiny, small, paper-m, ...)")
     p.add_argument("--data", metavar="DIR", help="dataset root (default data/synthetic-small or -tiny for those presets)")
@@ -29,8 +29,8 @@ def add_plan_args(p) -> None:
 
 
 def settings_from_args(args):
-    from lego.model_cache import default_data_dir
-    from lego.plan import Settings
+    from lego.jobs.model_cache import default_data_dir
+    from lego.experiments.plan import Settings
 
     only = tuple(s.strip() for s in args.only.split(",") if s.strip()) if args.only else ()
     return Settings(preset=args.preset, data=args.data or default_data_dir(args.preset), results=args.results,
@@ -56,8 +56,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from lego import jobs
-    from lego.plan import Plan
+    from lego.experiments import tasks as jobs
+    from lego.experiments.plan import Plan
 
     if args.kind == "tutorial":
         print(jobs.tutorial(args.target, args.out))

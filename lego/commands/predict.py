@@ -13,7 +13,7 @@ All images are views of one object: -M attends over all of them; -S is meant for
 
 Writes into DIR:
     prediction.binvox   the occupancy grid at tau (cfg.threshold; lego.data.binvox, R2N2 axis order)
-    prediction.obj/.glb the mesh of that grid (lego.mesh)
+    prediction.obj/.glb the mesh of that grid (lego.compute.mesh)
     volume.npy          the occupancy probabilities (32, 32, 32) float32
     parts/part_XX.binvox  each query's rank-1 part at tau (scheme "lego"), and
     parts/factors.npz   the factors z, y, x, each (q, 32): part q = z[q] (x) y[q] (x) x[q]
@@ -26,7 +26,7 @@ import os
 from pathlib import Path
 
 
-from lego.cli import add_expected_config_args, expected_config_from_args
+from lego.commands.cli import add_expected_config_args, expected_config_from_args
 
 
 def register(sub) -> None:
@@ -44,7 +44,7 @@ def register(sub) -> None:
 
 
 def parse_background(text: str | None) -> tuple[int, int, int] | None:
-    from lego.errors import UsageError
+    from lego.base.errors import UsageError
 
     if text is None:
         return None
@@ -62,7 +62,7 @@ def _to_rgba(im, path: str):
     (PIL's own convert would clip them at 255, turning most pixels white); other high-bit images are refused."""
     import numpy as np
 
-    from lego.errors import DataError
+    from lego.base.errors import DataError
 
     if im.mode.startswith("I;16") or (im.mode == "I" and im.format == "PNG"):  # a 16-bit PNG is "I" in older PIL
         grey = np.asarray(im).astype(np.int64)
@@ -86,7 +86,7 @@ def read_image(path: str | os.PathLike, background: tuple[int, int, int] | None 
     from PIL import Image, UnidentifiedImageError
 
     from lego.data.transforms import MAX_PIXELS  # the cap every image reader shares
-    from lego.errors import DataError
+    from lego.base.errors import DataError
 
     path = str(path)
     try:
@@ -134,9 +134,9 @@ def write_prediction(out: dict, cfg, out_dir: str | os.PathLike, threshold: floa
     """The model's output dict (batch of one) -> the files listed in the module docstring."""
     import numpy as np
 
-    from lego.atomic import atomic_path
+    from lego.base.atomic import atomic_path
     from lego.data.binvox import write_binvox
-    from lego.mesh import export_mesh, voxels_to_mesh
+    from lego.compute.mesh import export_mesh, voxels_to_mesh
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -173,9 +173,9 @@ def run(args) -> int:
 
     import torch
 
-    from lego.checkpoint import load_model
-    from lego.errors import UsageError
-    from lego.atomic import write_json
+    from lego.engine.checkpoint import load_model
+    from lego.base.errors import UsageError
+    from lego.base.atomic import write_json
 
     from lego.commands.preflight import check_device, not_an_input, writable_folder
 

@@ -15,7 +15,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from lego.errors import UsageError
+from lego.base.errors import UsageError
 
 
 def _nearest_existing(path: Path) -> Path:

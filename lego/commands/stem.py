@@ -1,6 +1,6 @@
 """`python -m lego stem --preset NAME --data DIR [--set key=value ...] [--cache DIR]`: make the pretrained stem.
 
-Trains the dataset's stem once (lego.stem: the shared ablation model, train split only,
+Trains the dataset's stem once (lego.engine.stem: the shared ablation model, train split only,
 cfg.stem_steps steps) and caches its features; prints {"key", "folder", "stem_hash", "reused"}.
 `train --set stem=pretrained` does the same on its own when the cache lacks it.
 """
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 
 def register(sub) -> None:
-    from lego.cli import add_config_args
+    from lego.commands.cli import add_config_args
 
     p = sub.add_parser("stem", help="pretrain the CNN stem of a preset on a dataset and cache its features")
     add_config_args(p)
@@ -22,8 +22,8 @@ def register(sub) -> None:
 def run(args) -> int:
     import json
 
-    from lego.cli import config_from_args
-    from lego.stem import ensure_stem
+    from lego.commands.cli import config_from_args
+    from lego.engine.stem import ensure_stem
 
     cfg = config_from_args(args)
     stem = ensure_stem(cfg, args.data, args.cache, preset=args.preset, progress=not args.no_progress)

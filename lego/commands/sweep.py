@@ -6,7 +6,7 @@
     python -m lego collect [--results DIR] [--preset NAME] [--only ABLATION,...]
     python -m lego tutorials [--out results/tutorials] [--only 01,04]
 
-`sweep` is a thin front of Snakemake (workflow/Snakefile, `lego.workflow`): anything after `--` goes to
+`sweep` is a thin front of Snakemake (workflow/Snakefile, `lego.commands.workflow`): anything after `--` goes to
 Snakemake as it is (e.g. `-- --forcerun model` or `-- --dag`).
 """
 
@@ -19,7 +19,7 @@ def _only(text: str | None) -> list[str] | None:
 
 def register(sub) -> None:
     from lego.commands.job import add_plan_args
-    from lego.workflow import EXECUTORS
+    from lego.commands.workflow import EXECUTORS
 
     p = sub.add_parser("sweep", help="run the ablation sweep as a Snakemake workflow (dataset, stem, models, "
                                      "notebooks, tables), locally or on SLURM")
@@ -56,9 +56,9 @@ def register(sub) -> None:
 
 
 def run_tutorials(args) -> int:
-    from lego import jobs
-    from lego.errors import LegoError
-    from lego.plan import tutorial_notebooks
+    from lego.experiments import tasks as jobs
+    from lego.base.errors import LegoError
+    from lego.experiments.plan import tutorial_notebooks
 
     failed = []
     for source in tutorial_notebooks(_only(args.only)):
@@ -71,9 +71,9 @@ def run_tutorials(args) -> int:
 
 
 def run_collect(args) -> int:
-    from lego.collect import collect
-    from lego.errors import UsageError
-    from lego.paths import project_path
+    from lego.experiments.collect import collect
+    from lego.base.errors import UsageError
+    from lego.base.paths import project_path
 
     if not project_path(args.results).is_dir():
         raise UsageError(f"--results {args.results}: no such folder (expected the folder of a sweep's run folders)")
@@ -84,11 +84,11 @@ def run_collect(args) -> int:
 
 
 def run_sweep(args) -> int:
-    from lego import workflow
+    from lego.commands import workflow
     from lego.commands.job import settings_from_args
-    from lego.errors import UsageError
-    from lego.paths import project_path
-    from lego.plan import Plan
+    from lego.base.errors import UsageError
+    from lego.base.paths import project_path
+    from lego.experiments.plan import Plan
 
     settings = settings_from_args(args)
     if args.collect_only:
@@ -97,8 +97,8 @@ def run_sweep(args) -> int:
         raise UsageError(f"--cores {args.cores}: expected at least 1")
     if project_path(args.results).exists() and not project_path(args.results).is_dir():
         raise UsageError(f"--results {args.results}: is a file (expected a folder for the run folders)")
-    from lego.fingerprint import data_fingerprint
-    from lego.plan import synthetic_size
+    from lego.compute.fingerprint import data_fingerprint
+    from lego.experiments.plan import synthetic_size
 
     if project_path(settings.data).exists() or not synthetic_size(settings.data):
         data_fingerprint(settings.data)  # a one-line DataError unless it is a dataset (a synthetic one is made)

@@ -1,6 +1,6 @@
 """`python -m lego train --preset NAME --data DIR --out RUN_DIR [--set key=value ...] [--resume | --overwrite]`.
 
-Writes RUN_DIR/{config.json, metrics.csv, checkpoints/last.ckpt, model.pt} (see lego.train). A folder that
+Writes RUN_DIR/{config.json, metrics.csv, checkpoints/last.ckpt, model.pt} (see lego.engine.train). A folder that
 already holds a run is refused unless --resume continues it or --overwrite replaces it (its run files are
 removed first, so nothing is appended to the old metrics.csv). Ctrl-C (SIGINT) or SIGTERM (kill, SLURM's time
 limit, preemption, scancel) stops after the current batch with one line naming the step, the last checkpoint
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 
 def register(sub) -> None:
-    from lego.cli import add_config_args
+    from lego.commands.cli import add_config_args
 
     p = sub.add_parser("train", help="train LegoFormer on a dataset in the 3D-R2N2 layout")
     add_config_args(p)
@@ -42,7 +42,7 @@ def resume_command(args) -> str:
 
 def interrupted_message(args, cfg, stop) -> str:
     """What a stopped `train` says, in one line: the signal, the step it stopped at, the last checkpoint (and
-    its step) and the command that resumes from it. `stop` is the `lego.errors.Interrupted` that fit raised."""
+    its step) and the command that resumes from it. `stop` is the `lego.base.errors.Interrupted` that fit raised."""
     import signal
 
     if not stop.changed:
@@ -60,17 +60,17 @@ def interrupted_message(args, cfg, stop) -> str:
 def run(args) -> int:
     import json
 
-    from lego.cli import config_from_args
+    from lego.commands.cli import config_from_args
     from lego.commands.preflight import writable_folder
-    from lego.errors import Interrupted
-    from lego.progress import is_terminal
+    from lego.base.errors import Interrupted
+    from lego.base.progress import is_terminal
 
     cfg = config_from_args(args)
     writable_folder(args.out)
-    from lego.stem import fit_with_stem
+    from lego.engine.stem import fit_with_stem
 
     # SIGINT (Ctrl-C) and SIGTERM (kill, SLURM) stop training after the current batch and make fit raise
-    # Interrupted (lego.stops); the command adds the exact command line that resumes
+    # Interrupted (lego.engine.stops); the command adds the exact command line that resumes
     try:
         path = fit_with_stem(cfg, args.data, args.out, resume=args.resume, overwrite=args.overwrite, preset=args.preset,
                    progress=not args.no_progress, model_summary=not args.no_progress and is_terminal())

@@ -2,9 +2,10 @@
 
 Light on import: names load their module (and torch) on first use.
 
-    ShapeNetDataset, eval_dataset / test_dataset, list_objects, read_rendering   lego.data.shapenet
+    ShapeNetDataset, eval_dataset / test_dataset, list_objects                   lego.data.shapenet
+    read_rendering, read_taxonomy, the layout checks                            lego.data.layout
     make_loader, ViewCountBatchSampler, BatchSpec                                lego.data.datamodule
-    (the LightningDataModule is lego.lit.LegoDataModule: lego.data never imports Lightning)
+    (the LightningDataModule is lego.engine.datamodules.LegoDataModule: lego.data never imports Lightning)
     Pix3DDataset                                                                 lego.data.pix3d
     train_pipeline, eval_pipeline, cache_side                                    lego.data.transforms
     read_binvox, write_binvox                                                    lego.data.binvox
@@ -14,7 +15,7 @@ from importlib import import_module
 
 _EXPORTS = {
     "ShapeNetDataset": "shapenet", "eval_dataset": "shapenet", "test_dataset": "shapenet",
-    "list_objects": "shapenet", "read_rendering": "shapenet", "read_taxonomy": "shapenet",
+    "list_objects": "shapenet", "read_rendering": "layout", "read_taxonomy": "layout",
     "make_loader": "datamodule", "ViewCountBatchSampler": "datamodule",
     "BatchSpec": "datamodule",
     "Pix3DDataset": "pix3d",

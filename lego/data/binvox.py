@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lego import atomic
-from lego.errors import DataError
+from lego.base import atomic
+from lego.base.errors import DataError
 
 
 @dataclass

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lego.errors import DataError
+from lego.base.errors import DataError
 
 MAX_CAMERA_DISTANCE = 1.75  # 3D-R2N2: camera distance = distance_ratio * 1.75
 FOCAL = 35.0 / 16.0  # Blender's default 35 mm lens over half its 32 mm sensor

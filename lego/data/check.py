@@ -16,15 +16,14 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from lego.data import taxonomy as tx
-from lego.errors import DataError
+from lego.base.errors import DataError
 
 SPLITS = ("train", "val", "test")
 
 
 def _check_png(path: Path, size: int) -> list[str]:
-    from PIL import Image
 
-    from lego.data.shapenet import open_image, rendering_mode_problem, rendering_size_problem
+    from lego.data.layout import open_image, rendering_mode_problem, rendering_size_problem
 
     if not path.is_file():
         return [f"{path}: rendering missing"]
@@ -40,7 +39,7 @@ def _check_png(path: Path, size: int) -> list[str]:
     out = []
     if (w, h) != (size, size):
         out.append(f"{path}: image is {w}x{h}, expected {size}x{size}")
-    if mode_problem:  # the same rule as training and evaluation (lego.data.shapenet.read_rendering)
+    if mode_problem:  # the same rule as training and evaluation (lego.data.layout.read_rendering)
         out.append(mode_problem)
     return out
 
@@ -125,7 +124,7 @@ def _objects_on_disk(root: Path) -> list[tuple[str, str]]:
 
 def _taxonomy_objects(root: Path, problems: list[str]) -> list[tuple[str, str]] | None:
     """Listed (taxonomy_id, model_id) pairs, or None when the taxonomy file cannot be used."""
-    from lego.data.shapenet import read_taxonomy
+    from lego.data.layout import read_taxonomy
 
     path = root / tx.TAXONOMY_FILE
     try:

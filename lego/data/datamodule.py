@@ -10,7 +10,7 @@ No global RNG is read, so the batches do not depend on the number of workers or 
 builds them. Under DDP every rank computes the same global list and takes batches
 rank, rank + world, ...; each rank therefore sees different batches with the same counts it
 would see alone. (Pass `use_distributed_sampler=False` to the Trainer: the sampler shards itself.)
-Lightning calls `set_epoch` on the sampler each epoch (the LightningDataModule is `lego.lit.LegoDataModule`); without it, each complete pass over a
+Lightning calls `set_epoch` on the sampler each epoch (the LightningDataModule is `lego.engine.datamodules.LegoDataModule`); without it, each complete pass over a
 LegoLoader advances the sampler's epoch by one.
 """
 
@@ -23,7 +23,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from lego.data.shapenet import ShapeNetDataset, seeded_generator
-from lego.errors import DataError
+from lego.base.errors import DataError
 
 @dataclass(frozen=True)
 class BatchSpec:

@@ -16,7 +16,7 @@ import numpy as np
 
 from lego.data import camera, taxonomy
 from lego.data.binvox import read_binvox_with_header
-from lego.errors import DataError
+from lego.base.errors import DataError
 
 
 def view_ious(grid: np.ndarray, scale: float, views: list[camera.View], alphas: list[np.ndarray]) -> list[float]:

@@ -28,3 +28,4 @@ METADATA_TEMPLATE = "ShapeNetRendering/{taxonomy_id}/{model_id}/rendering/render
 RENDERINGS_LIST_TEMPLATE = "ShapeNetRendering/{taxonomy_id}/{model_id}/rendering/renderings.txt"
 VOXEL_TEMPLATE = "ShapeNetVox32/{taxonomy_id}/{model_id}/model.binvox"
 TAXONOMY_FILE = "ShapeNet.json"  # Pix2Vox-style: [{taxonomy_id, taxonomy_name, baseline, train, val, test}]
+STAMP_FILE = "lego_synth.json"  # a synthetic dataset's generation parameters, beside TAXONOMY_FILE (lego.data.synth)

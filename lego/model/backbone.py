@@ -2,7 +2,7 @@
 
 The stem is ImageNet VGG16 `features[:18]` (through conv4_1: 512 x 28 x 28 for a 224 x 224
 input), frozen, or a small CNN for the CPU presets: trained with the model (stem="trained"), or
-pretrained once per dataset and frozen (stem="pretrained", see lego.stem). After it:
+pretrained once per dataset and frozen (stem="pretrained", see lego.engine.stem). After it:
   -M: conv blocks, flatten, one Linear -> one token per view;
   -S: a 1x1 conv block, square patches, a Linear per patch (+ 2D sin-cos encoding) -> tokens.
 Every conv block is conv + BatchNorm + ReLU.
@@ -14,7 +14,7 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from lego.config import LegoConfig
+from lego.base.config import LegoConfig
 from lego.model.positional import patch_encoding, patch_tokens
 
 
@@ -43,7 +43,7 @@ def fetch_vgg16_weights():
     import torch
     import torchvision
 
-    from lego.errors import DataError
+    from lego.base.errors import DataError
 
     url = torchvision.models.VGG16_Weights.IMAGENET1K_V1.url
     cached = Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(url)
@@ -108,7 +108,7 @@ class ViewEmbedding(nn.Module):
         else:
             self.stem, c_stem = cnn_stem(cfg.cnn_width, cfg.cnn_stages)
             self.stem.apply(init_conv_weights)
-            # stem="pretrained": the weights come from lego.stem's pretraining (`load_stem`), frozen like VGG16
+            # stem="pretrained": the weights come from lego.engine.stem's pretraining (`load_stem`), frozen like VGG16
             self.stem_frozen = cfg.stem == "pretrained"
             self.channels_last = False  # not measured for the small CPU presets: left as it was
             if self.stem_frozen:
@@ -139,7 +139,7 @@ class ViewEmbedding(nn.Module):
         return self
 
     def load_stem(self, state: dict[str, torch.Tensor]) -> None:
-        """Load the stem's weights (`self.stem.state_dict()` keys), e.g. lego.stem's pretrained stem.pt."""
+        """Load the stem's weights (`self.stem.state_dict()` keys), e.g. lego.engine.stem's pretrained stem.pt."""
         self.stem.load_state_dict(state)
 
     def stem_features(self, images: torch.Tensor) -> torch.Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from lego.config import LegoConfig
+from lego.base.config import LegoConfig
 from lego.model.backbone import ViewEmbedding
 from lego.model.schemes import build_scheme
 from lego.model.transformer import Decoder, Encoder
@@ -19,7 +19,7 @@ class LegoFormer(nn.Module):
       "factors":   {"z", "y", "x": (b, q, n)} the rank-1 parts (scheme "lego" only);
                    part q is z[:, q] (x) y[:, q] (x) x[:, q]
       "volume_sum": (b, n, n, n) the sum of the parts before the clip (scheme "lego" with clip_output only;
-                   the training loss takes it, lego.losses.clipped_mse_loss)
+                   the training loss takes it, lego.compute.losses.clipped_mse_loss)
       "patches":   (b, (n/p)^3, p^3) the predicted 3D patches of side p = cfg.vox_patch (naive schemes only)
       "attention": only if return_attention: {"encoder": [(b, h, t, t)] per layer,
                    "decoder_self": [(b, h, q, q)], "decoder_cross": [(b, h, q, t)]}
@@ -93,7 +93,7 @@ def check_fits_memory(cfg: LegoConfig) -> None:
     (the kernel's out-of-memory killer) when its pages are touched."""
     need, free = weight_bytes(cfg), _available_memory()
     if free is not None and need > free:
-        from lego.errors import ConfigError
+        from lego.base.errors import ConfigError
 
         sizes = ", ".join(f"{k}={getattr(cfg, k)}" for k in ("d_model", "d_ff", "n_enc_layers", "n_dec_layers",
                                                                  "n_queries", "image_size"))

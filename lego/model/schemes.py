@@ -18,8 +18,8 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from lego.config import SCHEMES, LegoConfig
-from lego.errors import ConfigError
+from lego.base.config import SCHEMES, LegoConfig
+from lego.base.errors import ConfigError
 from lego.model.positional import sincos_1d
 from lego.model.transformer import Decoder
 
@@ -98,7 +98,7 @@ class LegoScheme(ParallelScheme):
         volume_sum = compose_volume(z, y, x, clip=False)  # (b, n, n, n)
         out = {"volume": volume_sum.clamp_max(1.0) if self.cfg.clip_output else volume_sum,
                "factors": {"z": z, "y": y, "x": x}}
-        if self.cfg.clip_output:  # the loss's input (lego.losses.clipped_mse_loss)
+        if self.cfg.clip_output:  # the loss's input (lego.compute.losses.clipped_mse_loss)
             out["volume_sum"] = volume_sum
         return out
 
@@ -181,7 +181,7 @@ class NaiveARScheme(nn.Module):
 
 SCHEME_CLASSES = {"lego": LegoScheme, "naive": NaiveARScheme, "naive_nar": NaiveNARScheme,
                   "naive_full": NaiveFullScheme}
-assert tuple(SCHEME_CLASSES) == SCHEMES  # the names live in lego.config.SCHEMES
+assert tuple(SCHEME_CLASSES) == SCHEMES  # the names live in lego.base.config.SCHEMES
 
 
 def build_scheme(cfg: LegoConfig) -> nn.Module:

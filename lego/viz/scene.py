@@ -26,7 +26,7 @@ with warnings.catch_warnings():  # meshcat's server module imports pyzmq's depre
     import meshcat.transformations as tf
     from meshcat.servers.tree import SceneTree, find_node, walk
 
-from lego.atomic import write_text
+from lego.base.atomic import write_text
 from lego.viz.meshes import (GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, smooth_mesh,
                              to_world, voxel_faces)
 from lego.viz.parts import n_parts, part_labels

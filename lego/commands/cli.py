@@ -1,0 +1,94 @@
+"""`python -m lego SUBCOMMAND ...`: the one command-line entry.
+
+Each subcommand lives in its own module, which provides `register(subparsers)`; modules keep
+their heavy imports (torch, ...) inside the handler so that `--help` stays fast. Errors derived
+from `lego.base.errors.LegoError` become one line on stderr and the exit status they carry
+(2: usage, 1: bad data, or no room to write a file: a full disk, a quota, the file-size limit); argparse's own
+usage errors exit with 2 as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from lego.base.errors import LegoError
+
+COMMAND_MODULES = (
+    "lego.commands.info",
+    "lego.commands.data",
+    "lego.commands.train",
+    "lego.commands.evaluate",
+    "lego.commands.predict",
+    "lego.commands.sweep",
+    "lego.commands.import_official",
+    "lego.commands.stem",
+    "lego.commands.job",
+)
+
+
+def add_config_args(parser: argparse.ArgumentParser, *, preset_required: bool = True) -> None:
+    """--preset NAME and repeatable --set key=value: the override mechanism every command shares."""
+    from lego.base.config import PRESETS
+
+    parser.add_argument("--preset", required=preset_required, metavar="NAME",
+                        help=f"configuration preset: {', '.join(PRESETS)}")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config field (repeatable), e.g. --set n_queries=6")
+
+
+def add_expected_config_args(parser: argparse.ArgumentParser) -> None:
+    """--preset NAME [--set key=value ...] naming the config a checkpoint must match (its model fields)."""
+    parser.add_argument("--preset", default=None, metavar="NAME",
+                        help="fail unless the checkpoint has this preset's architecture (its model fields)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="with --preset: overrides of the expected config (repeatable)")
+
+
+def expected_config_from_args(args: argparse.Namespace) -> tuple[str | None, list[str]]:
+    """(preset or None, overrides) of `add_expected_config_args`; --set without --preset is a usage error."""
+    from lego.base.errors import UsageError
+
+    if args.overrides and not args.preset:
+        raise UsageError("--set: only meaningful with --preset (the expected config)")
+    return args.preset, list(args.overrides)
+
+
+def config_from_args(args: argparse.Namespace):
+    from lego.base.config import resolve
+
+    return resolve(args.preset, args.overrides)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m lego", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except LegoError as err:
+        print(f"python -m lego {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except OSError as err:  # a write that found no room outside lego.base.atomic (which names its file itself)
+        from lego.base.atomic import write_failure
+
+        failure = write_failure(err.filename or "a file", err)
+        if failure is None:
+            raise
+        print(f"python -m lego {args.command}: error: {failure}", file=sys.stderr)
+        return failure.exit_code
+    except KeyboardInterrupt:
+        print(f"python -m lego {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,726 @@
+"""The tables: results/<ablation>.csv, .md and .tex built only from the run folders, with the paper's
+numbers beside ours, and one figure per table under results/figures/.
+
+Inputs: results/<ablation>/<run-id>/metrics.json (written by the ablation notebooks, see
+`lego.experiments.measure.run_metrics`) and status.json (a failed run), plus the paper's tables transcribed in
+lego/experiments/paper_tables/*.csv (tidy: table, model, setting, views, category, metric, value).
+
+Per table cell: our mean over the seeds of one setting (± the sample standard deviation when there
+are several), and the paper's value. A setting with no finished run is marked `missing`, or
+`failed` when its run failed. The trivial baselines (lego.jobs.baselines: the mean training grid and
+the per-category mean grid, each thresholded where it scores best on the training split) are
+scored on the same test split and shown as extra rows or columns. "Overall" numbers are the
+sample-weighted means over the test objects, as Pix2Vox and the paper report them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from lego.base import atomic
+from lego.experiments import discussion, plan
+from lego.experiments.ablations import ABLATIONS, parse_names
+from lego.base.atomic import read_json
+from lego.data.taxonomy import CATEGORIES
+from lego.base.errors import UsageError
+from lego.compute.fingerprint import short_hash
+from lego.base.views import DEFAULT_VIEWS
+
+METRICS = (("iou", "IoU"), ("fscore", "F-score@1%"), ("block_coverage", "block coverage"))  # block coverage: ours only
+BASELINE_RULE = "best_train"  # the baselines' threshold: the one that scores best on the training split
+BASELINE_LABELS = {"mean_grid": "mean training grid", "category_mean": "per-category mean grid"}
+CATEGORY_ORDER = tuple(CATEGORIES.values())
+PAPER_DIR = Path(__file__).resolve().parent / "paper_tables"  # the paper's tables, transcribed (package data)
+
+
+# ------------------------------------------------------------------------------------ the paper
+def load_paper(paper_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """Every transcribed value: dicts with table, model, setting, views (int or None), category, metric, value."""
+    import csv
+
+    rows = []
+    for path in sorted(Path(paper_dir).glob("*.csv")):
+        with open(path, newline="") as f:
+            for r in csv.DictReader(f):
+                rows.append({**r, "views": int(r["views"]) if r["views"] else None, "value": float(r["value"])})
+    return rows
+
+
+def paper_values(paper: list[dict], table: str, model: str, setting: str, metric: str,
+                 category: str = "overall") -> dict[int, float]:
+    """{views: value} of one series of one paper table."""
+    return {r["views"]: r["value"] for r in paper if r["table"] == table and r["model"] == model
+            and r["setting"] == setting and r["metric"] == metric and r["category"] == category}
+
+
+# ------------------------------------------------------------------------------------ our runs
+@dataclass
+class Group:
+    """The finished runs (one per seed) of one setting, or why there are none."""
+    value: Any
+    runs: list[dict] = field(default_factory=list)
+    failed: list[dict] = field(default_factory=list)  # status.json of failed runs
+
+    @property
+    def status(self) -> str:
+        return "ok" if self.runs else ("failed" if self.failed else "missing")
+
+    def stat(self, metric: str, views: int, category: str | None = None) -> tuple[float | None, float | None, int]:
+        """(mean, std or None, n) of one metric over the seeds; category None = overall."""
+        vals = []
+        for m in self.runs:
+            if category is None:
+                v = (m.get("overall", {}).get(str(views)) or {}).get(metric)
+            else:
+                v = ((m.get("per_category", {}).get(str(views)) or {}).get(category) or {}).get(metric)
+            if v is not None and not (isinstance(v, float) and math.isnan(v)):
+                vals.append(float(v))
+        return mean_std(vals)
+
+    def extra(self, *keys: str) -> tuple[float | None, float | None, int]:
+        """(mean, std, n) of a number under metrics["extra"][keys...] over the seeds."""
+        vals = []
+        for m in self.runs:
+            v: Any = m.get("extra", {})
+            for k in keys:
+                v = v.get(k) if isinstance(v, dict) else None
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                vals.append(float(v))
+        return mean_std(vals)
+
+
+def mean_std(vals: list[float]) -> tuple[float | None, float | None, int]:
+    if not vals:
+        return None, None, 0
+    return statistics.fmean(vals), (statistics.stdev(vals) if len(vals) > 1 else None), len(vals)
+
+
+def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) -> tuple[list[dict], list[dict], list[dict]]:
+    """(metrics.json of finished runs, status.json of failed runs without metrics, metrics.json of stale runs)
+    under results/<ablation>/. A finished run is stale when its model is not the one this checkout would
+    train (other training code, data or preset definition: `lego.experiments.plan.current_model_key`); `lego sweep` retrains
+    those, and the tables leave them out instead of mixing two recipes. Unchecked where the dataset is absent."""
+    finished, failed, stale = [], [], []
+    folder = results_dir / ablation
+    if not folder.is_dir():
+        return finished, failed, stale
+    for run_dir in sorted(p for p in folder.iterdir() if p.is_dir()):
+        m = read_json(run_dir / "metrics.json")
+        if m is not None and m.get("ablation") == ablation and "overall" in m:
+            key = plan.current_model_key(m) if check_models else None
+            if key is not None and (m.get("model") or {}).get("key") != key:
+                stale.append(m)
+            else:
+                finished.append(m)
+            continue
+        st = read_json(run_dir / "status.json")
+        if st is not None and st.get("status") == "failed":
+            failed.append(st)
+    return finished, failed, stale
+
+
+def presets_found(results_dir: Path) -> set[str]:
+    found = set()
+    for name in ABLATIONS:
+        for m in scan_runs(results_dir, name, check_models=False)[0]:
+            found.add(m.get("params", {}).get("PRESET", m.get("preset")))
+    return found
+
+
+def group_runs(ablation: str, finished: list[dict], failed: list[dict], preset: str | None) -> dict[Any, Group]:
+    """One Group per grid value. Runs of another preset are ignored; if one value has runs of several
+    parameter sets (another dataset or view list), the set with the most seeds (then the newest) wins."""
+    abl = ABLATIONS[ablation]
+    groups = {v: Group(v) for v in abl.values}
+
+    def mine(params: dict) -> bool:
+        return preset is None or params.get("PRESET") == preset
+
+    by_key: dict[tuple, list[dict]] = {}
+    for m in finished:
+        p = m.get("params", {})
+        if not mine(p) or p.get(abl.param) not in groups:
+            continue
+        rest = {k: v for k, v in p.items() if k != "SEED"}
+        by_key.setdefault((p[abl.param], short_hash(rest)), []).append(m)
+    for value in groups:
+        candidates = [runs for (v, _), runs in by_key.items() if v == value]
+        if candidates:
+            best = max(candidates, key=lambda rs: (len({r.get("seed") for r in rs}),
+                                                   max(r.get("finished", "") for r in rs)))
+            groups[value].runs = sorted(best, key=lambda r: r.get("seed", 0))
+    for st in failed:
+        p = st.get("params", {})
+        if mine(p) and p.get(abl.param) in groups:
+            groups[p[abl.param]].failed.append(st)
+    return groups
+
+
+# ------------------------------------------------------------------------------------ cells
+def fmt(x: float | None, digits: int = 3) -> str:
+    return "" if x is None else f"{x:.{digits}f}"
+
+
+@dataclass
+class Cell:
+    mean: float | None
+    std: float | None
+    n: int
+    status: str  # ok | missing | failed | baseline | derived | n/a (a metric the model does not have)
+    paper: float | None
+
+    def text(self, tex: bool = False, digits: int = 3) -> str:
+        pm = "$\\pm$" if tex else " ± "
+        if self.mean is None:
+            ours = "—" if self.status in ("baseline", "derived", "n/a") else self.status
+        else:
+            ours = fmt(self.mean, digits) + (f"{pm}{fmt(self.std, digits)}" if self.std is not None else "")
+        if self.paper is None:
+            return ours
+        return f"{ours} ({fmt(self.paper, digits)})"
+
+
+@dataclass
+class Series:
+    label: str
+    kind: str  # ours | baseline | derived
+    cells: dict[str, dict[int, Cell]]  # metric -> views -> cell
+    setting: str = ""
+
+
+def ours_series(ablation: str, groups: dict[Any, Group], paper: list[dict], views: list[int]) -> list[Series]:
+    abl = ABLATIONS[ablation]
+    out = []
+    for value, g in groups.items():
+        model, setting = ABLATIONS[ablation].paper_series(value)
+        cells: dict[str, dict[int, Cell]] = {}
+        for metric, _ in METRICS:
+            pv = paper_values(paper, abl.paper_table, model, setting, metric)
+            row = {}
+            for k in views:
+                mean, std, n = g.stat(metric, k)
+                if ablation == "main_results" and value == "s" and k != 1 and mean is None:
+                    row[k] = Cell(None, None, 0, "derived", pv.get(k))  # -S is a single-view model
+                    continue
+                if metric == "block_coverage" and mean is None and not has_parts(ablation, value):
+                    row[k] = Cell(None, None, 0, "n/a", None)  # a naive scheme: no parts, nothing to cover
+                    continue
+                missing = "missing" if g.status == "ok" else g.status  # e.g. a view count that was not evaluated
+                row[k] = Cell(mean, std, n, missing if mean is None else "ok", pv.get(k))
+            cells[metric] = row
+        out.append(Series(ABLATIONS[ablation].label(value), "ours", cells, ABLATIONS[ablation].setting(value)))
+    return out
+
+
+def has_parts(ablation: str, value) -> bool:
+    """Whether the setting's model is built from parts (z, y, x blocks: scheme lego); the naive schemes are not."""
+    return plan.ablation_config(ablation, "tiny", value).scheme == "lego"
+
+
+def baseline_series(groups: dict[Any, Group], views: list[int], category: str | None = None) -> list[Series]:
+    """The trivial baselines (view-independent) from any finished run of the table (same test split)."""
+    source = next((m for g in groups.values() for m in g.runs if m.get("baselines")), None)
+    out = []
+    for name, label in BASELINE_LABELS.items():
+        b = ((source or {}).get("baselines", {}).get(name) or {}).get(BASELINE_RULE) or {}
+        if category is not None:
+            b = (b.get("per_category") or {}).get(category) or {}
+        cells = {metric: {k: Cell(b.get(metric), None, 1 if b.get(metric) is not None else 0, "baseline", None)
+                          for k in views} for metric, _ in METRICS}
+        thr = (((source or {}).get("baselines", {}).get(name) or {}).get(BASELINE_RULE) or {}).get("threshold")
+        out.append(Series(f"{label}" + (f" (τ={thr:g})" if thr is not None else ""), "baseline", cells, name))
+    return out
+
+
+def difference_series(a: Series, b: Series, paper: list[dict], table: str) -> Series:
+    """b - a per view (ours from the means), beside the paper's own Difference column."""
+    cells = {}
+    for metric, _ in METRICS:
+        pv = paper_values(paper, table, "LegoFormer-M", "difference", metric)
+        row = {}
+        for k, ca in a.cells[metric].items():
+            cb = b.cells[metric][k]
+            d = cb.mean - ca.mean if ca.mean is not None and cb.mean is not None else None
+            row[k] = Cell(d, None, 0, "derived", pv.get(k))
+        cells[metric] = row
+    return Series("difference", "derived", cells, "difference")
+
+
+# ------------------------------------------------------------------------------------ one table
+@dataclass
+class Table:
+    ablation: str
+    title: str
+    preset: str | None
+    views: list[int]
+    series: list[Series]
+    groups: dict[Any, Group]
+    extras: list[tuple[str, list[str], list[list[str]]]] = field(default_factory=list)  # (caption, header, rows)
+    csv_extra: list[dict] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def table_views(groups: dict[Any, Group], paper: list[dict], table: str) -> list[int]:
+    """The paper's view counts for the table plus any other count we evaluated."""
+    ours = {int(k) for g in groups.values() for m in g.runs for k in m.get("views", [])}
+    theirs = {r["views"] for r in paper if r["table"] == table and r["views"] is not None}
+    return sorted(ours | theirs) or list(DEFAULT_VIEWS)
+
+
+def _extra_row(ablation: str, value, metric: str, **fields) -> dict[str, Any]:
+    """One row of an extra table's CSV: the metric, the series label and setting of `value`, then `fields`."""
+    abl = ABLATIONS[ablation]
+    return {"metric": metric, "series": abl.label(value), "setting": abl.setting(value), **fields}
+
+
+def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str | None) -> Table:
+    abl = ABLATIONS[ablation]
+    finished, failed, stale = scan_runs(results_dir, ablation)
+    groups = group_runs(ablation, finished, failed, preset)
+    views = table_views(groups, paper, abl.paper_table)
+    series = ours_series(ablation, groups, paper, views)
+    t = Table(ablation, abl.title, preset, views, series, groups)
+    if ablation == "weight_sharing":
+        t.series.append(difference_series(series[0], series[1], paper, abl.paper_table))
+        header = ["setting", "parameters (ours, this preset)", "parameters (ours at paper-m)", "parameters (paper)"]
+        rows = []
+        for value, g in groups.items():
+            _, setting = ABLATIONS[ablation].paper_series(value)
+            pp = paper_values(paper, abl.paper_table, "LegoFormer-M", setting, "params", "")
+            run_p, _, _ = g.extra("param_counts", "run", "total")
+            m_p, _, _ = g.extra("param_counts", "paper_m", "total")
+            paper_p = pp.get(None)
+            rows.append([ABLATIONS[ablation].label(value), _count(run_p, g.status), _count(m_p, g.status),
+                         _count(paper_p, "–")])
+            for metric, v, pv in (("params_run", run_p, None), ("params_paper_m", m_p, paper_p)):
+                t.csv_extra.append(_extra_row(ablation, value, metric, ours_mean=v, paper=pv,
+                                              status="ok" if v is not None else g.status))
+        t.extras.append(("Parameter counts (a shared layer counted once)", header, rows))
+    if ablation == "decoding_schemes":
+        header = ["scheme", "forward time, ms (median)", "peak memory, MB", "batch x views", "device"]
+        rows = []
+        for value, g in groups.items():
+            tm, ts, _ = g.extra("inference", "time_ms_median")
+            mm, ms, _ = g.extra("inference", "peak_memory_mb")
+            inf = (g.runs[0].get("extra", {}).get("inference") if g.runs else None) or {}
+            shape = f"{inf['batch']} x {inf['views']}" if inf else ""
+            rows.append([ABLATIONS[ablation].label(value), _pm(tm, ts, 1, g.status), _pm(mm, ms, 1, g.status), shape,
+                         inf.get("device", "")])
+            for metric, v, s in (("time_ms", tm, ts), ("peak_memory_mb", mm, ms)):
+                t.csv_extra.append(_extra_row(ablation, value, metric, ours_mean=v, ours_std=s,
+                                              status="ok" if v is not None else g.status))
+        method = next((g.runs[0].get("extra", {}).get("inference", {}).get("memory_method")
+                       for g in groups.values() if g.runs), None)
+        t.extras.append(("Inference cost of one forward pass on a fixed batch (random images; the paper reports "
+                         "none)", header, rows))
+        if method:
+            t.notes.append(f"Memory: {method}.")
+    if ablation == "main_results":
+        cats = sorted({c for g in groups.values() for m in g.runs for c in (m.get("per_category", {}).get("1") or {})},
+                      key=lambda c: (CATEGORY_ORDER.index(c) if c in CATEGORY_ORDER else 99, c))
+        header = ["category"] + [f"{ABLATIONS[ablation].label(v)} {label}" for v in groups for _, label in METRICS] \
+            + [f"{BASELINE_LABELS[b]} {label}" for b in BASELINE_LABELS for _, label in METRICS]
+        rows = []
+        for cat in cats + ["overall"]:
+            row = [cat]
+            for value, g in groups.items():
+                model, _ = ABLATIONS[ablation].paper_series(value)
+                for metric, _ in METRICS:
+                    mean, std, n = g.stat(metric, 1, None if cat == "overall" else cat)
+                    pv = paper_values(paper, "comparison_single_view", model, "", metric, cat).get(1)
+                    missing = "missing" if g.status == "ok" else g.status
+                    cell = Cell(mean, std, n, missing if mean is None else "ok", pv)
+                    row.append(cell.text())
+                    t.csv_extra.append(_extra_row(ablation, value, metric, views=1, category=cat, ours_mean=mean,
+                                                  ours_std=std, n_seeds=n, status=cell.status, paper=pv,
+                                                  table="single_view_per_category"))
+            for s in baseline_series(groups, [1], None if cat == "overall" else cat):
+                for metric, _ in METRICS:
+                    c = s.cells[metric][1]
+                    row.append(c.text())
+                    t.csv_extra.append({"metric": metric, "series": s.label, "setting": s.setting, "views": 1,
+                                        "category": cat, "ours_mean": c.mean, "status": "baseline",
+                                        "table": "single_view_per_category"})
+            rows.append(row)
+        t.extras.append(("Single view, per category (the paper's per-category table; ours (paper))", header, rows))
+    t.series += baseline_series(groups, views)
+    seeds = sorted({len(g.runs) for g in groups.values() if g.runs})
+    any_run = next((m for g in groups.values() for m in g.runs), None)
+    if any_run:
+        t.notes.insert(0, f"Preset `{any_run.get('params', {}).get('PRESET')}`, data "
+                          f"`{any_run.get('params', {}).get('DATA_DIR')}`, {any_run.get('n_test_objects')} test objects, "
+                          f"seeds per setting: {', '.join(map(str, seeds))}, IoU at τ = {any_run.get('threshold')}.")
+    else:
+        t.notes.insert(0, "No finished runs yet: every cell of ours is missing.")
+    if stale:
+        t.notes.append(f"Left out: {len(stale)} finished run(s) whose model is not the one this checkout trains "
+                       f"(other training code, data or preset; `python -m lego sweep` retrains them): "
+                       + ", ".join(f"`{m.get('run_id')}`" for m in stale) + ".")
+    return t
+
+
+def _count(x: float | None, status: str) -> str:
+    if x is None:
+        return status
+    return f"{x / 1e6:.2f}M" if x >= 1e5 else f"{x:,.0f}"
+
+
+def _pm(mean: float | None, std: float | None, digits: int, status: str) -> str:
+    if mean is None:
+        return status
+    return fmt(mean, digits) + (f" ± {fmt(std, digits)}" if std is not None else "")
+
+
+# ------------------------------------------------------------------------------------ writers
+def _grid(t: Table, metric: str, tex: bool = False) -> tuple[list[str], list[list[str]]]:
+    """(header, rows) of one metric block in the paper's orientation."""
+    if ABLATIONS[t.ablation].views_as_rows:
+        header = ["views"] + [s.label for s in t.series]
+        rows = [[str(k)] + [s.cells[metric][k].text(tex) for s in t.series] for k in t.views]
+    else:
+        header = ["model" if t.ablation == "main_results" else "training views"] + [str(k) for k in t.views]
+        rows = [[s.label] + [s.cells[metric][k].text(tex) for k in t.views] for s in t.series]
+    return header, rows
+
+
+def csv_rows(t: Table) -> list[dict[str, Any]]:
+    rows = []
+    for s in t.series:
+        for metric, _ in METRICS:
+            for k, c in s.cells[metric].items():
+                rows.append({"ablation": t.ablation, "table": t.ablation, "metric": metric, "series": s.label,
+                             "setting": s.setting, "views": k, "category": "overall", "ours_mean": c.mean,
+                             "ours_std": c.std, "n_seeds": c.n, "status": c.status, "paper": c.paper})
+    for extra in t.csv_extra:
+        rows.append({"ablation": t.ablation, "table": t.ablation, "views": "", "category": "", "ours_std": None,
+                     "n_seeds": "", "paper": None, **extra})
+    return rows
+
+
+CSV_FIELDS = ("ablation", "table", "metric", "series", "setting", "views", "category", "ours_mean", "ours_std",
+              "n_seeds", "status", "paper")
+
+
+def _csv_value(v: Any) -> Any:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return str(int(v)) if v.is_integer() and abs(v) >= 1 else f"{v:.6g}"
+    return v
+
+
+def to_csv(t: Table) -> str:
+    import csv
+    import io
+
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=CSV_FIELDS, lineterminator="\n")
+    w.writeheader()
+    for r in csv_rows(t):
+        w.writerow({k: _csv_value(r.get(k)) for k in CSV_FIELDS})
+    return out.getvalue()
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
+    return lines + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def to_markdown(t: Table) -> str:
+    lines = [f"## {t.title}", "", *t.notes, "",
+             f"Each cell: ours (paper, `lego/experiments/paper_tables/{ABLATIONS[t.ablation].paper_table}.csv`); ± is the standard "
+             "deviation over seeds; `missing` = no finished run, `failed` = its run failed (see its status.json). "
+             "Baselines use the threshold that scores best on the training split.", ""]
+    for metric, label in METRICS:
+        header, rows = _grid(t, metric)
+        if metric == "block_coverage":
+            label += (" (share of the predicted occupied voxels inside a part that is itself ≥ τ; ours only, "
+                      "the paper reports none; — for the naive schemes, which have no parts)")
+        lines += [f"**{label}**", "", *_md_table(header, rows), ""]
+    for caption, header, rows in t.extras:
+        lines += [f"**{caption}**", "", *_md_table(header, rows), ""]
+    lines += [discussion.markdown(t)]
+    lines += [f"![{t.title}](figures/{t.ablation}.png)", ""]
+    if t.ablation == "main_results":
+        lines += ["![per category](figures/main_results_categories.png)", ""]
+    return "\n".join(lines)
+
+
+def _tex_escape(s: str) -> str:
+    """Escape LaTeX specials of a label or cell (cells built with tex=True already hold $\\pm$)."""
+    for a, b in (("_", "\\_"), ("%", "\\%"), ("&", "\\&"), ("#", "\\#"), ("±", "$\\pm$"), ("τ", "$\\tau$"),
+                 ("—", "--"), ("`", "")):
+        s = s.replace(a, b)
+    return s
+
+
+def to_tex(t: Table) -> str:
+    lines = [f"% {t.title}: generated by `python -m lego collect` from the run folders; do not edit.",
+             f"% Each cell: ours (paper). {' '.join(t.notes)}"]
+    blocks = [(label, *_grid(t, metric, tex=True)) for metric, label in METRICS]
+    blocks += [(caption, header, rows) for caption, header, rows in t.extras]
+    for label, header, rows in blocks:
+        lines += ["\\begin{tabular}{l" + "c" * (len(header) - 1) + "}", "\\toprule",
+                  f"\\multicolumn{{{len(header)}}}{{l}}{{\\textbf{{{_tex_escape(label)}}}}} \\\\", "\\midrule",
+                  " & ".join(_tex_escape(h) for h in header) + " \\\\", "\\midrule"]
+        lines += [" & ".join(_tex_escape(c) for c in r) + " \\\\" for r in rows]
+        lines += ["\\bottomrule", "\\end{tabular}", ""]
+    return "\n".join(lines)
+
+
+
+
+def save_png(fig, path: str | os.PathLike, dpi: int = 120, close: bool = True) -> Path:
+    """Write a matplotlib figure atomically; close it unless close=False (a notebook still shows it)."""
+    import matplotlib.pyplot as plt
+
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    if close:
+        plt.close(fig)
+    return Path(path)
+
+
+# ------------------------------------------------------------------------------------ figures
+def _axes_views(ax, views: Iterable[int]) -> None:
+    views = sorted(set(views))
+    ax.set_xscale("log")
+    ax.set_xticks(views)
+    ax.set_xticklabels([str(v) for v in views])
+    ax.minorticks_off()
+    ax.set_xlabel("evaluation views")
+    ax.grid(alpha=0.3)
+
+
+def table_figure(t: Table):
+    """One panel per metric against evaluation views: ours solid (± std shaded), the paper's curve dashed in
+    the same colour, the baselines dotted grey. Ablations whose figure is "grid" plot against the grid value
+    instead (`grid_figure`)."""
+    import matplotlib.pyplot as plt
+
+    if ABLATIONS[t.ablation].figure == "grid":
+        return grid_figure(t)
+    extra_panel = t.ablation == "decoding_schemes"
+    n = len(METRICS) + extra_panel
+    fig, axes = plt.subplots(1, n, figsize=(5 * n, 4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    ours = [s for s in t.series if s.kind == "ours"]
+    for ax, (metric, label) in zip(axes, METRICS):
+        all_views = set(t.views)
+        for i, s in enumerate(ours):
+            col = colours[i % len(colours)]
+            pts = [(k, c.mean, c.std) for k, c in sorted(s.cells[metric].items()) if c.mean is not None]
+            if pts:
+                xs, ys, sd = zip(*pts)
+                ax.plot(xs, ys, "-o", color=col, ms=4, label=f"{s.label} (ours)")
+                if any(v is not None for v in sd):
+                    lo = [y - (d or 0) for y, d in zip(ys, sd)]
+                    hi = [y + (d or 0) for y, d in zip(ys, sd)]
+                    ax.fill_between(xs, lo, hi, color=col, alpha=0.15)
+            pp = [(k, c.paper) for k, c in sorted(s.cells[metric].items()) if c.paper is not None]
+            if pp:
+                xs, ys = zip(*pp)
+                ax.plot(xs, ys, "--", marker="x" if len(xs) == 1 else None, color=col, alpha=0.8,
+                        label=f"{s.label} (paper)")
+            all_views |= {k for k, _ in pp}
+        for j, s in enumerate(x for x in t.series if x.kind == "baseline"):
+            vals = [c.mean for c in s.cells[metric].values() if c.mean is not None]
+            if vals:
+                ax.axhline(vals[0], color="grey", ls=":" if j == 0 else "-.", lw=1.2, label=s.label)
+        _axes_views(ax, all_views)
+        ax.set_ylabel(label)
+        ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
+    axes[0].legend(fontsize=7, loc="best")
+    if extra_panel:
+        ax = axes[-1]
+        names, times, mems = [], [], []
+        for value, g in t.groups.items():
+            names.append(ABLATIONS[t.ablation].label(value))
+            times.append(g.extra("inference", "time_ms_median")[0] or 0.0)
+            mems.append(g.extra("inference", "peak_memory_mb")[0])
+        bars = ax.bar(names, times, color=colours[: len(names)])
+        for b, m in zip(bars, mems):
+            if m is not None:
+                ax.annotate(f"{m:.0f} MB", (b.get_x() + b.get_width() / 2, b.get_height()), ha="center",
+                            va="bottom", fontsize=8)
+        positive = [x for x in times if x > 0]
+        if positive and max(positive) > 20 * min(positive):  # the autoregressive scheme dwarfs the others
+            ax.set_yscale("log")
+        ax.set_ylabel("forward time, ms (peak memory on the bars)")
+        ax.set_title("inference cost per scheme (ours)", fontsize=10)
+        ax.tick_params(axis="x", labelsize=8)
+    fig.tight_layout()
+    return fig
+
+
+GRID_VIEWS = (1, 4, 20)  # the view counts a "grid" figure draws
+
+
+def grid_figure(t: Table):
+    """Each metric against the grid value (e.g. the number of queries) at a few view counts: ours with
+    seed error bars (solid), the paper's (dashed, same colour), the category prior (grey)."""
+    import matplotlib.pyplot as plt
+
+    abl = ABLATIONS[t.ablation]
+    ours = {s.setting: s for s in t.series if s.kind == "ours"}
+    xs = list(abl.values)
+    views = [k for k in GRID_VIEWS if k in t.views]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4))
+    for ax, (metric, label) in zip(axes, METRICS):
+        for i, k in enumerate(views):
+            col = colours[i % len(colours)]
+            cells = [ours[abl.setting(v)].cells[metric].get(k) for v in xs]
+            pts = [(x, c.mean, c.std or 0.0) for x, c in zip(xs, cells) if c is not None and c.mean is not None]
+            if pts:
+                px, py, pe = zip(*pts)
+                ax.errorbar(px, py, yerr=pe, fmt="-o", ms=4, capsize=3, color=col,
+                            label=f"{k} view{'s' * (k > 1)} (ours)")
+            pp = [(x, c.paper) for x, c in zip(xs, cells) if c is not None and c.paper is not None]
+            if pp:
+                ax.plot(*zip(*pp), "--", color=col, alpha=0.8, label=f"{k} view{'s' * (k > 1)} (paper)")
+        prior = next((s for s in t.series if s.kind == "baseline" and s.setting == "category_mean"), None)
+        value = next((c.mean for c in (prior.cells[metric].values() if prior else []) if c.mean is not None), None)
+        if value is not None:
+            ax.axhline(value, color="grey", ls=":", lw=1.2, label=BASELINE_LABELS["category_mean"])
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(xs)
+        ax.set_xticklabels([str(x) for x in xs])
+        ax.minorticks_off()
+        ax.set_xlabel(abl.param.lower().replace("_", " "))
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
+    axes[0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def categories_figure(t: Table):
+    """main_results: single-view IoU per category, ours solid and the paper hatched, per model."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    paper = t.csv_extra
+    cats = [c for c in CATEGORY_ORDER if any(r.get("category") == c for r in paper)]
+    cats += sorted({r["category"] for r in paper if r.get("category") and r["category"] not in cats
+                    and r["category"] != "overall"}) + ["overall"]
+    fig, ax = plt.subplots(figsize=(12, 3.8))
+    models = [ABLATIONS["main_results"].label(v) for v in t.groups]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    w = 0.8 / (2 * len(models))
+    x = np.arange(len(cats))
+    for i, model in enumerate(models):
+        ours = {r["category"]: r for r in paper if r.get("series") == model and r["metric"] == "iou"}
+        o = [ours.get(c, {}).get("ours_mean") or 0.0 for c in cats]
+        p = [ours.get(c, {}).get("paper") or 0.0 for c in cats]
+        ax.bar(x + (2 * i) * w - 0.4 + w / 2, o, w, color=colours[i], label=f"{model} (ours)")
+        ax.bar(x + (2 * i + 1) * w - 0.4 + w / 2, p, w, color=colours[i], alpha=0.35, hatch="//",
+               label=f"{model} (paper)")
+    base = {r["category"]: r.get("ours_mean") for r in paper if r.get("setting") == "category_mean"
+            and r["metric"] == "iou"}
+    ax.scatter(x, [base.get(c) if base.get(c) is not None else np.nan for c in cats], color="k", marker="_", s=300,
+               label=BASELINE_LABELS["category_mean"], zorder=3)
+    ax.set_xticks(x)
+    ax.set_xticklabels(cats, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("IoU, 1 view")
+    ax.set_title("Single-view IoU per category", fontsize=10)
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+# ------------------------------------------------------------------------------------ one run (notebooks)
+def run_frame(results: dict[str, Any], baselines: dict[str, Any] | None = None):
+    """pandas DataFrame of one evaluation: one row per view count (IoU, F-score, block coverage), baselines below."""
+    import pandas as pd
+
+    rows = [{"views": int(k), **{metric: results["overall"][str(k)].get(metric) for metric, _ in METRICS}}
+            for k in results["views"]]
+    for name, rules in (baselines or {}).items():
+        b = rules.get(BASELINE_RULE, {})
+        rows.append({"views": BASELINE_LABELS.get(name, name), "iou": b.get("iou"), "fscore": b.get("fscore")})
+    return pd.DataFrame(rows).set_index("views")
+
+
+def run_figure(ablation: str, value: Any, results: dict[str, Any], baselines: dict[str, Any] | None = None,
+               paper_dir: str | os.PathLike | None = None):
+    """One run's IoU, F-score and block coverage against views, the paper's curve for the same setting dashed."""
+    import matplotlib.pyplot as plt
+
+    abl = ABLATIONS[ablation]
+    paper = load_paper(paper_dir or PAPER_DIR)
+    model, setting = ABLATIONS[ablation].paper_series(value)
+    views = [int(k) for k in results["views"]]
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(4.5 * len(METRICS), 3.5))
+    for ax, (metric, label) in zip(axes, METRICS):
+        ys = [results["overall"][str(k)].get(metric) for k in views]
+        if all(y is None for y in ys):  # e.g. block coverage of a naive scheme (no parts)
+            ax.text(0.5, 0.5, f"no {label} for this model", ha="center", va="center", transform=ax.transAxes)
+            ax.set_axis_off()
+            continue
+        ax.plot(views, ys, "-o", ms=4, label=f"{ABLATIONS[ablation].label(value)} (ours)")
+        pv = paper_values(paper, abl.paper_table, model, setting, metric)
+        if pv:
+            ax.plot(sorted(pv), [pv[k] for k in sorted(pv)], "--", color="C0", marker="x" if len(pv) == 1 else None,
+                    alpha=0.8, label="paper")
+        for j, (name, rules) in enumerate((baselines or {}).items()):
+            b = rules.get(BASELINE_RULE, {}).get(metric)
+            if b is not None:
+                ax.axhline(b, color="grey", ls=":" if j == 0 else "-.", lw=1.2, label=BASELINE_LABELS.get(name, name))
+        _axes_views(ax, set(views) | set(pv))
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{abl.title}: {ABLATIONS[ablation].label(value)}", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+# ------------------------------------------------------------------------------------ all tables
+def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = None,
+            only: Iterable[str] | None = None, paper_dir: str | os.PathLike | None = None,
+            figures: bool = True) -> dict[str, dict[str, Path]]:
+    """Write results/<ablation>.{csv,md,tex} and results/figures/<ablation>.png for each ablation in
+    `only` (default: all), and results/tables.md with every ablation that has run folders (whatever
+    `only` says, so a partial sweep never drops the other tables). `preset` picks the runs when folders
+    of several presets exist. Returns {ablation: {"csv", "md", "tex", "png"...: path}}."""
+    from lego.base.paths import project_path
+
+    results = project_path(results_dir)
+    names = parse_names(only)
+    if preset is None:
+        found = presets_found(results) - {None}
+        if len(found) > 1:
+            raise UsageError(f"{results}: runs of several presets ({', '.join(sorted(found))}); expected --preset NAME "
+                             "to choose one")
+        preset = next(iter(found), None)
+    paper_dir = Path(paper_dir) if paper_dir else PAPER_DIR
+    paper = load_paper(paper_dir)
+    if not paper:
+        raise UsageError(f"{paper_dir}: no paper tables (*.csv); expected the transcribed tables of lego/experiments/paper_tables/")
+    written: dict[str, dict[str, Path]] = {}
+    in_tables = [n for n in ABLATIONS if n in names or (results / n).is_dir()]
+    mds = []
+    for name in in_tables:
+        t = build_table(name, results, paper, preset)
+        mds.append(to_markdown(t))
+        if name not in names:
+            continue
+        out = {"csv": atomic.write_text(results / f"{name}.csv", to_csv(t)),
+               "md": atomic.write_text(results / f"{name}.md", to_markdown(t)),
+               "tex": atomic.write_text(results / f"{name}.tex", to_tex(t))}
+        if figures:
+            out["png"] = save_png(table_figure(t), results / "figures" / f"{name}.png")
+            if name == "main_results":
+                out["png_categories"] = save_png(categories_figure(t), results / "figures" / "main_results_categories.png")
+        written[name] = out
+    atomic.write_text(results / "tables.md", "# Tables: ours beside the paper's\n\n"
+                      f"Generated by `python -m lego collect` from the run folders under `{results_dir}/`.\n\n"
+                      + "\n".join(mds))
+    return written

@@ -1,0 +1,396 @@
+"""The plan of the main job: which runs, models and stems exist, their ids, configs, keys and paths.
+
+This module is the one owner of run identity. The workflow (workflow/Snakefile), the jobs it runs
+(`lego.experiments.tasks`), the ablation notebooks, the collector and `python -m lego sweep --dry-run` all ask it;
+nothing re-derives a run id, a config or a model key.
+
+    run     one ablation notebook for one grid value and seed -> results/<ablation>/<run-id>/metrics.json
+    model   one unique training (several runs share it)        -> runs/models/<model-key>/cache.json
+    stem    one pretrained CNN stem per dataset and stem config -> runs/stems/<stem-key>/stem.json
+
+A run id is a readable slug of the grid value and the seed plus a hash of every notebook parameter that
+changes the result (`run_identity`); a model key hashes the config's model identity, the dataset's
+fingerprint and the training code's (`lego.compute.fingerprint.model_key`). Both name the job's output, so a
+change of code, data or preset re-runs exactly what it touches.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, NOTEBOOK_DIR, get_ablation, parse_names
+from lego.base.atomic import read_json
+from lego.base.config import PRESETS, LegoConfig, resolve
+from lego.base.errors import UsageError
+from lego.compute.fingerprint import data_fingerprint, model_key, short_hash
+from lego.base.paths import project_path
+from lego.base.views import parse_views
+
+TINY_VIEWS = 4  # LEGO_TINY=1: evaluate at most this many views
+TINY_MAX_STEPS = 5  # LEGO_TINY=1: train at most this many steps
+HASH_EXCLUDED = frozenset({"RUN_DIR", "MODEL_CACHE"})  # where a run is written does not change its result
+STEM_THREADS = 2  # torch threads of a stem pretraining: fixed, so the stem (and all after it) is the same anywhere
+TRAIN_THREADS = 1  # torch threads of one CPU training, report or tutorial (a small model is fastest on one core)
+
+
+# ------------------------------------------------------------------------------------ configs
+def variant_preset(preset: str, variant: str) -> str:
+    """The preset for `variant`: for "s", paper-m -> paper-s, small -> small-s, tiny -> tiny-s when it exists."""
+    if variant != "s":
+        return preset
+    sibling = {"paper-m": "paper-s"}.get(preset, f"{preset}-s")
+    return sibling if sibling in PRESETS else preset
+
+
+def ablation_config(ablation: str, preset: str, value: Any, *, seed: int = 0, max_steps: int = -1) -> LegoConfig:
+    """The LegoConfig of one run: `preset` (its -S sibling for VARIANT="s"), the ablation's overrides,
+    the seed, and max_steps when positive (smoke tests)."""
+    overrides = dict(get_ablation(ablation).overrides(value))
+    name = variant_preset(preset, overrides["variant"])
+    overrides["seed"] = int(seed)
+    if max_steps is not None and int(max_steps) > 0:
+        overrides["max_steps"] = int(max_steps)
+    return resolve(name, overrides)
+
+
+def params_config(ablation: str, params: dict[str, Any]) -> LegoConfig:
+    """The LegoConfig a run with these notebook parameters trains."""
+    return ablation_config(ablation, params["PRESET"], params[get_ablation(ablation).param], seed=params["SEED"],
+                           max_steps=params.get("MAX_STEPS", -1))
+
+
+def eval_views_for(cfg: LegoConfig, text: str | Sequence[int]) -> list[int]:
+    """-S is evaluated on one view (the paper's single-view setting); -M at every requested count."""
+    views = parse_views(text, name="EVAL_VIEWS")
+    return [1] if cfg.variant == "s" else views
+
+
+def run_identity(ablation: str, **params: Any) -> dict[str, Any]:
+    """{"ablation", "params", "params_hash", "run_id", "setting"} of one run of `ablation`.
+
+    `params` are the notebook's parameters (UPPER_CASE); RUN_DIR and MODEL_CACHE do not enter the
+    hash. DATA_DIR enters it as given (normalised), so another dataset gives other run ids.
+    """
+    abl = get_ablation(ablation)
+    if abl.param not in params:
+        raise UsageError(f"{ablation}: parameter {abl.param} is missing (expected one of {list(abl.values)})")
+    key = {k: v for k, v in params.items() if k not in HASH_EXCLUDED}
+    if "DATA_DIR" in key:
+        key["DATA_DIR"] = os.path.normpath(str(key["DATA_DIR"]))
+    digest = short_hash({"ablation": ablation, **key}, 8)
+    value = params[abl.param]
+    return {"ablation": ablation, "params": key, "params_hash": digest,
+            "run_id": f"{abl.setting(value)}-seed{params.get('SEED', 0)}-{digest}", "setting": {abl.param: value}}
+
+
+def current_model_key(metrics: dict[str, Any]) -> str | None:
+    """The model key this checkout would train for a finished run's metrics.json (its parameters, its
+    dataset's fingerprint, today's training code), or None where that cannot be worked out here (the
+    dataset is not on this machine, or the parameters name no preset this checkout knows)."""
+    from lego.base.errors import DataError
+
+    p = metrics.get("params") or {}
+    try:
+        return model_key(params_config(metrics["ablation"], p), project_path(p["DATA_DIR"]))
+    except (KeyError, TypeError, ValueError, UsageError, DataError, OSError):
+        return None
+
+
+def tiny_settings(data_dir: str, eval_views: str, max_steps: int) -> tuple[str, str, str, int]:
+    """LEGO_TINY=1 (tests, CI): -> (PRESET, DATA_DIR, EVAL_VIEWS, MAX_STEPS) shrunk to the tiny configuration.
+
+    A tiny synthetic dataset is kept if DATA_DIR is one; otherwise data/synthetic-tiny is used (and made
+    if missing). View counts above TINY_VIEWS are dropped and training stops after TINY_MAX_STEPS.
+    """
+    from lego.data.taxonomy import STAMP_FILE
+    from lego.jobs.model_cache import default_data_dir, ensure_data
+
+    stamp = project_path(data_dir) / STAMP_FILE
+    small_enough = False
+    if stamp.is_file():
+        with contextlib.suppress(ValueError, OSError):
+            small_enough = json.loads(stamp.read_text()).get("objects_per_category", 99) <= 3
+    if not small_enough:
+        data_dir = default_data_dir("tiny")
+        ensure_data(data_dir)
+    views = [v for v in parse_views(eval_views, name="EVAL_VIEWS") if v <= TINY_VIEWS] or [1]
+    steps = TINY_MAX_STEPS if max_steps is None or int(max_steps) <= 0 else min(int(max_steps), TINY_MAX_STEPS)
+    return "tiny", str(data_dir), ",".join(map(str, views)), steps
+
+
+# ------------------------------------------------------------------------------------ job resources
+# Seconds per training step of the `small` recipe on one core of the 2-core CPU, on a pretrained stem's cached
+# features (train_seconds of `make tables` at 53a0619, results/RUN_RECORD.md: lego 205 s for 7,500 steps, naive
+# 411 s, naive_nar 359 s, naive_full 301 s; -S 309 s for 12,000 steps). They set a CPU training's expected time,
+# which is its time limit on SLURM and its priority in the workflow (the longest trainings start first).
+STEP_SECONDS = {"lego": 0.0273, "naive": 0.0548, "naive_nar": 0.0479, "naive_full": 0.0401}
+S_STEP_SECONDS = 0.0258
+# A step's cost grows with the transformer's depth: 4 + 4 layers cost 1.92x the 2 + 1 layers of `small` (1.69x shared;
+# benchmarks/bench_step_cost.py --variant n_enc_layers=4,n_dec_layers=4, one thread), about 0.18x per extra layer.
+STEP_COST_PER_EXTRA_LAYER = 0.18
+SMALL_LAYERS = 3  # `small`: 2 encoder + 1 decoder layers, the depth STEP_SECONDS were measured at
+
+
+def expected_training_seconds(cfg: LegoConfig) -> float:
+    """The expected wall time of training `cfg` on one CPU core (`STEP_SECONDS`; -S: `S_STEP_SECONDS`)."""
+    per_step = S_STEP_SECONDS if cfg.variant == "s" else STEP_SECONDS.get(cfg.scheme, STEP_SECONDS["lego"])
+    depth = 1 + STEP_COST_PER_EXTRA_LAYER * max(0, cfg.n_enc_layers + cfg.n_dec_layers - SMALL_LAYERS)
+    return max(cfg.max_steps, 0) * per_step * depth
+
+
+def training_resources(cfg: LegoConfig) -> dict[str, Any]:
+    """What one training job asks a scheduler for. A preset that trains on a GPU (accelerator gpu/cuda, or the
+    paper presets, which are GPU jobs): one GPU, 8 cores, 32 GB, 48 h. A CPU preset: one core
+    (`TRAIN_THREADS`), 3 GB (`small` peaks at 0.6 GB), and 3x its expected time plus 30 min. `priority`
+    (seconds expected; 0 on a GPU) lets the engine start the longest trainings first."""
+    gpu = cfg.accelerator in ("gpu", "cuda") or cfg.backbone == "vgg16"
+    if gpu:
+        return {"threads": 8, "gpu": 1, "mem_mb": 32_000, "runtime": 48 * 60, "priority": 0}
+    seconds = expected_training_seconds(cfg)
+    return {"threads": TRAIN_THREADS, "gpu": 0, "mem_mb": 3_000, "runtime": int(30 + 3 * seconds / 60),
+            "priority": int(seconds)}
+
+
+# ------------------------------------------------------------------------------------ the plan
+@dataclass(frozen=True)
+class Settings:
+    """What a sweep was asked for: the arguments of `python -m lego sweep` (and the workflow's config)."""
+
+    preset: str
+    data: str
+    results: str = "results"
+    models: str = "runs/models"
+    stems: str = "runs/stems"
+    seeds: int = 1
+    only: tuple[str, ...] = ()
+    eval_views: str = EVAL_VIEWS
+    max_steps: int = -1
+    tutorials: str = ""  # folder of the tutorials' executed copies ("" = none)
+
+    def __post_init__(self):
+        for name in ("data", "results", "models", "stems", "tutorials"):  # paths are kept as the strings given
+            object.__setattr__(self, name, str(getattr(self, name)))
+        object.__setattr__(self, "only", tuple(self.only))
+        if self.preset not in PRESETS:
+            raise UsageError(f"--preset {self.preset}: expected one of {', '.join(PRESETS)}")
+        if int(self.seeds) < 1:
+            raise UsageError(f"--seeds {self.seeds}: expected at least 1")
+        parse_names(self.only or None)
+        views = parse_views(self.eval_views, name="--eval-views")
+        from lego.data.taxonomy import N_RENDERINGS
+
+        if views[-1] > N_RENDERINGS:  # else every run would fail after its training
+            raise UsageError(f"--eval-views {self.eval_views}: {views[-1]} views is more than the {N_RENDERINGS} "
+                             "renderings per object of the 3D-R2N2 layout")
+        if int(self.max_steps) == 0 or int(self.max_steps) < -1:
+            raise UsageError(f"--max-steps {self.max_steps}: expected a positive count, or -1 for the preset's own")
+
+    @property
+    def logs_dir(self) -> Path:
+        """runs/logs beside the model cache: one log per job of the workflow."""
+        return project_path(self.models).parent / "logs"
+
+    @property
+    def benchmarks_dir(self) -> Path:
+        """runs/benchmarks beside the model cache: Snakemake's wall time and memory of each job."""
+        return project_path(self.models).parent / "benchmarks"
+
+    def args(self) -> list[str]:
+        """These settings as `python -m lego job ...` arguments (the jobs rebuild the same plan)."""
+        out = ["--preset", self.preset, "--data", self.data, "--results", self.results, "--models", self.models,
+               "--stems", self.stems, "--seeds", str(self.seeds), "--eval-views", self.eval_views,
+               "--max-steps", str(self.max_steps)]
+        if self.only:
+            out += ["--only", ",".join(self.only)]
+        return out
+
+    @classmethod
+    def from_mapping(cls, d: dict[str, Any]) -> "Settings":
+        only = d.get("only") or ()
+        if isinstance(only, str):
+            only = tuple(s.strip() for s in only.split(",") if s.strip())
+        return cls(preset=str(d["preset"]), data=str(d["data"]), results=str(d.get("results", "results")),
+                   models=str(d.get("models", "runs/models")), stems=str(d.get("stems", "runs/stems")),
+                   seeds=int(d.get("seeds", 1)), only=tuple(only), eval_views=str(d.get("eval_views", EVAL_VIEWS)),
+                   max_steps=int(d.get("max_steps", -1)), tutorials=str(d.get("tutorials") or ""))
+
+
+@dataclass
+class Run:
+    ablation: str
+    value: Any
+    seed: int
+    params: dict[str, Any]  # the notebook parameters, RUN_DIR and MODEL_CACHE included
+    run_id: str
+    params_hash: str
+    run_dir: Path
+    config: LegoConfig
+    model_key: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.ablation}/{self.run_id}"
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.run_dir / "metrics.json"
+
+    @property
+    def notebook(self) -> Path:
+        """notebooks/ablations/<ablation>.ipynb, or in LEGO_ABLATION_NOTEBOOKS (tests point it at stand-ins)."""
+        folder = os.environ.get("LEGO_ABLATION_NOTEBOOKS") or NOTEBOOK_DIR
+        return project_path(Path(folder) / f"{self.ablation}.ipynb")
+
+    def status(self) -> str:
+        """"done" (metrics.json of these parameters and of this run's model), "failed" (status.json says
+        so) or "pending". A finished run whose preset, data or training code changed since is pending."""
+        metrics = read_json(self.metrics_path)
+        if (metrics is not None and metrics.get("params_hash") == self.params_hash
+                and ((metrics.get("model") or {}).get("key")) == self.model_key):
+            return "done"
+        status = read_json(self.run_dir / "status.json")
+        if status is not None and status.get("status") == "failed" and status.get("params_hash") == self.params_hash:
+            return "failed"
+        return "pending"
+
+
+@dataclass
+class Model:
+    key: str
+    config: LegoConfig
+    preset: str  # the preset it was resolved from (small, small-s, ...)
+    folder: Path
+    eval_views: list[int]
+    stem_key: str | None  # the pretrained stem it trains on, if any
+    runs: list[str] = field(default_factory=list)  # the runs that share it
+
+    @property
+    def done_path(self) -> Path:
+        return self.folder / "cache.json"
+
+    @property
+    def resources(self) -> dict[str, Any]:
+        return training_resources(self.config)
+
+
+@dataclass
+class Plan:
+    """Every run of the requested ablations x seeds in a fixed order (ablation, value, seed), the unique
+    models they train and the stems those need."""
+
+    settings: Settings
+    runs: list[Run]
+    models: dict[str, Model]
+    stems: dict[str, LegoConfig]  # stem key -> a config that makes it
+
+    @classmethod
+    def build(cls, settings: Settings) -> "Plan":
+        from lego.engine.stem import stem_key
+
+        s = settings
+        data_root = project_path(s.data)
+        data_fingerprint(data_root) if data_root.exists() else None  # a one-line DataError for a non-dataset
+        results = project_path(s.results)
+        runs: list[Run] = []
+        models: dict[str, Model] = {}
+        stems: dict[str, LegoConfig] = {}
+        for name in parse_names(s.only or None):
+            abl = ABLATIONS[name]
+            for value in abl.values:
+                for seed in range(int(s.seeds)):
+                    params = {"PRESET": s.preset, "DATA_DIR": s.data, "SEED": seed, "EVAL_VIEWS": s.eval_views,
+                              "MAX_STEPS": int(s.max_steps), abl.param: value}
+                    info = run_identity(name, **params)
+                    run_dir = results / name / info["run_id"]
+                    params.update(RUN_DIR=str(run_dir), MODEL_CACHE=str(project_path(s.models)))
+                    cfg = ablation_config(name, s.preset, value, seed=seed, max_steps=s.max_steps)
+                    key = _model_key(cfg, s.data)
+                    runs.append(Run(name, value, seed, params, info["run_id"], info["params_hash"], run_dir, cfg, key))
+                    if key not in models:
+                        skey = stem_key(cfg, data_root) if cfg.stem == "pretrained" else None
+                        if skey is not None:
+                            stems.setdefault(skey, cfg)
+                        models[key] = Model(key, cfg, variant_preset(s.preset, cfg.variant),
+                                            project_path(s.models) / key, eval_views_for(cfg, s.eval_views), skey)
+                    models[key].runs.append(runs[-1].name)
+        return cls(settings, runs, models, stems)
+
+    def run(self, name: str) -> Run:
+        """The run "<ablation>/<run-id>"."""
+        for r in self.runs:
+            if r.name == name:
+                return r
+        raise UsageError(f"run {name}: not in this plan (expected one of `python -m lego sweep --dry-run`'s runs)")
+
+    def model(self, key: str) -> Model:
+        if key not in self.models:
+            raise UsageError(f"model {key}: not in this plan (the preset, data or training code changed since it "
+                             "was planned?)")
+        return self.models[key]
+
+    @property
+    def data_marker(self) -> Path:
+        """The file whose presence says the dataset is there: the synth stamp of a synthetic dataset, else
+        the split file."""
+        from lego.data.taxonomy import STAMP_FILE
+        from lego.data.taxonomy import TAXONOMY_FILE
+
+        root = project_path(self.settings.data)
+        return root / (STAMP_FILE if self.synthetic_size else TAXONOMY_FILE)
+
+    @property
+    def synthetic_size(self) -> str | None:
+        return synthetic_size(self.settings.data)
+
+    def stem_path(self, key: str) -> Path:
+        return project_path(self.settings.stems) / key / "stem.json"
+
+    def baselines_path(self, tau: float | None = None) -> Path:
+        from lego.jobs.model_cache import baselines_path
+
+        tau = self.runs[0].config.threshold if tau is None else tau
+        return baselines_path(self.settings.data, tau, self.settings.models)
+
+    def tables_path(self) -> Path:
+        return project_path(self.settings.results) / "tables.md"
+
+    def tutorial_names(self) -> list[str]:
+        return [p.stem for p in tutorial_notebooks()]
+
+
+def synthetic_size(data: str | os.PathLike) -> str | None:
+    """"tiny" or "small" when the data folder is one of the synthetic datasets the workflow makes itself
+    (data/synthetic-tiny, data/synthetic-small, or a folder of that name elsewhere)."""
+    name = project_path(data).name
+    size = name[len("synthetic-"):] if name.startswith("synthetic-") else None
+    return size if size in ("tiny", "small") else None
+
+
+def _model_key(cfg: LegoConfig, data: str) -> str:
+    """model_key, or a placeholder while the dataset does not exist yet (a dry run before `data synth`)."""
+    root = project_path(data)
+    if not root.exists():
+        return f"{cfg.variant}-{cfg.scheme}-q{cfg.n_queries}-seed{cfg.seed}-nodata"
+    return model_key(cfg, root)
+
+
+# ------------------------------------------------------------------------------------ the tutorials
+TUTORIAL_DIR = Path("notebooks")
+
+
+def tutorial_notebooks(only: Iterable[str] | None = None) -> list[Path]:
+    """notebooks/0*.ipynb (the tutorials, in order), or those whose name starts with one of `only` ("01", ...)."""
+    from lego.base.paths import project_root
+
+    found = sorted((project_root() / TUTORIAL_DIR).glob("[0-9][0-9]_*.ipynb"))
+    if only:
+        want = list(only)
+        found = [p for p in found if any(p.name.startswith(w) for w in want)]
+        if not found:
+            raise UsageError(f"--only {','.join(want)}: no tutorial matches (expected prefixes such as 01,04)")
+    return found

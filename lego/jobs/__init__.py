@@ -1,0 +1,1 @@
+"""Jobs with one key and one lock each: a trained and evaluated model (model_cache), the baselines of a dataset."""

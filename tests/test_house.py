@@ -1,0 +1,106 @@
+"""The package's house: its import graph has no circle, each layer imports only the layers below it, and
+the code sets that identify a model (`lego.compute.fingerprint`) name real files and cover what training imports."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from lego.compute import fingerprint
+
+PACKAGE = Path(fingerprint.__file__).resolve().parents[1]
+# From the ground up; a module may import its own layer and the layers below it.
+LAYERS = ("base", "compute", "model", "data", "engine", "jobs", "experiments", "viz", "commands")
+FLOOR = {"base": 0, "compute": 1, "model": 1, "data": 1, "engine": 2, "jobs": 3, "experiments": 4, "viz": 4,
+         "commands": 5}
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """lego module -> the lego modules it imports anywhere (top level or inside a function)."""
+    modules = {module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets = [f"{node.module}.{a.name}" for a in node.names] + [node.module]
+            else:
+                continue
+            for t in targets:
+                while t and t not in modules:
+                    t = t.rpartition(".")[0]
+                if t.startswith("lego.") and t != name:
+                    deps.add(t)
+        graph[name] = deps
+    return graph
+
+
+def floor(module: str) -> int | None:
+    parts = module.split(".")
+    return FLOOR.get(parts[1]) if len(parts) > 2 else None
+
+
+def test_no_import_circle():
+    graph = import_graph()
+    # package __init__ files that only re-export lazily are nodes like any other
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> None:
+        state[node] = 1
+        stack.append(node)
+        for dep in sorted(graph.get(node, ())):
+            if state.get(dep) == 1:
+                cycle = stack[stack.index(dep):] + [dep]
+                pytest.fail("import circle: " + " -> ".join(cycle))
+            if dep not in state:
+                visit(dep)
+        stack.pop()
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node)
+
+
+def test_each_layer_imports_only_layers_below_it():
+    graph = import_graph()
+    upward = [f"{m} imports {d}" for m, deps in graph.items() for d in deps
+              if floor(m) is not None and floor(d) is not None and floor(d) > floor(m)]
+    assert not upward, "imports from a higher layer: " + "; ".join(sorted(upward))
+    loose = sorted(m for m in graph if m.count(".") == 1 and m not in ("lego.__main__",) and m.split(".")[1] not in FLOOR)
+    assert not loose, f"modules outside the layer folders {LAYERS}: {loose}"
+
+
+@pytest.mark.parametrize("name", ["TRAINING_CODE", "EVAL_CODE", "BASELINE_CODE"])
+def test_code_sets_name_existing_files(name):
+    for pattern in getattr(fingerprint, name):
+        assert list(PACKAGE.glob(pattern)), f"fingerprint.{name}: {pattern!r} matches no file under lego/"
+
+
+def test_training_code_covers_what_training_imports():
+    """A training's weights depend on every module it runs, except the ground floor (errors, paths, config:
+    config values are in the model identity itself) and the bookkeeping that does not touch the weights."""
+    bookkeeping = {"lego.engine.callbacks", "lego.engine.checkpoint", "lego.engine.stops", "lego.engine.run_folder",
+                   "lego.compute.fingerprint",  # names the model, computes nothing of it
+                   "lego.compute.metrics"}  # the IoU training logs (no checkpoint is chosen by it)
+    graph = import_graph()
+    covered = {module_name(p) for pattern in fingerprint.TRAINING_CODE for p in PACKAGE.glob(pattern)}
+    seen, todo = set(), ["lego.engine.train", "lego.engine.stem"]
+    while todo:
+        m = todo.pop()
+        if m in seen or m in bookkeeping or m.startswith("lego.base"):
+            continue
+        seen.add(m)
+        todo.extend(graph.get(m, ()))
+    missing = sorted(m for m in seen - covered if not m.endswith(("lego.data", "lego.model")))
+    assert not missing, f"fingerprint.TRAINING_CODE misses modules training imports: {missing}"
