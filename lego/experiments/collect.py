@@ -24,7 +24,7 @@ from typing import Any, Iterable
 
 from lego.base import atomic
 from lego.experiments import discussion, plan
-from lego.experiments.ablations import ABLATIONS, parse_names
+from lego.experiments.ablations import ABLATIONS, SHARING_DEPTH, parse_names
 from lego.base.atomic import read_json
 from lego.data.taxonomy import CATEGORIES
 from lego.base.errors import UsageError
@@ -263,6 +263,7 @@ class Table:
     extras: list[tuple[str, list[str], list[list[str]]]] = field(default_factory=list)  # (caption, header, rows)
     csv_extra: list[dict] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    results_dir: Path | None = None  # where the runs' folders are (their per-object metrics: the intervals)
 
 
 def table_views(groups: dict[Any, Group], paper: list[dict], table: str) -> list[int]:
@@ -284,7 +285,7 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
     groups = group_runs(ablation, finished, failed, preset)
     views = table_views(groups, paper, abl.paper_table)
     series = ours_series(ablation, groups, paper, views)
-    t = Table(ablation, abl.title, preset, views, series, groups)
+    t = Table(ablation, abl.title, preset, views, series, groups, results_dir=Path(results_dir))
     if ablation == "weight_sharing":
         t.series.append(difference_series(series[0], series[1], paper, abl.paper_table))
         header = ["setting", "parameters (ours, this preset)", "parameters (ours at paper-m)", "parameters (paper)"]
@@ -301,6 +302,12 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
                 t.csv_extra.append(_extra_row(ablation, value, metric, ours_mean=v, paper=pv,
                                               status="ok" if v is not None else g.status))
         t.extras.append(("Parameter counts (a shared layer counted once)", header, rows))
+        depth = SHARING_DEPTH
+        t.notes.append(f"Both arms have {depth['n_enc_layers']} encoder and {depth['n_dec_layers']} decoder layers, "
+                       "deeper than the other tables' shared setup, and the shared arm defines one layer on each side "
+                       f"and applies it {depth['n_enc_layers']} and {depth['n_dec_layers']} times: the paper shares all "
+                       "8 + 8 layers of -M (168M -> 30.6M parameters), and at the shared setup's 2 + 1 layers sharing "
+                       "would leave the decoder alone (`lego.experiments.ablations.SHARING_DEPTH`).")
     if ablation == "decoding_schemes":
         header = ["scheme", "forward time, ms (median)", "peak memory, MB", "batch x views", "device"]
         rows = []

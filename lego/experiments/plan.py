@@ -156,6 +156,11 @@ def training_resources(cfg: LegoConfig) -> dict[str, Any]:
             "priority": int(seconds)}
 
 
+def baselines_per_object_path(results: str | os.PathLike, data_dir: str | os.PathLike) -> Path:
+    """results/baselines/<dataset folder name>.csv.gz: the baselines' per-object scores on that dataset's test split."""
+    return project_path(results) / "baselines" / f"{Path(str(data_dir)).name}.csv.gz"
+
+
 # ------------------------------------------------------------------------------------ the plan
 @dataclass(frozen=True)
 class Settings:
@@ -355,6 +360,9 @@ class Plan:
 
         tau = self.runs[0].config.threshold if tau is None else tau
         return baselines_path(self.settings.data, tau, self.settings.models)
+
+    def baselines_per_object_path(self) -> Path:
+        return baselines_per_object_path(self.settings.results, self.settings.data)
 
     def tables_path(self) -> Path:
         return project_path(self.settings.results) / "tables.md"

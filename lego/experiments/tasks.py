@@ -75,9 +75,14 @@ def model(plan: Plan, key: str) -> dict[str, Any]:
 
 
 def baselines(plan: Plan) -> Path:
+    """The baselines of the plan's dataset (cached next to the models), and their per-object scores under
+    results/baselines/ (what the discussion pairs each model's test objects with)."""
+    from lego.base import atomic
+    from lego.jobs import baselines as trivial
     from lego.jobs import model_cache
 
-    model_cache.baselines(plan.settings.data, plan.runs[0].config.threshold, plan.settings.models)
+    raw = model_cache.baselines_raw(plan.settings.data, plan.runs[0].config.threshold, plan.settings.models)
+    atomic.write_bytes(plan.baselines_per_object_path(), trivial.per_object_csv(raw))
     return plan.baselines_path()
 
 

@@ -72,7 +72,8 @@ def fit_baselines(data_root: str | os.PathLike) -> dict[str, Any]:
 def evaluate_baselines(data_root: str | os.PathLike, *, split: str = "test", tau: float = 0.3,
                        max_objects: int | None = None, with_fscore: bool = True) -> dict[str, Any]:
     """Score both baselines on `split` at the best training threshold and at `tau`. Returns
-    {"meta": {...}, "baselines": {name: {rule: {"threshold", "overall": {"all": ...}, "per_category": {"all": ...}}}}}."""
+    {"meta": {...}, "baselines": {name: {rule: {"threshold", "overall": {"all": ...}, "per_category": {"all": ...},
+    "per_object": [records]}}}} (a record: taxonomy_id, model_id, category, iou and fscore {"all": value})."""
     from lego.compute.scoring import score, summarize
 
     fitted = fit_baselines(data_root)
@@ -86,15 +87,47 @@ def evaluate_baselines(data_root: str | os.PathLike, *, split: str = "test", tau
         out[name] = {}
         for rule, t in (("best_train", fitted["best_threshold"][name]), ("tau", tau)):
             ious, fs = score(probs, gts.float(), t, with_fscore=with_fscore)
-            records = [{"taxonomy_id": o.taxonomy_id, "category": o.category, "iou": {"all": float(ious[i])},
-                        "fscore": {"all": float(fs[i])} if fs is not None else None} for i, o in enumerate(objects)]
-            out[name][rule] = {"threshold": t, **summarize(records, ["all"])}
+            records = [{"taxonomy_id": o.taxonomy_id, "model_id": o.model_id, "category": o.category,
+                        "iou": {"all": float(ious[i])}, "fscore": {"all": float(fs[i])} if fs is not None else None}
+                       for i, o in enumerate(objects)]
+            out[name][rule] = {"threshold": t, **summarize(records, ["all"]), "per_object": records}
     meta = {"data_root": str(data_root), "split": split, "n_objects": len(objects), "n_train": fitted["n_train"],
             "tau": tau, "thresholds_searched": list(THRESHOLDS),
             "train_iou_at_best": fitted["train_iou_at_best"],
             "threshold_rules": {"best_train": "highest mean IoU on the training split (0.05 grid)",
                                 "tau": "cfg.threshold, as for the model"}}
     return {"meta": meta, "baselines": out}
+
+
+PER_OBJECT_FIELDS = ("baseline", "rule", "threshold", "taxonomy_id", "model_id", "category", "iou", "fscore")
+
+
+def per_object_csv(results: dict[str, Any]) -> bytes:
+    """`evaluate_baselines`' per-object records -> gzipped CSV bytes (no timestamp: the same bytes for the same
+    results), one row per (baseline, rule, object): what the discussion pairs a model's objects with."""
+    import csv
+    import gzip
+    import io
+
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(PER_OBJECT_FIELDS)
+    for name, rules in results["baselines"].items():
+        for rule, r in rules.items():
+            for o in r.get("per_object", []):
+                fs = o.get("fscore")
+                writer.writerow([name, rule, r["threshold"], o["taxonomy_id"], o["model_id"], o["category"],
+                                 f"{o['iou']['all']:.6f}", "" if fs is None else f"{fs['all']:.6f}"])
+    return gzip.compress(text.getvalue().encode(), mtime=0)
+
+
+def read_per_object(path: str | os.PathLike):
+    """The per-object baselines CSV (`per_object_csv`) as a DataFrame, or None when there is none."""
+    import pandas as pd
+
+    if not os.path.isfile(path):
+        return None
+    return pd.read_csv(path, dtype={"taxonomy_id": str, "model_id": str, "category": str})
 
 
 def baselines_markdown(results: dict[str, Any]) -> str:

@@ -143,10 +143,9 @@ def baselines_path(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.
             / f"baselines-{data_fingerprint(data_dir)}-{code_fingerprint(BASELINE_CODE)[:8]}-tau{tau:g}.json")
 
 
-def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> dict:
-    """The trivial baselines on the test split, {name: {"threshold", "rule", "iou", "fscore",
-    "per_category": {cat: {"iou", "fscore", "n"}}}} at the threshold fit on the training split
-    ("best_train") and at tau, computed once per dataset and cached next to the models."""
+def baselines_raw(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> dict:
+    """`lego.jobs.baselines.evaluate_baselines` of a dataset's test split at tau, computed once and cached next to
+    the models (per-object records included)."""
     from lego.jobs.baselines import evaluate_baselines
 
     cache = project_path(cache_dir)
@@ -156,6 +155,14 @@ def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathL
         if raw is None:
             raw = evaluate_baselines(project_path(data_dir), split="test", tau=tau)
             atomic.write_json(path, raw)
+    return raw
+
+
+def baselines(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> dict:
+    """The trivial baselines on the test split, {name: {"threshold", "rule", "iou", "fscore",
+    "per_category": {cat: {"iou", "fscore", "n"}}}} at the threshold fit on the training split
+    ("best_train") and at tau, computed once per dataset and cached next to the models."""
+    raw = baselines_raw(data_dir, tau, cache_dir)
     out = {}
     for name, rules in raw["baselines"].items():
         for rule, r in rules.items():

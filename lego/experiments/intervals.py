@@ -1,0 +1,103 @@
+"""95% confidence intervals of the difference between two settings, from their per-object metrics.
+
+The difference of a setting and the reference at v views is the mean, over the seeds both have and the
+test objects, of (setting - reference) on the same object and the same seed: a paired comparison, which
+removes the object-to-object variation that both settings share. Its interval is a stratified bootstrap
+(percentile, 95%): each replicate draws the seeds with replacement and, within each category, that
+category's objects with replacement, so every replicate keeps the test split's mix of categories. With one
+seed the interval covers the sampling of objects only (seed-to-seed variation is not measured).
+
+Neither `scipy.stats.bootstrap` (no strata) nor rliable's stratified bootstrap (runs resampled within
+tasks, not objects within categories together with seeds) computes this statistic, so it is written out
+here (`stratified_bootstrap`, vectorised: one weight matrix per replicate set).
+
+A claim of the paper (a difference with a sign) is then
+    reproduced     the interval excludes zero, with the paper's sign
+    contradicted   the interval excludes zero, with the other sign (or the paper shows no difference)
+    undecided      the interval includes zero
+and where the paper has no number, an interval that excludes zero is "a difference the paper does not report".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+N_BOOTSTRAP = 4000  # replicates; the interval's ends move by < 0.001 IoU between bootstrap seeds at this count
+LEVEL = 0.95
+BOOTSTRAP_SEED = 0  # the same runs give the same intervals
+PAPER_TIE = 0.005  # a paper difference below this is "no difference" (the paper prints 3 decimals)
+WORDS = ("reproduced", "contradicted", "undecided")
+
+
+@dataclass(frozen=True)
+class Interval:
+    mean: float  # the paired mean difference
+    low: float
+    high: float
+    n_objects: int
+    n_seeds: int
+
+    def excludes_zero(self) -> bool:
+        return self.low > 0 or self.high < 0
+
+    def text(self, digits: int = 3) -> str:
+        return f"{self.mean:+.{digits}f} [{self.low:+.{digits}f}, {self.high:+.{digits}f}]"
+
+
+def paired_differences(setting: Mapping[int, "pd.DataFrame"], reference: Mapping[int, "pd.DataFrame"],  # noqa: F821
+                       metric: str, views: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-object frames by seed (`lego.experiments.measure.read_per_object`) of two settings ->
+    (d (seeds, objects) of setting - reference, the category of each object (objects,)).
+
+    Seeds are those both settings have; objects those both measured at `views` with a finite value in
+    every one of those seeds. Empty arrays when nothing pairs."""
+    seeds = sorted(set(setting) & set(reference))
+    columns = []
+    for s in seeds:
+        a, b = (f[f["views"] == views].set_index(["taxonomy_id", "model_id"]) for f in (setting[s], reference[s]))
+        columns.append((a[metric] - b[metric]).rename(s))
+    if not columns:
+        return np.zeros((0, 0)), np.zeros(0, dtype=object)
+    import pandas as pd
+
+    d = pd.concat(columns, axis=1, join="inner").dropna()  # (objects, seeds)
+    first = setting[seeds[0]]
+    category = (first[first["views"] == views].set_index(["taxonomy_id", "model_id"])["category"]).reindex(d.index)
+    return d.to_numpy().T, category.to_numpy()
+
+
+def stratified_bootstrap(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP, level: float = LEVEL,
+                         seed: int = BOOTSTRAP_SEED) -> Interval | None:
+    """d (seeds, objects), strata (objects,) -> the mean of d and its percentile interval, resampling the
+    seeds and, within each stratum, the objects (module docstring). None when d is empty."""
+    n_seeds, n_objects = d.shape
+    if n_seeds == 0 or n_objects == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    weights = np.zeros((n, n_objects))  # (replicates, objects): how often each object is drawn
+    rows = np.arange(n)[:, None]
+    for value in np.unique(strata):
+        members = np.flatnonzero(strata == value)
+        draws = members[rng.integers(0, len(members), size=(n, len(members)))]  # (replicates, members)
+        np.add.at(weights, (rows, draws), 1.0)
+    per_seed = weights @ d.T / n_objects  # (replicates, seeds): each seed's object mean in each replicate
+    seed_draws = rng.integers(0, n_seeds, size=(n, n_seeds))  # (replicates, seeds)
+    stats = np.take_along_axis(per_seed, seed_draws, axis=1).mean(axis=1)  # (replicates,)
+    alpha = (1 - level) / 2
+    low, high = np.quantile(stats, [alpha, 1 - alpha])
+    return Interval(float(d.mean()), float(low), float(high), n_objects, n_seeds)
+
+
+def verdict(interval: Interval, paper: float | None) -> str:
+    """One of WORDS for our interval against the paper's difference (None: the paper has no number; the
+    interval alone decides between a difference and undecided)."""
+    if not interval.excludes_zero():
+        return "undecided"
+    if paper is None:
+        return "a difference the paper does not report"
+    if abs(paper) < PAPER_TIE:
+        return "contradicted"
+    return "reproduced" if (interval.mean > 0) == (paper > 0) else "contradicted"
