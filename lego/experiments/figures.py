@@ -1,0 +1,218 @@
+"""The figures of the tables (results/figures/<ablation>.png) and of one run (its notebook's metrics against views)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+from lego.base import atomic
+from lego.experiments.paper import BASELINE_LABELS, BASELINE_RULE, CATEGORY_ORDER, METRICS, PAPER_DIR, load_paper, paper_values
+from lego.experiments.ablations import ABLATIONS
+
+
+def save_png(fig, path: str | os.PathLike, dpi: int = 120, close: bool = True) -> Path:
+    """Write a matplotlib figure atomically; close it unless close=False (a notebook still shows it)."""
+    import matplotlib.pyplot as plt
+
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    if close:
+        plt.close(fig)
+    return Path(path)
+
+
+# ------------------------------------------------------------------------------------ figures
+def _axes_views(ax, views: Iterable[int]) -> None:
+    views = sorted(set(views))
+    ax.set_xscale("log")
+    ax.set_xticks(views)
+    ax.set_xticklabels([str(v) for v in views])
+    ax.minorticks_off()
+    ax.set_xlabel("evaluation views")
+    ax.grid(alpha=0.3)
+
+
+def table_figure(t):
+    """One panel per metric against evaluation views: ours solid (± std shaded), the paper's curve dashed in
+    the same colour, the baselines dotted grey. Ablations whose figure is "grid" plot against the grid value
+    instead (`grid_figure`)."""
+    import matplotlib.pyplot as plt
+
+    if ABLATIONS[t.ablation].figure == "grid":
+        return grid_figure(t)
+    extra_panel = t.ablation == "decoding_schemes"
+    n = len(METRICS) + extra_panel
+    fig, axes = plt.subplots(1, n, figsize=(5 * n, 4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    ours = [s for s in t.series if s.kind == "ours"]
+    for ax, (metric, label) in zip(axes, METRICS):
+        all_views = set(t.views)
+        for i, s in enumerate(ours):
+            col = colours[i % len(colours)]
+            pts = [(k, c.mean, c.std) for k, c in sorted(s.cells[metric].items()) if c.mean is not None]
+            if pts:
+                xs, ys, sd = zip(*pts)
+                ax.plot(xs, ys, "-o", color=col, ms=4, label=f"{s.label} (ours)")
+                if any(v is not None for v in sd):
+                    lo = [y - (d or 0) for y, d in zip(ys, sd)]
+                    hi = [y + (d or 0) for y, d in zip(ys, sd)]
+                    ax.fill_between(xs, lo, hi, color=col, alpha=0.15)
+            pp = [(k, c.paper) for k, c in sorted(s.cells[metric].items()) if c.paper is not None]
+            if pp:
+                xs, ys = zip(*pp)
+                ax.plot(xs, ys, "--", marker="x" if len(xs) == 1 else None, color=col, alpha=0.8,
+                        label=f"{s.label} (paper)")
+            all_views |= {k for k, _ in pp}
+        for j, s in enumerate(x for x in t.series if x.kind == "baseline"):
+            vals = [c.mean for c in s.cells[metric].values() if c.mean is not None]
+            if vals:
+                ax.axhline(vals[0], color="grey", ls=":" if j == 0 else "-.", lw=1.2, label=s.label)
+        _axes_views(ax, all_views)
+        ax.set_ylabel(label)
+        ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
+    axes[0].legend(fontsize=7, loc="best")
+    if extra_panel:
+        ax = axes[-1]
+        names, times, mems = [], [], []
+        for value, g in t.groups.items():
+            names.append(ABLATIONS[t.ablation].label(value))
+            times.append(g.extra("inference", "time_ms_median")[0] or 0.0)
+            mems.append(g.extra("inference", "peak_memory_mb")[0])
+        bars = ax.bar(names, times, color=colours[: len(names)])
+        for b, m in zip(bars, mems):
+            if m is not None:
+                ax.annotate(f"{m:.0f} MB", (b.get_x() + b.get_width() / 2, b.get_height()), ha="center",
+                            va="bottom", fontsize=8)
+        positive = [x for x in times if x > 0]
+        if positive and max(positive) > 20 * min(positive):  # the autoregressive scheme dwarfs the others
+            ax.set_yscale("log")
+        ax.set_ylabel("forward time, ms (peak memory on the bars)")
+        ax.set_title("inference cost per scheme (ours)", fontsize=10)
+        ax.tick_params(axis="x", labelsize=8)
+    fig.tight_layout()
+    return fig
+
+
+GRID_VIEWS = (1, 4, 20)  # the view counts a "grid" figure draws
+
+
+def grid_figure(t):
+    """Each metric against the grid value (e.g. the number of queries) at a few view counts: ours with
+    seed error bars (solid), the paper's (dashed, same colour), the category prior (grey)."""
+    import matplotlib.pyplot as plt
+
+    abl = ABLATIONS[t.ablation]
+    ours = {s.setting: s for s in t.series if s.kind == "ours"}
+    xs = list(abl.values)
+    views = [k for k in GRID_VIEWS if k in t.views]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 4))
+    for ax, (metric, label) in zip(axes, METRICS):
+        for i, k in enumerate(views):
+            col = colours[i % len(colours)]
+            cells = [ours[abl.setting(v)].cells[metric].get(k) for v in xs]
+            pts = [(x, c.mean, c.std or 0.0) for x, c in zip(xs, cells) if c is not None and c.mean is not None]
+            if pts:
+                px, py, pe = zip(*pts)
+                ax.errorbar(px, py, yerr=pe, fmt="-o", ms=4, capsize=3, color=col,
+                            label=f"{k} view{'s' * (k > 1)} (ours)")
+            pp = [(x, c.paper) for x, c in zip(xs, cells) if c is not None and c.paper is not None]
+            if pp:
+                ax.plot(*zip(*pp), "--", color=col, alpha=0.8, label=f"{k} view{'s' * (k > 1)} (paper)")
+        prior = next((s for s in t.series if s.kind == "baseline" and s.setting == "category_mean"), None)
+        value = next((c.mean for c in (prior.cells[metric].values() if prior else []) if c.mean is not None), None)
+        if value is not None:
+            ax.axhline(value, color="grey", ls=":", lw=1.2, label=BASELINE_LABELS["category_mean"])
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(xs)
+        ax.set_xticklabels([str(x) for x in xs])
+        ax.minorticks_off()
+        ax.set_xlabel(abl.param.lower().replace("_", " "))
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
+    axes[0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def categories_figure(t):
+    """main_results: single-view IoU per category, ours solid and the paper hatched, per model."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    paper = t.csv_extra
+    cats = [c for c in CATEGORY_ORDER if any(r.get("category") == c for r in paper)]
+    cats += sorted({r["category"] for r in paper if r.get("category") and r["category"] not in cats
+                    and r["category"] != "overall"}) + ["overall"]
+    fig, ax = plt.subplots(figsize=(12, 3.8))
+    models = [ABLATIONS["main_results"].label(v) for v in t.groups]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    w = 0.8 / (2 * len(models))
+    x = np.arange(len(cats))
+    for i, model in enumerate(models):
+        ours = {r["category"]: r for r in paper if r.get("series") == model and r["metric"] == "iou"}
+        o = [ours.get(c, {}).get("ours_mean") or 0.0 for c in cats]
+        p = [ours.get(c, {}).get("paper") or 0.0 for c in cats]
+        ax.bar(x + (2 * i) * w - 0.4 + w / 2, o, w, color=colours[i], label=f"{model} (ours)")
+        ax.bar(x + (2 * i + 1) * w - 0.4 + w / 2, p, w, color=colours[i], alpha=0.35, hatch="//",
+               label=f"{model} (paper)")
+    base = {r["category"]: r.get("ours_mean") for r in paper if r.get("setting") == "category_mean"
+            and r["metric"] == "iou"}
+    ax.scatter(x, [base.get(c) if base.get(c) is not None else np.nan for c in cats], color="k", marker="_", s=300,
+               label=BASELINE_LABELS["category_mean"], zorder=3)
+    ax.set_xticks(x)
+    ax.set_xticklabels(cats, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("IoU, 1 view")
+    ax.set_title("Single-view IoU per category", fontsize=10)
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+# ------------------------------------------------------------------------------------ one run (notebooks)
+def run_frame(results: dict[str, Any], baselines: dict[str, Any] | None = None):
+    """pandas DataFrame of one evaluation: one row per view count (IoU, F-score, block coverage), baselines below."""
+    import pandas as pd
+
+    rows = [{"views": int(k), **{metric: results["overall"][str(k)].get(metric) for metric, _ in METRICS}}
+            for k in results["views"]]
+    for name, rules in (baselines or {}).items():
+        b = rules.get(BASELINE_RULE, {})
+        rows.append({"views": BASELINE_LABELS.get(name, name), "iou": b.get("iou"), "fscore": b.get("fscore")})
+    return pd.DataFrame(rows).set_index("views")
+
+
+def run_figure(ablation: str, value: Any, results: dict[str, Any], baselines: dict[str, Any] | None = None,
+               paper_dir: str | os.PathLike | None = None):
+    """One run's IoU, F-score and block coverage against views, the paper's curve for the same setting dashed."""
+    import matplotlib.pyplot as plt
+
+    abl = ABLATIONS[ablation]
+    paper = load_paper(paper_dir or PAPER_DIR)
+    model, setting = ABLATIONS[ablation].paper_series(value)
+    views = [int(k) for k in results["views"]]
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(4.5 * len(METRICS), 3.5))
+    for ax, (metric, label) in zip(axes, METRICS):
+        ys = [results["overall"][str(k)].get(metric) for k in views]
+        if all(y is None for y in ys):  # e.g. block coverage of a naive scheme (no parts)
+            ax.text(0.5, 0.5, f"no {label} for this model", ha="center", va="center", transform=ax.transAxes)
+            ax.set_axis_off()
+            continue
+        ax.plot(views, ys, "-o", ms=4, label=f"{ABLATIONS[ablation].label(value)} (ours)")
+        pv = paper_values(paper, abl.paper_table, model, setting, metric)
+        if pv:
+            ax.plot(sorted(pv), [pv[k] for k in sorted(pv)], "--", color="C0", marker="x" if len(pv) == 1 else None,
+                    alpha=0.8, label="paper")
+        for j, (name, rules) in enumerate((baselines or {}).items()):
+            b = rules.get(BASELINE_RULE, {}).get(metric)
+            if b is not None:
+                ax.axhline(b, color="grey", ls=":" if j == 0 else "-.", lw=1.2, label=BASELINE_LABELS.get(name, name))
+        _axes_views(ax, set(views) | set(pv))
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{abl.title}: {ABLATIONS[ablation].label(value)}", fontsize=10)
+    fig.tight_layout()
+    return fig
