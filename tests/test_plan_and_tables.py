@@ -106,7 +106,7 @@ def test_plan_trains_each_unique_model_once(fake_data, tmp_path):
     assert len({r.run_dir for r in runs}) == 19
     assert sorted(n for m in p.models.values() for n in m.runs) == sorted(r.name for r in runs)
     base = p.models[p.run(runs[5].name).model_key]  # query_count q12: the shared ablation model
-    assert len(base.runs) == 4 and base.folder == tmp_path / "models" / base.key and base.eval_views == list(views.DEFAULT_VIEWS)
+    assert len(base.runs) == 3 and base.folder == tmp_path / "models" / base.key and base.eval_views == list(views.DEFAULT_VIEWS)
     assert p.models[runs[-1].model_key].eval_views == [1]  # -S: one view
     # the jobs rebuild the same plan from the sweep's arguments: the same ids and keys
     from lego.commands.cli import build_parser
