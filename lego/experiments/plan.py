@@ -25,7 +25,8 @@ from typing import Any, Iterable, Sequence
 
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, NOTEBOOK_DIR, get_ablation, parse_names
 from lego.base.atomic import read_json
-from lego.base.config import PRESETS, LegoConfig, resolve
+from lego.base.presets import PRESETS, resolve
+from lego.base.config import LegoConfig
 from lego.base.errors import UsageError
 from lego.compute.fingerprint import data_fingerprint, model_key, short_hash
 from lego.base.paths import project_path
