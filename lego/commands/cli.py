@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "lego.commands.import_official",
     "lego.commands.stem",
     "lego.commands.job",
+    "lego.commands.patches",
 )
 
 

@@ -225,11 +225,13 @@ def per_object_csv(records: list[dict[str, Any]]) -> bytes:
     return gzip.compress(text.getvalue().encode(), mtime=0)
 
 
-def read_per_object(run_dir: str | os.PathLike):
-    """A run's per-object metrics as a DataFrame (columns PER_OBJECT_FIELDS), or None when the run has none."""
+def read_per_object(path: str | os.PathLike):
+    """A run's per-object metrics (its folder's per_object.csv.gz, or that file itself) as a DataFrame (columns
+    PER_OBJECT_FIELDS), or None when there are none."""
     import pandas as pd
 
-    path = project_path(run_dir) / PER_OBJECT_FILE
+    path = project_path(path)
+    path = path / PER_OBJECT_FILE if path.is_dir() else path
     if not path.is_file():
         return None
     return pd.read_csv(path, dtype={"taxonomy_id": str, "model_id": str, "category": str})
