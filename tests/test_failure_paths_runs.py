@@ -105,9 +105,9 @@ def test_overwrite_keeps_the_old_run_when_a_train_file_is_bad(capsys, data, old_
 
 def test_uncached_splits_are_checked_file_by_file(capsys, monkeypatch, data, old_run, tmp_path):
     """A split too large for the in-memory cache is not decoded up front: each file's header is read instead."""
-    from lego.engine import lit
+    from lego.engine import datamodules
 
-    monkeypatch.setattr(lit, "DEFAULT_CACHE_LIMIT", 0)
+    monkeypatch.setattr(datamodules, "DEFAULT_CACHE_LIMIT", 0)
     root = _broken(data, tmp_path, "rgb-png")
     before = tree(old_run)
     code, err, _ = run(capsys, "train", "--preset", "tiny", *CPU, "--data", root, "--out", old_run, "--overwrite")
