@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: venv test test-all bench bench-fscore tables dag clean-venv
+.PHONY: venv test test-all bench bench-fscore tables dag docs clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -62,6 +62,14 @@ dag: $(STAMP)
 	$(PY) -m lego sweep --preset small --data $(SMALL_DATA) --tutorials results/tutorials -- --rulegraph --quiet all \
 		| sed -n '/^digraph/,$$p' > docs/workflow.dot
 	dot -Tsvg docs/workflow.dot -o docs/workflow.svg && dot -Tpng -Gdpi=110 docs/workflow.dot -o docs/workflow.png
+
+# The documentation site into docs/_build/html (open docs/_build/html/index.html): Sphinx with myst-nb, configured
+# by docs/conf.py, over the repository's Markdown pages and the executed tutorials under results/tutorials/, shown
+# with their stored outputs (no notebook is executed). -W --keep-going: every warning is reported and fails the build.
+docs: $(STAMP)
+	@$(PY) -c 'import sphinx, myst_nb, pydata_sphinx_theme' 2>/dev/null || { \
+		echo "make docs: sphinx, myst-nb and pydata-sphinx-theme are missing from $(VENV) (they are in the dev extra): $(PY) -m pip install -e '.[dev]'" >&2; exit 1; }
+	$(PY) -m sphinx -b html -c docs -W --keep-going -q . docs/_build/html
 
 clean-venv:
 	rm -rf $(VENV)

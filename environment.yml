@@ -36,4 +36,7 @@ dependencies:
       - "pyyaml>=6.0"
       - "selenium>=4.20"
       - "psutil>=5.9"
+      - "sphinx>=7.2"
+      - "myst-nb>=1.0"
+      - "pydata-sphinx-theme>=0.15"
       - "-e .[dev]"
