@@ -7,7 +7,9 @@ anchor in the Markdown) fails it. What Sphinx does not check is checked on the H
 that is not a URL must name a file of the site, and a `#fragment` an id in that file (raw HTML in a page, a notebook's
 HTML outputs and the theme's own links included); in Chromium (from scripts/ensure-chromium.sh, as in
 test_viz_browser.py; skipped, saying why, only where it cannot provide one) each checked page's images must have
-loaded (`naturalWidth > 0`), reported by a small script added to a copy of the page.
+loaded (`naturalWidth > 0`), reported by a small script added to a copy of the page. The browser resolves no host
+name: the site's own files are what is checked (the tutorials' MathJax and widget scripts come from a CDN and are
+left out).
 """
 
 from __future__ import annotations
@@ -145,10 +147,12 @@ def _images_in_browser(chromium: str, page: Path, profile: Path) -> dict:
 
 
 def _chromium_cmd(chromium: str, profile: Path, page: Path) -> list[str]:
+    # no name resolves: the pages' CDN scripts (MathJax, the widget manager) fail at once instead of waiting on a
+    # network that may drop packets, so the check is of the site alone and the same everywhere
     return [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-extensions", "--mute-audio",
-           f"--user-data-dir={profile}", "--virtual-time-budget=10000", "--window-size=1280,2000", "--dump-dom",
-           page.as_uri()]
+            "--host-resolver-rules=MAP * ~NOTFOUND", "--disable-component-update", "--disable-sync", "--no-first-run",
+            "--disable-extensions", "--mute-audio", f"--user-data-dir={profile}", "--virtual-time-budget=10000",
+            "--window-size=1280,2000", "--dump-dom", page.as_uri()]
 
 
 @pytest.mark.browser
