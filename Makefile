@@ -69,7 +69,7 @@ dag: $(STAMP)
 docs: $(STAMP)
 	@$(PY) -c 'import sphinx, myst_nb, pydata_sphinx_theme' 2>/dev/null || { \
 		echo "make docs: sphinx, myst-nb and pydata-sphinx-theme are missing from $(VENV) (they are in the dev extra): $(PY) -m pip install -e '.[dev]'" >&2; exit 1; }
-	$(PY) -m sphinx -b html -c docs -W --keep-going -q . docs/_build/html
+	$(PY) -m sphinx -b html -c docs -d docs/_build/doctrees -W --keep-going -q . docs/_build/html
 
 clean-venv:
 	rm -rf $(VENV)
