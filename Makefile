@@ -20,11 +20,13 @@ venv: $(STAMP)
 # notebook top to bottom under nbval on the tiny configuration (LEGO_TINY=1), then a check that no
 # meshcat server or notebook kernel was left running.
 # PYTEST_MARKS picks the unit tests by marker (default: pyproject's "not slow").
+# Both runs spread their test files over the cores (pytest-xdist, -n auto; --dist loadfile keeps a file, its
+# module fixtures and a notebook's cells, on one worker, in order).
 test: $(STAMP)
 	bash scripts/ensure-chromium.sh || true
 	$(PY) scripts/leftovers.py snapshot .test-processes
-	OMP_NUM_THREADS=1 $(PY) -m pytest -q $(if $(PYTEST_MARKS),-m '$(PYTEST_MARKS)')
-	LEGO_TINY=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider --nbval-lax notebooks
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile $(if $(PYTEST_MARKS),-m '$(PYTEST_MARKS)')
+	LEGO_TINY=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile -p no:cacheprovider --nbval-lax notebooks
 	$(PY) scripts/leftovers.py check .test-processes
 
 # Everything `test` runs, plus the tests marked slow.

@@ -33,6 +33,7 @@ dependencies:
       - "pytest>=8.0"
       - "nbval>=0.11"
       - "pytest-timeout>=2.2"
+      - "pytest-xdist>=3.5"
       - "pyyaml>=6.0"
       - "selenium>=4.20"
       - "psutil>=5.9"
