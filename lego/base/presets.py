@@ -34,9 +34,10 @@ def _tiny() -> LegoConfig:
 
 
 def _small() -> LegoConfig:
-    """For the sweeps on a 2-core CPU: the whole `make tables` job (15 models); its time is in the README.
+    """For the sweeps on a 2-core CPU: the whole `make tables` job (16 models a seed); its time is in
+    docs/results.md.
 
-    Tuned for learning on a CPU budget rather than the paper's 80K steps of batch 128 (see README,
+    Tuned for learning on a CPU budget rather than the paper's 80K steps of batch 128 (see docs/presets.md,
     "The small preset"): AdamW instead of Adagrad, factor biases starting at -1 (fewer voxels clipped
     at the start, where the clip passes no gradient), 48-pixel images, no train-time augmentation
     (the models are under-fitted at this budget; augmentation cost 0.03 IoU); the naive schemes
