@@ -31,7 +31,7 @@ COMMAND_MODULES = (
 
 def add_config_args(parser: argparse.ArgumentParser, *, preset_required: bool = True) -> None:
     """--preset NAME and repeatable --set key=value: the override mechanism every command shares."""
-    from lego.base.presets import PRESETS
+    from lego.base.config import PRESETS
 
     parser.add_argument("--preset", required=preset_required, metavar="NAME",
                         help=f"configuration preset: {', '.join(PRESETS)}")
@@ -57,7 +57,7 @@ def expected_config_from_args(args: argparse.Namespace) -> tuple[str | None, lis
 
 
 def config_from_args(args: argparse.Namespace):
-    from lego.base.presets import resolve
+    from lego.base.config import resolve
 
     return resolve(args.preset, args.overrides)
 

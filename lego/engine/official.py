@@ -41,8 +41,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from lego.base.config import LegoConfig
-from lego.base.presets import get_preset
+from lego.base.config import LegoConfig, get_preset
 from lego.base.errors import DataError, UsageError
 
 VARIANTS = ("m", "s")
