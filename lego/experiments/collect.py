@@ -274,12 +274,15 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
                 t.csv_extra.append(_extra_row(ablation, value, metric, ours_mean=v, paper=pv,
                                               status="ok" if v is not None else g.status))
         t.extras.append(("Parameter counts (a shared layer counted once)", header, rows))
-        depth = SHARING_DEPTH
-        t.notes.append(f"Both arms have {depth['n_enc_layers']} encoder and {depth['n_dec_layers']} decoder layers, "
-                       "deeper than the other tables' shared setup, and the shared arm defines one layer on each side "
-                       f"and applies it {depth['n_enc_layers']} and {depth['n_dec_layers']} times: the paper shares all "
-                       "8 + 8 layers of -M (168M -> 30.6M parameters), and at the shared setup's 2 + 1 layers sharing "
-                       "would leave the decoder alone (`lego.experiments.ablations.SHARING_DEPTH`).")
+        depths = sorted({(r["config"].get("n_enc_layers"), r["config"].get("n_dec_layers"))
+                         for g in groups.values() for r in g.runs if r.get("config")})
+        if depths:  # what the runs were trained with (committed runs may predate SHARING_DEPTH)
+            shown = " and ".join(f"{e} encoder + {d} decoder layers" for e, d in depths)
+            t.notes.append(f"The arms' depth in these runs: {shown}; the shared arm defines one layer on each side "
+                           "and applies it that many times. The paper shares all 8 + 8 layers of -M (168M -> 30.6M "
+                           "parameters); `lego.experiments.ablations.SHARING_DEPTH` "
+                           f"({SHARING_DEPTH['n_enc_layers']} + {SHARING_DEPTH['n_dec_layers']}) is what this checkout "
+                           "trains, because at the shared setup's 2 + 1 layers sharing would leave the decoder alone.")
     if ablation == "decoding_schemes":
         header = ["scheme", "forward time, ms (median)", "peak memory, MB", "batch x views", "device"]
         rows = []
