@@ -4,10 +4,12 @@
     parts    per-part volumes, first-k aggregates, part labels (from the model's factors)
     scene    meshcat scenes (ground truth | prediction, parts, aggregation) and their offline HTML
     server   the kernel's loopback-only meshcat server (`get_visualizer`)
+    architecture  matplotlib: the stages of the forward pass with their tensor shapes, per preset
     figures  matplotlib: views, voxel renders, parts, aggregation strip, attention maps, training curves
     widgets  notebook display and the ipywidgets slider over k
 """
 
+from lego.viz.architecture import plot_architecture
 from lego.viz.figures import (denormalize, part_summary, plot_aggregation, plot_gallery, plot_parts,
                               plot_patch_attention, plot_query_attention, plot_reconstruction, plot_training,
                               plot_view_attention, plot_views, plot_voxels, save_figure, world_bounds)
@@ -23,7 +25,7 @@ __all__ = [
     "GT_COLOR", "PALETTE", "PRED_COLOR", "QuadMesh", "RecordingWindow", "aggregate", "aggregation_scene",
     "aggregation_slider", "chair_boxes", "denormalize", "draw_voxels", "factors_from_boxes", "frame_camera",
     "get_visualizer", "n_parts", "offline_scene", "part_color", "part_grids", "part_labels", "part_summary",
-    "part_values", "plot_aggregation", "plot_gallery", "plot_parts", "plot_patch_attention",
+    "part_values", "plot_aggregation", "plot_architecture", "plot_gallery", "plot_parts", "plot_patch_attention",
     "plot_query_attention",
     "plot_reconstruction", "plot_training", "plot_view_attention", "plot_views", "plot_voxels",
     "reconstruction_scene", "save_aggregation_html", "save_figure", "save_scene_html", "scene_html",
