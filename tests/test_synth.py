@@ -208,3 +208,32 @@ def test_concurrent_requests_for_a_dataset_wait_for_the_first(tmp_path):
     reference = synth.generate(tmp_path / "reference", synth.PRESETS["tiny"], seed=0, progress=False)
     assert files(root) == files(reference)  # complete, and byte for byte what one request makes
     assert not (tmp_path / "synthetic-tiny.partial").exists()
+
+
+def test_an_excerpt_holds_the_full_datasets_bytes_of_its_objects(tmp_path):
+    """generate_excerpt: the chosen test objects (renderings, metadata, voxels) and the training voxels are the
+    files of the full dataset, byte for byte; its ShapeNet.json lists what is there; its stamp names the excerpt."""
+    full = synth.generate(tmp_path / "full", 3, seed=0, workers=2, progress=False)
+    part = synth.generate_excerpt(tmp_path / "part", 3, seed=0, split="test", per_category=1, workers=2,
+                                  progress=False)
+    have, want = files(part), files(full)
+    objects = {k: v for k, v in have.items() if k not in (taxonomy.TAXONOMY_FILE, taxonomy.STAMP_FILE)}
+    assert objects and all(want[k] == v for k, v in objects.items())
+    entries = json.loads((part / taxonomy.TAXONOMY_FILE).read_text())
+    full_entries = {e["taxonomy_id"]: e for e in json.loads((full / taxonomy.TAXONOMY_FILE).read_text())}
+    for e in entries:
+        tid, whole = e["taxonomy_id"], full_entries[e["taxonomy_id"]]
+        assert e["test"] == whole["test"][:1] and e["train"] == whole["train"] and e["val"] == []
+        for mid in e["test"]:  # every view of a chosen object
+            assert f"ShapeNetRendering/{tid}/{mid}/rendering/23.png" in objects
+        for mid in e["train"]:  # voxels only
+            assert f"ShapeNetVox32/{tid}/{mid}/model.binvox" in objects
+            assert not any(k.startswith(f"ShapeNetRendering/{tid}/{mid}/") for k in objects)
+    stamp = json.loads((part / taxonomy.STAMP_FILE).read_text())
+    assert stamp["excerpt"] == {"split": "test", "per_category": 1, "voxels_only": ["train"]}
+    assert not synth.is_current(part, 3, 0)  # never taken for the full dataset
+    assert synth.generate_excerpt(part, 3, seed=0, per_category=1, progress=False) == part  # found, not remade
+    with pytest.raises(UsageError, match="not this excerpt"):
+        synth.generate_excerpt(part, 3, seed=0, per_category=2, progress=False)
+    with pytest.raises(UsageError, match="split 'tst'"):
+        synth.generate_excerpt(tmp_path / "x", 3, split="tst")

@@ -13,6 +13,9 @@ def register(sub) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--objects-per-category", type=int, default=None, help="override the preset's count")
+    s.add_argument("--excerpt", metavar="SPLIT:K", default=None,
+                   help="only the first K objects of SPLIT per category (byte-identical to the full dataset's) and "
+                        "the training split's voxels, e.g. test:8 (what tutorial 1 evaluates)")
     s.set_defaults(func=run_synth)
 
     c = dsub.add_parser("check", help="scan a dataset and report every problem (exit 1 if any)")
@@ -44,6 +47,17 @@ def run_synth(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers {args.workers}: expected at least 1")
     total = n * len(taxonomy.CATEGORIES)
+    if args.excerpt is not None:
+        from lego.data.synth import generate_excerpt
+
+        split, _, k = args.excerpt.partition(":")
+        if not k.isdigit() or int(k) < 1:
+            raise UsageError(f"--excerpt {args.excerpt!r}: expected SPLIT:K with K a positive count, e.g. test:8")
+        start = time.perf_counter()
+        root = generate_excerpt(args.out, n, args.seed, split=split, per_category=int(k), workers=args.workers)
+        print(f"{root}: the first {k} {split} objects per category of the {total}-object dataset (seed {args.seed}) "
+              f"and its training voxels, in {time.perf_counter() - start:.1f} s")
+        return 0
     if is_current(args.out, n, args.seed):
         print(f"{args.out}: already holds these {total} objects ({n} per category, seed {args.seed}); nothing to do")
         return 0

@@ -119,15 +119,20 @@ def write_object(root: Path, obj: SynthObject) -> None:
         names.append(path.name)
     atomic.write_bytes(root / taxonomy.METADATA_TEMPLATE.format(**ids), camera.format_metadata(obj.views).encode("ascii"))
     atomic.write_bytes(root / taxonomy.RENDERINGS_LIST_TEMPLATE.format(**ids), "".join(n + "\n" for n in names).encode("ascii"))
-    vox = root / taxonomy.VOXEL_TEMPLATE.format(**ids)
+    write_voxels(root, obj)
+
+
+def write_voxels(root: Path, obj: SynthObject) -> None:
+    """Write one object's model.binvox only (what the baselines read of the training split)."""
+    vox = root / taxonomy.VOXEL_TEMPLATE.format(taxonomy_id=obj.taxonomy_id, model_id=obj.model_id)
     vox.parent.mkdir(parents=True, exist_ok=True)
     atomic.write_bytes(vox, encode_binvox(obj.grid, obj.translate, obj.scale))
 
 
 def _job(args) -> str:
-    root, taxonomy_id, index, seed = args
+    root, taxonomy_id, index, seed, *what = args
     obj = make_object(taxonomy_id, index, seed)
-    write_object(Path(root), obj)
+    (write_voxels if what == ["voxels"] else write_object)(Path(root), obj)
     return obj.model_id
 
 
@@ -246,5 +251,120 @@ def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool
     (work / taxonomy.TAXONOMY_FILE).write_text(json.dumps(taxonomy_json(n, seed), indent=2))
     if root.exists():
         root.rmdir()  # empty (checked above); os.replace needs the name free or an empty folder
+    os.replace(work, root)
+    return root
+
+
+# ------------------------------------------------------------------ an excerpt: the objects a tutorial shows
+
+
+def excerpt_indices(objects_per_category: int, seed: int, split: str, per_category: int) -> dict[str, list[int]]:
+    """Per taxonomy id, the object indices an excerpt holds: the first `per_category` of `split` (all of them when
+    the split is smaller)."""
+    if split not in ("train", "val", "test"):
+        raise UsageError(f"split {split!r}: expected one of train, val, test")
+    if per_category < 1:
+        raise UsageError(f"objects per category of the excerpt: {per_category}, expected at least 1")
+    return {tid: splits(objects_per_category, seed, tid)[split][:per_category] for tid in taxonomy.CATEGORIES}
+
+
+def _excerpt_stamp(n: int, seed: int, split: str, per_category: int, voxels_only: tuple[str, ...]) -> dict:
+    return {**_stamp(n, seed), "excerpt": {"split": split, "per_category": int(per_category),
+                                           "voxels_only": sorted(voxels_only)}}
+
+
+def excerpt_taxonomy_json(n: int, seed: int, split: str, per_category: int,
+                          voxels_only: tuple[str, ...] = ("train",)) -> list[dict]:
+    """ShapeNet.json of an excerpt: `split` lists the chosen objects (renderings and voxels), each split of
+    `voxels_only` lists all its objects (voxels only), every other split is empty."""
+    chosen = excerpt_indices(n, seed, split, per_category)
+    entries = []
+    for entry in taxonomy_json(n, seed):
+        tid = entry["taxonomy_id"]
+        keep = {split: [model_id(seed, tid, i) for i in chosen[tid]]}
+        keep.update({k: entry[k] for k in voxels_only if k != split})
+        entries.append({**entry, **{k: keep.get(k, []) for k in ("train", "val", "test")}})
+    return entries
+
+
+def is_current_excerpt(out: str | os.PathLike, objects_per_category: int, seed: int, split: str,
+                       per_category: int, voxels_only: tuple[str, ...] = ("train",)) -> bool:
+    root = Path(out)
+    try:
+        stamp = json.loads((root / STAMP_FILE).read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return (stamp == _excerpt_stamp(objects_per_category, seed, split, per_category, voxels_only)
+            and (root / taxonomy.TAXONOMY_FILE).is_file())
+
+
+def generate_excerpt(out: str | os.PathLike, objects_per_category: int, seed: int = 0, *, split: str = "test",
+                     per_category: int = 4, voxels_only: tuple[str, ...] = ("train",), workers: int | None = None,
+                     progress: bool = True) -> Path:
+    """Write an excerpt of the dataset `generate(..., objects_per_category, seed)` would make: the first
+    `per_category` objects of `split` in each category, every file byte-identical to the same object of the full
+    dataset, plus the voxels (no renderings) of every object of the splits in `voxels_only` (the training split's,
+    so the category-prior baseline can be fitted). Its ShapeNet.json lists exactly what is there (other splits
+    empty) and its stamp records the excerpt, so it is never taken for the full dataset (nor trained on: the
+    training split has no renderings). Made once, under the same lock and rename as `generate`."""
+    from lego.base.atomic import file_lock
+
+    root, n = Path(out), int(objects_per_category)
+    if n < 1 or n > MAX_OBJECTS_PER_CATEGORY:
+        raise UsageError(f"objects per category: {n}, expected 1 to {MAX_OBJECTS_PER_CATEGORY}")
+    bad = [v for v in voxels_only if v not in ("train", "val", "test")]
+    if bad:
+        raise UsageError(f"voxels_only {bad[0]!r}: expected splits among train, val, test")
+    chosen = excerpt_indices(n, seed, split, per_category)
+    voxels_only = tuple(sorted(v for v in voxels_only if v != split))
+    absolute = Path(os.path.abspath(root))
+    if absolute == absolute.parent:
+        raise UsageError(f"--out {out}: the root of the file system; expected a folder to create the excerpt in")
+    absolute.parent.mkdir(parents=True, exist_ok=True)
+    with file_lock(absolute.parent / f".{absolute.name}.lock"):
+        stamp = _excerpt_stamp(n, seed, split, per_category, voxels_only)
+        if root.exists() and any(root.iterdir()):
+            if is_current_excerpt(root, n, seed, split, per_category, voxels_only):
+                return root
+            raise UsageError(f"{root}: is not empty and not this excerpt ({per_category} {split} objects per category "
+                             f"of {n} per category, seed {seed}); delete it, or choose another folder")
+        return _build(root, stamp, excerpt_taxonomy_json(n, seed, split, per_category, voxels_only),
+                      [(tid, i, "full") for tid, idx in chosen.items() for i in idx]
+                      + [(tid, i, "voxels") for tid in taxonomy.CATEGORIES for v in voxels_only
+                         for i in splits(n, seed, tid)[v]], seed, workers, progress)
+
+
+def _build(root: Path, stamp: dict, tax: list[dict], objects: list[tuple[str, int, str]], seed: int,
+           workers: int | None, progress: bool) -> Path:
+    """Write `objects` ((taxonomy id, index, "full" | "voxels")) into <root>.partial, then the stamp and the
+    taxonomy file, and rename it to `root`."""
+    import shutil
+    from multiprocessing import get_context
+
+    from lego.base.progress import progress as progress_bar
+
+    work = partial_dir(root)
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    jobs = [(str(work), tid, i, int(seed), what) for tid, i, what in objects]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    bar = progress_bar(total=len(jobs), desc="synth", unit="obj", enabled=progress)
+    if workers == 1:
+        for j in jobs:
+            _job(j)
+            bar.update()
+    else:
+        from lego.base.workers import init_worker
+
+        with get_context("spawn" if os.name == "nt" else "fork").Pool(workers, initializer=init_worker,
+                                                                      initargs=(os.getpid(),)) as pool:
+            for _ in pool.imap_unordered(_job, jobs, chunksize=4):
+                bar.update()
+    bar.close()
+    (work / STAMP_FILE).write_text(json.dumps(stamp, indent=2) + "\n")
+    (work / taxonomy.TAXONOMY_FILE).write_text(json.dumps(tax, indent=2))
+    if root.exists():
+        root.rmdir()
     os.replace(work, root)
     return root

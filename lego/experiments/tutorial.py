@@ -53,3 +53,180 @@ def ensure_checkpoint(name: str, cfg: LegoConfig, data: str | os.PathLike, *, pr
         print(f"{name}: training into {folder} ({cfg.max_steps} steps)")
     _, info = train_or_load(cfg, data, runs_dir() / "models", preset=preset, progress=progress)
     return Path(info["path"])
+
+
+# ------------------------------------------------------------------------------------ the shipped model
+# The `make tables` shared model (preset `small`: LegoFormer-M, 12 queries, 4 training views, seed 0), shipped in the
+# repository so tutorial 1 starts in minutes from a fresh clone. Its JSON says what it is and how to remake it.
+SHIPPED_NAME = "small-shared-seed0"
+
+
+def weights_dir() -> Path:
+    from lego.base.paths import project_root
+
+    return project_root() / "weights"
+
+
+def shipped_record(name: str = SHIPPED_NAME) -> dict | None:
+    """The JSON beside weights/<name>.pt (model key, config, dataset, threads, the command that remakes it), or None
+    when the weights are not in this checkout. A JSON that cannot be read is a one-line DataError."""
+    import json
+
+    from lego.base.errors import DataError
+
+    path, weights = weights_dir() / f"{name}.json", weights_dir() / f"{name}.pt"
+    if not path.is_file() or not weights.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise DataError(f"{path}: not readable JSON ({err}); expected the record written by "
+                        "scripts/ship_weights.py") from None
+    for field in ("model_key", "config", "dataset"):
+        if field not in record:
+            raise DataError(f"{path}: field {field!r} missing; expected the record written by scripts/ship_weights.py")
+    return {**record, "path": str(weights)}
+
+
+def dataset_stamp(data: str | os.PathLike) -> dict | None:
+    """The synthetic dataset's generation parameters (lego_synth.json) without the excerpt entry: the same for the full
+    dataset and every excerpt of it; None for a dataset lego did not generate (e.g. the real ShapeNet)."""
+    import json
+
+    from lego.data.taxonomy import STAMP_FILE
+
+    try:
+        stamp = json.loads((Path(data) / STAMP_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return {k: v for k, v in stamp.items() if k != "excerpt"} if isinstance(stamp, dict) else None
+
+
+def shipped_checkpoint(cfg: LegoConfig, data: str | os.PathLike, name: str = SHIPPED_NAME) -> Path | None:
+    """weights/<name>.pt when it is the model `cfg` would train on `data`: the same model identity (config fields
+    that change the weights, lego.base.config.model_identity) and a dataset (or an excerpt of it) generated with the
+    same parameters. None otherwise (another preset, steps, seed or dataset: train it, `ensure_checkpoint`)."""
+    from lego.base.config import model_identity
+
+    record = shipped_record(name)
+    if record is None:
+        return None
+    if model_identity(LegoConfig.from_dict(record["config"])) != model_identity(cfg):
+        return None
+    if dataset_stamp(data) != record["dataset"]:
+        return None
+    return Path(record["path"])
+
+
+def checkpoint_for(name: str, cfg: LegoConfig, data: str | os.PathLike, *, preset: str = "custom",
+                   progress: bool = True) -> Path:
+    """The shipped weights when they are this model (`shipped_checkpoint`), else `ensure_checkpoint` (the model
+    cache: load if trained before, else train)."""
+    shipped = shipped_checkpoint(cfg, data)
+    if shipped is not None:
+        record = shipped_record()
+        print(f"{name}: loading the shipped weights {shipped} ({record['model_key']}; remade by: {record['remake']})")
+        return shipped
+    return ensure_checkpoint(name, cfg, data, preset=preset, progress=progress)
+
+
+def ship_model(model_dir: str | os.PathLike, name: str = SHIPPED_NAME) -> Path:
+    """Copy a trained model of the model cache (runs/models/<key>/model.pt, with its cache.json) to weights/<name>.pt
+    and write weights/<name>.json: what `shipped_checkpoint` checks, and how to remake it."""
+    import json
+    import shutil
+
+    from lego.base import atomic
+    from lego.base.errors import DataError
+    from lego.engine.checkpoint import read_checkpoint
+    from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS
+
+    folder = Path(model_dir)
+    model_pt, cache = folder / "model.pt", folder / "cache.json"
+    if not model_pt.is_file() or not cache.is_file():
+        raise DataError(f"{folder}: expected a finished model of the cache (model.pt and cache.json)")
+    info = json.loads(cache.read_text())
+    raw = read_checkpoint(model_pt)  # weights_only=True; checks it is a lego checkpoint
+    data = Path(info["data_dir"])
+    stamp = dataset_stamp(data)
+    if stamp is None:
+        raise DataError(f"{data}: no lego_synth.json; the shipped model must come from a synthetic dataset")
+    out = weights_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(model_pt, out / f"{name}.pt")
+    if (folder / "metrics.csv").is_file():  # its training log, for the loss curve of tutorial 1
+        shutil.copyfile(folder / "metrics.csv", out / f"{name}.metrics.csv")
+    record = {
+        "model_key": info["key"], "preset": info.get("preset"), "config": raw["config"], "dataset": stamp,
+        "data_fingerprint": info.get("data_fingerprint"), "git_commit": raw.get("git_commit"), "global_step": raw.get("global_step"),
+        "train_seconds": info.get("train_seconds"), "finished": info.get("finished"),
+        "threads": {"stem": STEM_THREADS, "training": TRAIN_THREADS},
+        "determinism": "training is deterministic for a given thread count, not across thread counts",
+        "remake": "make tables (workflow/Snakefile, rule model: python -m lego job model "
+                  f"{info['key']} --preset small --data data/synthetic-small; stem pretrained with {STEM_THREADS} "
+                  f"threads, the model trained with {TRAIN_THREADS})",
+        "bytes": (out / f"{name}.pt").stat().st_size,
+    }
+    atomic.write_json(out / f"{name}.json", record)
+    return out / f"{name}.pt"
+
+
+def ensure_excerpt(preset: str = "small", per_category: int = 8, split: str = "test", seed: int = 0) -> Path:
+    """data_dir()/synthetic-<preset>-<split><k>: the first `per_category` objects of `split` per category of the
+    synthetic dataset `preset`, byte-identical to the full dataset's, with the training voxels (the category prior),
+    generated on first use (`lego.data.synth.generate_excerpt`)."""
+    from lego.base.errors import UsageError
+    from lego.data.synth import PRESETS, generate_excerpt
+
+    if preset not in PRESETS:
+        raise UsageError(f"dataset preset {preset!r}: expected one of {', '.join(PRESETS)}")
+    name = f"synthetic-{preset}-{split}{per_category}" + (f"-seed{seed}" if seed else "")
+    return generate_excerpt(data_dir() / name, PRESETS[preset], seed, split=split, per_category=per_category,
+                            progress=True)
+
+
+# ------------------------------------------------------------------------------------ honest examples
+def best_and_worst(scores, labels=None) -> tuple[int, int]:
+    """Indices of the highest and the lowest score (the first of equal ones): the object that works and the one
+    that fails, chosen from the metrics rather than by hand."""
+    import numpy as np
+
+    values = np.asarray(scores, dtype=float)
+    if values.size == 0:
+        from lego.base.errors import UsageError
+
+        raise UsageError("best_and_worst: no scores (expected at least one evaluated object)")
+    return int(np.nanargmax(values)), int(np.nanargmin(values))
+
+
+def below_prior(model: dict[str, float], prior: dict[str, float]) -> list[str]:
+    """The categories whose model score does not exceed the category prior's (both {category: score}), in order."""
+    return [c for c in model if c in prior and not model[c] > prior[c]]
+
+
+def categories_sentence(model: dict[str, float], prior: dict[str, float], what: str = "IoU") -> str:
+    """One sentence naming the categories that do not beat the category prior, with both numbers."""
+    bad = below_prior(model, prior)
+    if not bad:
+        return f"Every category beats the category prior ({what})."
+    listed = ", ".join(f"{c} ({model[c]:.3f} against {prior[c]:.3f})" for c in bad)
+    return (f"{len(bad)} of {len(model)} categories do **not** beat the category prior ({what}): {listed}.")
+
+
+def object_scores(results: dict, views: int | str, baselines: dict | None = None, prior: str = "category_mean"):
+    """pandas DataFrame, one row per evaluated object (`evaluate(..., per_object=True)`): category, model_id, the
+    model's IoU at `views` views and, with `baselines` (`evaluate_baselines(...)["baselines"]`), the prior's IoU at
+    tau on the same object (matched by model id, so a subset of the test split is compared on itself)."""
+    import pandas as pd
+
+    from lego.base.errors import UsageError
+
+    if "per_object" not in results:
+        raise UsageError("object_scores: the results have no per-object records (evaluate with per_object=True)")
+    rows = [{"category": r["category"], "taxonomy_id": r["taxonomy_id"], "model_id": r["model_id"],
+             "iou": r["iou"][str(views)]} for r in results["per_object"]]
+    table = pd.DataFrame(rows)
+    if baselines is not None:
+        by_id = {o["model_id"]: o["iou"]["all"] for o in baselines[prior]["tau"]["per_object"]}
+        table["prior_iou"] = table["model_id"].map(by_id)
+    return table

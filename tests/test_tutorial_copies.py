@@ -1,0 +1,60 @@
+"""The executed copies in results/tutorials/ were made from the notebooks as they are: every cell of each copy has
+the source of the same cell of notebooks/<name>.ipynb (code and markdown), in the same order; the one cell papermill
+adds (tagged `injected-parameters`) is skipped. A copy made from older sources fails here until `make tables`
+executes the tutorials again (`python -m lego job tutorial NAME --out results/tutorials`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TUTORIALS = sorted(p.stem for p in (ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+COPIES = ROOT / "results" / "tutorials"
+
+
+def cell_sources(nb) -> list[tuple[str, str]]:
+    """(cell type, source) of every cell but papermill's injected parameters."""
+    return [(c.cell_type, c.source) for c in nb.cells if "injected-parameters" not in c.metadata.get("tags", [])]
+
+
+def differences(source_nb, executed_nb) -> list[str]:
+    """Where the executed copy's cells differ from the source notebook's (empty when made from these sources)."""
+    want, have = cell_sources(source_nb), cell_sources(executed_nb)
+    out = []
+    for i, (w, h) in enumerate(zip(want, have)):
+        if w != h:
+            first = next((j for j, (a, b) in enumerate(zip(w[1], h[1])) if a != b), min(len(w[1]), len(h[1])))
+            out.append(f"cell {i} ({w[0]}): the copy has {h[0]} {h[1][max(0, first - 30):first + 40]!r}, the notebook "
+                       f"{w[1][max(0, first - 30):first + 40]!r}")
+    if len(want) != len(have):
+        out.append(f"the notebook has {len(want)} cells, the copy {len(have)}")
+    return out
+
+
+@pytest.mark.parametrize("name", TUTORIALS)
+def test_executed_copy_was_made_from_this_notebook(name):
+    copy = COPIES / f"{name}.ipynb"
+    if not copy.is_file():
+        pytest.skip(f"{copy} not made yet (make tables executes the tutorials)")
+    problems = differences(nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4),
+                           nbformat.read(copy, as_version=4))
+    assert not problems, (f"{copy} was made from other sources than notebooks/{name}.ipynb (regenerate it: "
+                          f"python -m lego job tutorial {name} --out results/tutorials): " + "; ".join(problems[:3]))
+
+
+def test_the_check_sees_a_changed_cell_and_skips_the_injected_parameters():
+    v4 = nbformat.v4
+    source = v4.new_notebook(cells=[v4.new_markdown_cell("# T\nIoU 0.5"), v4.new_code_cell("STEPS = 10")])
+    source.cells[1].metadata["tags"] = ["parameters"]
+    injected = v4.new_code_cell("STEPS = 20")
+    injected.metadata["tags"] = ["injected-parameters"]
+    executed = v4.new_notebook(cells=[*source.cells, injected])
+    executed.cells[1].outputs = [v4.new_output("stream", name="stdout", text="hi\n")]  # outputs do not matter
+    assert differences(source, executed) == []
+    stale = v4.new_notebook(cells=[v4.new_markdown_cell("# T\nIoU 0.4"), *source.cells[1:], injected])
+    assert len(differences(source, stale)) == 1 and "cell 0 (markdown)" in differences(source, stale)[0]
+    shorter = v4.new_notebook(cells=source.cells[:1])
+    assert differences(source, shorter) == ["the notebook has 2 cells, the copy 1"]
