@@ -118,16 +118,31 @@ def shipped_checkpoint(cfg: LegoConfig, data: str | os.PathLike, name: str = SHI
     return Path(record["path"])
 
 
-def checkpoint_for(name: str, cfg: LegoConfig, data: str | os.PathLike, *, preset: str = "custom",
-                   progress: bool = True) -> Path:
-    """The shipped weights when they are this model (`shipped_checkpoint`), else `ensure_checkpoint` (the model
-    cache: load if trained before, else train)."""
-    shipped = shipped_checkpoint(cfg, data)
+def tutorial_data(data: str | os.PathLike = "", dataset: str = "small", per_category: int | None = None) -> Path:
+    """The data a tutorial evaluates: `data` when given (e.g. the real ShapeNet), else the synthetic dataset
+    `dataset` ("tiny" or "small"): its excerpt of `per_category` test objects per category (`ensure_excerpt`, minutes
+    less than the whole dataset), or the whole dataset when `per_category` is None."""
+    if data:
+        return Path(data)
+    if per_category is None:
+        return ensure_dataset(dataset)
+    return ensure_excerpt(dataset, per_category=per_category)
+
+
+def checkpoint_for(name: str, cfg: LegoConfig, eval_data: str | os.PathLike, *, data: str | os.PathLike = "",
+                   dataset: str = "small", preset: str = "custom", progress: bool = True) -> Path:
+    """The shipped weights when they are this model (`shipped_checkpoint` on `eval_data`), else `ensure_checkpoint`
+    on the training data: `data` when given, else the whole synthetic dataset `dataset` (made if missing): the model
+    cache loads it if it was trained before, else it trains."""
+    shipped = shipped_checkpoint(cfg, eval_data)
     if shipped is not None:
         record = shipped_record()
-        print(f"{name}: loading the shipped weights {shipped} ({record['model_key']}; remade by: {record['remake']})")
+        print(f"{name}: loading the shipped weights {shipped} ({record['model_key']}: stem pretrained with "
+              f"{record['threads']['stem']} threads, the model trained with {record['threads']['training']}; "
+              f"remade by {record['remake']})")
         return shipped
-    return ensure_checkpoint(name, cfg, data, preset=preset, progress=progress)
+    train = Path(data) if data else ensure_dataset(dataset)
+    return ensure_checkpoint(name, cfg, train, preset=preset, progress=progress)
 
 
 def ship_model(model_dir: str | os.PathLike, name: str = SHIPPED_NAME) -> Path:
