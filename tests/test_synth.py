@@ -237,3 +237,12 @@ def test_an_excerpt_holds_the_full_datasets_bytes_of_its_objects(tmp_path):
         synth.generate_excerpt(part, 3, seed=0, per_category=2, progress=False)
     with pytest.raises(UsageError, match="split 'tst'"):
         synth.generate_excerpt(tmp_path / "x", 3, split="tst")
+
+
+def test_synth_command_rejects_a_bad_excerpt(tmp_path, capsys):
+    for bad in ("test", "test:0", "test:x"):
+        assert main(["data", "synth", "--out", str(tmp_path / "e"), "--preset", "tiny", "--excerpt", bad]) == 2
+        err = capsys.readouterr().err
+        assert f"--excerpt {bad!r}: expected SPLIT:K" in err and "Traceback" not in err
+    assert main(["data", "synth", "--out", str(tmp_path / "e"), "--preset", "tiny", "--excerpt", "tset:1"]) == 2
+    assert "split 'tset': expected one of train, val, test" in capsys.readouterr().err
