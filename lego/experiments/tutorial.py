@@ -189,12 +189,16 @@ def ship_model(model_dir: str | os.PathLike, name: str = SHIPPED_NAME) -> Path:
 def ensure_excerpt(preset: str = "small", per_category: int = 8, split: str = "test", seed: int = 0) -> Path:
     """data_dir()/synthetic-<preset>-<split><k>: the first `per_category` objects of `split` per category of the
     synthetic dataset `preset`, byte-identical to the full dataset's, with the training voxels (the category prior),
-    generated on first use (`lego.data.synth.generate_excerpt`)."""
+    generated on first use (`lego.data.synth.generate_excerpt`). When the whole dataset exists already, it is returned
+    instead: its first `per_category` objects of `split` are the excerpt's (callers take those)."""
     from lego.base.errors import UsageError
-    from lego.data.synth import PRESETS, generate_excerpt
+    from lego.data.synth import PRESETS, generate_excerpt, is_current
 
     if preset not in PRESETS:
         raise UsageError(f"dataset preset {preset!r}: expected one of {', '.join(PRESETS)}")
+    full = data_dir() / (f"synthetic-{preset}" if seed == 0 else f"synthetic-{preset}-seed{seed}")
+    if is_current(full, PRESETS[preset], seed):  # the whole dataset is there (make tables made it): the same objects
+        return full
     name = f"synthetic-{preset}-{split}{per_category}" + (f"-seed{seed}" if seed else "")
     return generate_excerpt(data_dir() / name, PRESETS[preset], seed, split=split, per_category=per_category,
                             progress=True)
