@@ -12,7 +12,9 @@ import csv
 import json
 import time
 import math
+import os
 import signal
+import sys
 from pathlib import Path
 
 import nbformat
@@ -230,6 +232,31 @@ def test_a_report_past_its_timeout_is_stopped_and_recorded_as_failed(fake_data, 
     assert time.monotonic() - t0 < 60
     status = json.loads((p.runs[0].run_dir / "status.json").read_text())
     assert (status["status"], status["returncode"]) == ("failed", None)
+
+
+FLAKY_KERNEL = """
+import pathlib, sys
+tries = pathlib.Path(sys.argv[1]); tries.write_text(tries.read_text() + "x" if tries.exists() else "x")
+if len(tries.read_text()) < int(sys.argv[2]):
+    print("RuntimeError: " + sys.argv[3]); sys.exit(1)
+print("done")
+"""
+
+
+@pytest.mark.parametrize("message, fails, calls, rc", [
+    ("Kernel died before replying to kernel_info", 1, 2, 0),   # a kernel that died starting: started again
+    ("Kernel didn't respond in 60 seconds", 9, jobs.KERNEL_START_TRIES, 1),  # never more than the tries
+    ("ValueError: the notebook's own error", 9, 1, 1),         # the notebook's own failure: never again
+])
+def test_a_notebook_whose_kernel_failed_to_start_is_started_again(tmp_path, message, fails, calls, rc):
+    script, tries, log = tmp_path / "papermill_stand_in.py", tmp_path / "tries", tmp_path / "papermill.log"
+    script.write_text(FLAKY_KERNEL)
+    cmd = [sys.executable, str(script), str(tries), str(fails + 1), message]
+    assert jobs.run_notebook(cmd, log, dict(os.environ)) == rc
+    assert len(tries.read_text()) == calls
+    text = log.read_text()
+    assert text.count(message) == min(fails, calls)  # the log keeps every attempt
+    assert text.rstrip().endswith("done" if rc == 0 else message)
 
 
 def test_failed_report_is_recorded_and_a_finished_one_is_done(fake_data, fake_notebooks, tmp_path):

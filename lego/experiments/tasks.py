@@ -30,6 +30,11 @@ from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, tutorial_no
 from lego.base.paths import project_path
 
 LOG_FILE = "papermill.log"  # in a run folder while its notebook runs; kept after a failure
+# A kernel that dies or stays silent while starting has run no cell: its notebook is started again, up to this
+# many times in all (seen once in CI, two reports starting side by side: "Kernel died before replying to
+# kernel_info"; the kernel's own error went with the CI machine). Any other failure is the notebook's own.
+KERNEL_START_TRIES = 3
+KERNEL_START_FAILURES = ("Kernel died before replying to kernel_info", "Kernel didn't respond in")
 
 
 class JobFailed(LegoError):
@@ -120,7 +125,7 @@ def report(plan: Plan, name: str, *, timeout: float | None = None) -> dict[str, 
            "--log-level", "WARNING"]
     log_path = run.run_dir / LOG_FILE
     t0 = time.perf_counter()
-    rc = run_child(cmd, log_path, notebook_env(LEGO_SWEEP="1"), timeout)
+    rc = run_notebook(cmd, log_path, notebook_env(LEGO_SWEEP="1"), timeout)
     output = log_path.read_text(errors="replace") + ("\nTimeoutError: the notebook ran past the job's timeout"
                                                      if rc is None else "")
     metrics = atomic.read_json(run.metrics_path)
@@ -153,7 +158,7 @@ def tutorial(name: str, out_dir: str | os.PathLike, *, timeout: float | None = N
     executed, log_path = out / source.name, out / f"{name}.log"
     cmd = [sys.executable, "-m", "papermill", str(source), str(executed), "--cwd", str(source.parent),
            "--no-progress-bar", "--log-level", "WARNING"]
-    rc = run_child(cmd, log_path, notebook_env(tiny=os.environ.get("LEGO_TINY") == "1", **(env or {})), timeout)
+    rc = run_notebook(cmd, log_path, notebook_env(tiny=os.environ.get("LEGO_TINY") == "1", **(env or {})), timeout)
     if rc == 0:
         html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],
                               capture_output=True, text=True)
@@ -165,6 +170,21 @@ def tutorial(name: str, out_dir: str | os.PathLike, *, timeout: float | None = N
 
 
 # ------------------------------------------------------------------------------------ child processes
+def run_notebook(cmd: list[str], log_path: Path, env: dict[str, str], timeout: float | None = None) -> int | None:
+    """`run_child` for a papermill command, started again when its kernel failed to start (KERNEL_START_TRIES
+    in all); the log keeps every attempt, the last one at its end."""
+    earlier = ""
+    for attempt in range(1, KERNEL_START_TRIES + 1):
+        rc = run_child(cmd, log_path, env, timeout)
+        text = log_path.read_text(errors="replace")
+        if rc == 0 or rc is None or not any(m in text for m in KERNEL_START_FAILURES) or attempt == KERNEL_START_TRIES:
+            break
+        earlier += f"--- attempt {attempt}: the kernel failed to start; starting the notebook again\n{text}\n"
+    if earlier:
+        log_path.write_text(earlier + f"--- attempt {attempt}\n" + text)
+    return rc
+
+
 def run_child(cmd: list[str], log_path: Path, env: dict[str, str], timeout: float | None = None) -> int | None:
     """Run `cmd` (papermill) in a session of its own, its output into `log_path` (a file, never a pipe,
     so processes it leaves behind cannot block us) -> its return code, or None after `timeout` seconds.
