@@ -5,6 +5,8 @@ whose other core is busy, small ops get 10-50x slower (threads spin waiting for 
 """
 
 import os
+import subprocess
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # for subprocesses (CLI runs, notebook kernels)
 
@@ -35,3 +37,13 @@ def ckpt(tmp_path_factory):
 
     cfg = resolve("tiny")
     return save_model(tmp_path_factory.mktemp("ckpt") / "model.pt", build_model(cfg), cfg, preset="tiny")
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """The path of a headless Chromium (scripts/ensure-chromium.sh installs one if it can); skips without one."""
+    script = Path(__file__).resolve().parents[1] / "scripts" / "ensure-chromium.sh"
+    res = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=900)
+    if res.returncode != 0 or not res.stdout.strip():
+        pytest.skip(f"headless Chromium unavailable: {res.stderr.strip() or 'ensure-chromium.sh found none'}")
+    return res.stdout.strip().splitlines()[-1]

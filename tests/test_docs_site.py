@@ -108,15 +108,6 @@ def test_every_internal_link_names_a_file_of_the_site(site):
     assert [p.stem[:2] for p in tutorials] == ["01", "02", "03", "04", "05", "06", "07"]
 
 
-@pytest.fixture(scope="module")
-def chromium() -> str:
-    script = ROOT / "scripts" / "ensure-chromium.sh"
-    res = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=900)
-    if res.returncode != 0 or not res.stdout.strip():
-        pytest.skip(f"headless Chromium unavailable: {res.stderr.strip() or 'ensure-chromium.sh found none'}")
-    return res.stdout.strip().splitlines()[-1]
-
-
 # added before </body> of a copy of the page: after the load event (every eager image fetched or failed), one
 # element lists each image, its URL and whether it decoded
 REPORT = """<script>

@@ -19,17 +19,7 @@ from lego.viz import (GT_COLOR, PALETTE, aggregate, chair_boxes, factors_from_bo
 from lego.viz.meshes import hex_to_rgb
 
 pytestmark = pytest.mark.browser
-ROOT = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 900, 600
-
-
-@pytest.fixture(scope="module")
-def chromium() -> str:
-    script = ROOT / "scripts" / "ensure-chromium.sh"
-    res = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=900)
-    if res.returncode != 0 or not res.stdout.strip():
-        pytest.skip(f"headless Chromium unavailable: {res.stderr.strip() or 'ensure-chromium.sh found none'}")
-    return res.stdout.strip().splitlines()[-1]
 
 
 def screenshot(chromium: str, page: Path, out: Path, fragment: str = "") -> np.ndarray:

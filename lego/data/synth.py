@@ -210,11 +210,6 @@ def generate(out: str | os.PathLike, objects_per_category: int, seed: int = 0, w
 
 def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool) -> Path:
     """`generate` once its lock is held."""
-    import shutil
-    from multiprocessing import get_context
-
-    from lego.base.progress import progress as progress_bar
-
     stamp = _stamp(n, seed)
     if root.exists() and any(root.iterdir()):
         if is_current(root, n, seed):
@@ -226,33 +221,8 @@ def _generate(root: Path, n: int, seed: int, workers: int | None, progress: bool
             made = "is not empty and not a finished synthetic dataset"
         raise UsageError(f"{root}: {made}; expected a new or empty folder for {n} objects per category, "
                          f"seed {seed} (delete it, or choose another --out)")
-    # built in a sibling folder and renamed when complete: an interrupted run leaves only `<out>.partial`,
-    # which the next run deletes and starts again
-    work = partial_dir(root)
-    if work.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True)
-    jobs = [(str(work), tid, i, int(seed)) for tid in taxonomy.CATEGORIES for i in range(n)]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    bar = progress_bar(total=len(jobs), desc="synth", unit="obj", enabled=progress)  # lines when not a terminal
-    if workers == 1:
-        for j in jobs:
-            _job(j)
-            bar.update()
-    else:
-        from lego.base.workers import init_worker  # workers die with this process, ignore Ctrl-C (the parent stops them)
-
-        with get_context("spawn" if os.name == "nt" else "fork").Pool(workers, initializer=init_worker,
-                                                                      initargs=(os.getpid(),)) as pool:
-            for _ in pool.imap_unordered(_job, jobs, chunksize=2):
-                bar.update()
-    bar.close()
-    (work / STAMP_FILE).write_text(json.dumps(stamp, indent=2) + "\n")
-    (work / taxonomy.TAXONOMY_FILE).write_text(json.dumps(taxonomy_json(n, seed), indent=2))
-    if root.exists():
-        root.rmdir()  # empty (checked above); os.replace needs the name free or an empty folder
-    os.replace(work, root)
-    return root
+    return _build(root, stamp, taxonomy_json(n, seed),
+                  [(tid, i, "full") for tid in taxonomy.CATEGORIES for i in range(n)], seed, workers, progress)
 
 
 # ------------------------------------------------------------------ an excerpt: the objects a tutorial shows
@@ -337,7 +307,8 @@ def generate_excerpt(out: str | os.PathLike, objects_per_category: int, seed: in
 def _build(root: Path, stamp: dict, tax: list[dict], objects: list[tuple[str, int, str]], seed: int,
            workers: int | None, progress: bool) -> Path:
     """Write `objects` ((taxonomy id, index, "full" | "voxels")) into <root>.partial, then the stamp and the
-    taxonomy file, and rename it to `root`."""
+    taxonomy file, and rename it to `root`: an interrupted run leaves only `<root>.partial`, which the next
+    run deletes and starts again."""
     import shutil
     from multiprocessing import get_context
 
@@ -365,6 +336,6 @@ def _build(root: Path, stamp: dict, tax: list[dict], objects: list[tuple[str, in
     (work / STAMP_FILE).write_text(json.dumps(stamp, indent=2) + "\n")
     (work / taxonomy.TAXONOMY_FILE).write_text(json.dumps(tax, indent=2))
     if root.exists():
-        root.rmdir()
+        root.rmdir()  # empty (the callers checked); os.replace needs the name free or an empty folder
     os.replace(work, root)
     return root

@@ -33,13 +33,14 @@ def run_record(plan: Plan, *, started: float, since: float | None = None, execut
         m = read_json(r.metrics_path) or {}
         report_s, report_t = job_seconds(plan.settings, "report", r.name)
         train_s, train_t = job_seconds(plan.settings, "model", r.model_key)
-        rows.append({"ablation": r.ablation, "run_id": r.run_id, "status": r.status(),
+        status = r.status()
+        rows.append({"ablation": r.ablation, "run_id": r.run_id, "status": status,
                      "executed_now": report_t is not None and report_t >= started, "wall_seconds": report_s,
                      "model_key": r.model_key,
                      "model_trained_now": train_t is not None and train_t >= started,
                      "train_seconds": (m.get("model") or {}).get("train_seconds"), "train_job_seconds": train_s,
                      "error": (read_json(r.run_dir / "status.json") or {}).get("error")
-                     if r.status() == "failed" else None})
+                     if status == "failed" else None})
     stems = []
     for key in plan.stems:
         seconds, t = job_seconds(plan.settings, "stem", key)
