@@ -194,7 +194,7 @@ def markdown(record: dict) -> str:
                                          if a.get("step")), ""), "",
               "Paired differences (a − b, the same test objects; 95% stratified-bootstrap interval):", ""]
     for c in record["comparisons"]:
-        word = "excludes zero" if c["low"] > 0 or c["high"] < 0 else "includes zero"
+        i = intervals.Interval(c["mean"], c["low"], c["high"], c["n_objects"], n_seeds=1)
         lines.append(f"- {c['a']} − {c['b']}, {c['metric']} at {c['views']} view{'s' * (c['views'] > 1)}: "
-                     f"{c['mean']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}] ({word})")
+                     f"{i.text()} ({'excludes' if i.excludes_zero() else 'includes'} zero)")
     return "\n".join(lines) + "\n"
