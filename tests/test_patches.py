@@ -74,3 +74,20 @@ def test_bad_arguments_get_one_line(capsys, args, expected):
     code, err, _ = run(capsys, "patches", *args)
     assert code == 2
     assert_one_line(err, expected)
+
+
+def test_per_object_rows_are_the_same_bytes_from_a_fresh_evaluation_and_from_the_json_cache():
+    """A fresh evaluation lists an object's view counts in ascending order; the JSON evaluation cache (sorted keys)
+    gives them back as sorted strings ("1", "12", "2"). Both must write the same file, rows in ascending views."""
+    import gzip
+    import json
+
+    views = [1, 2, 3, 12, 20]
+    fresh = [{"taxonomy_id": "03001627", "model_id": f"m{i}", "category": "chair",
+              "iou": {str(k): k / 100 + i for k in views}, "fscore": {str(k): k / 200 for k in views},
+              "block_coverage": None} for i in range(2)]
+    cached = json.loads(json.dumps(fresh, sort_keys=True))
+    assert list(cached[0]["iou"]) == ["1", "12", "2", "20", "3"]
+    assert per_object_csv(cached) == per_object_csv(fresh)
+    rows = gzip.decompress(per_object_csv(cached)).decode().splitlines()[1:]
+    assert [int(r.split(",")[3]) for r in rows] == views * 2

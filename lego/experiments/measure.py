@@ -207,7 +207,9 @@ PER_OBJECT_FIELDS = ("taxonomy_id", "model_id", "category", "views", "iou", "fsc
 
 def per_object_csv(records: list[dict[str, Any]]) -> bytes:
     """Per-object records (`lego.engine.evaluate`, per_object=True) -> gzipped CSV bytes, the same bytes for the
-    same records (no timestamp in the gzip header); metrics rounded to 6 decimals, empty where not measured."""
+    same records (no timestamp in the gzip header; an object's rows in ascending view count, whether its records
+    come from a fresh evaluation or from the JSON evaluation cache, which stores the view counts as sorted
+    strings: "1", "12", "2"); metrics rounded to 6 decimals, empty where not measured."""
     import csv
     import gzip
     import io
@@ -219,7 +221,7 @@ def per_object_csv(records: list[dict[str, Any]]) -> bytes:
     writer = csv.writer(text, lineterminator="\n")
     writer.writerow(PER_OBJECT_FIELDS)
     for r in records:
-        for key in r["iou"]:
+        for key in sorted(r["iou"], key=int):
             writer.writerow([r["taxonomy_id"], r["model_id"], r["category"], key, cell(r["iou"], key),
                              cell(r.get("fscore"), key), cell(r.get("block_coverage"), key)])
     return gzip.compress(text.getvalue().encode(), mtime=0)
