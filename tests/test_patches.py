@@ -91,3 +91,34 @@ def test_per_object_rows_are_the_same_bytes_from_a_fresh_evaluation_and_from_the
     assert per_object_csv(cached) == per_object_csv(fresh)
     rows = gzip.decompress(per_object_csv(cached)).decode().splitlines()[1:]
     assert [int(r.split(",")[3]) for r in rows] == views * 2
+
+
+def test_stems_and_models_are_made_at_the_workflows_thread_counts(monkeypatch, fake_data, tmp_path):
+    """`lego patches` pretrains a stem at STEM_THREADS and trains at TRAIN_THREADS, what the workflow's jobs use,
+    so its models are the ones the sweep makes (training is deterministic at a given thread count only)."""
+    import torch
+
+    from lego.engine import stem as stem_module
+    from lego.jobs import model_cache
+
+    class Stop(Exception):
+        pass
+
+    seen = {}
+
+    def fake_train(cfg, *args, **kwargs):
+        seen["train"] = torch.get_num_threads()
+        raise Stop
+
+    monkeypatch.setattr(stem_module, "ensure_stem", lambda cfg, *a, **k: seen.setdefault("stem", torch.get_num_threads()))
+    monkeypatch.setattr(model_cache, "train_or_load", fake_train)
+    monkeypatch.setattr(model_cache, "ensure_data", lambda data_dir: None)
+    before = torch.get_num_threads()
+    torch.set_num_threads(3)  # neither count: what is seen must come from the command
+    try:
+        with pytest.raises(Stop):
+            patches.run("small", str(fake_data), str(tmp_path / "results"), str(tmp_path / "models"))
+        assert torch.get_num_threads() == 3
+    finally:
+        torch.set_num_threads(before)
+    assert seen == {"stem": plan.STEM_THREADS, "train": plan.TRAIN_THREADS}

@@ -13,6 +13,11 @@ measures per scheme:
   - the paired differences that decide the question (patch side 4 against 8 for each patch scheme, and
     LegoFormer against each scheme at 4³), with 95% intervals (`lego.experiments.intervals`).
 
+Stems are pretrained at `plan.STEM_THREADS` and models trained at `plan.TRAIN_THREADS` torch threads, the counts of
+the workflow's jobs, so a model here is the one a workflow job makes (training is deterministic at a thread count).
+A 4³ arm has its own stem key (`stem.pretraining_config` keeps `vox_patch`, which its LegoFormer pretraining run does
+not use), and that stem, at the same thread count, is the sweep's stem value for value (its `stem_hash` is equal).
+
 Writes results/decoding_patches.{json,md} and results/decoding_patches/<scheme>-p<side>-seed<seed>.csv.gz.
 """
 
@@ -119,7 +124,10 @@ def step_cost(cfg, *, views: int = 4, steps: int = 5, device: str = "cpu") -> di
 def run(preset: str, data_dir: str, results_dir: str = "results", models_dir: str = "runs/models", seed: int = 0,
         eval_views: str = "1,2,3,4,5,8,12,16,20", max_steps: int = -1, progress: bool = False) -> Path:
     """Train (or reuse), evaluate and measure every arm; write the table. Returns the markdown path."""
+    from lego.data.shapenet import torch_threads
+    from lego.engine.stem import ensure_stem
     from lego.experiments.measure import per_object_csv, read_per_object
+    from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS
     from lego.jobs import model_cache
 
     results = project_path(results_dir)
@@ -131,7 +139,11 @@ def run(preset: str, data_dir: str, results_dir: str = "results", models_dir: st
         name = arm_name(cfg)
         if any(a["name"] == name for a in arms):
             continue
-        model, info = model_cache.train_or_load(cfg, data_dir, models_dir, preset=preset, progress=progress)
+        if cfg.stem == "pretrained":  # the stem at the workflow's thread count: the same stem as the sweep's
+            with torch_threads(STEM_THREADS):
+                ensure_stem(cfg, project_path(data_dir), preset=preset, progress=progress)
+        with torch_threads(TRAIN_THREADS):  # and the model at its own: the same model as a workflow job makes
+            model, info = model_cache.train_or_load(cfg, data_dir, models_dir, preset=preset, progress=progress)
         views = eval_views_for(cfg, eval_views)
         t = time.perf_counter()
         res = model_cache.evaluate_model(model, cfg, data_dir, views, cache_dir=models_dir, key=info["key"])
@@ -189,7 +201,10 @@ def markdown(record: dict) -> str:
         lines.append(f"| {a['name']} | {a['outputs']} | " + " / ".join(metric(a, "iou", k) for k in COMPARE_VIEWS)
                      + " | " + " / ".join(metric(a, "fscore", k) for k in COMPARE_VIEWS)
                      + f" | {a['train_seconds'] or '—'} | {ms} | {mb} |")
-    lines += ["", "Step: one training step (batch of the preset, 4 views, random inputs) in a fresh process on one "
+    lines += ["", "Training s: the `train_seconds` of each model's cache record, measured by whichever run trained it "
+              "under that run's load (so not comparable between arms trained by different runs); the step columns are "
+              "measured here, every arm on equal terms.", "",
+              "Step: one training step (batch of the preset, 4 views, random inputs) in a fresh process on one "
               "thread; memory: " + next((a["step"].get("memory_method", "") for a in record["arms"]
                                          if a.get("step")), ""), "",
               "Paired differences (a − b, the same test objects; 95% stratified-bootstrap interval):", ""]
