@@ -187,7 +187,7 @@ def markdown(record: dict) -> str:
         v = (a["overall"].get(str(k)) or {}).get(m)
         return "—" if v is None else f"{v:.3f}"
 
-    lines = ["## Decoding schemes at the paper's 4³ patches (supplementary)", "",
+    lines = ["# Decoding schemes at the paper's 4³ patches (supplementary)", "",
              f"Preset `{record['preset']}`, data `{record['data']}`, seed {record['seed']} (one seed: the intervals "
              "cover the test objects only). Made by `" + record["command"] + "`. Naive-Full and LegoFormer are the "
              "decoding-schemes ablation's own models; the patch schemes are trained at 4³ (512 outputs) and at the "
