@@ -16,7 +16,8 @@ measures per scheme:
 Stems are pretrained at `plan.STEM_THREADS` and models trained at `plan.TRAIN_THREADS` torch threads, the counts of
 the workflow's jobs, so a model here is the one a workflow job makes (training is deterministic at a thread count).
 A 4³ arm has its own stem key (`stem.pretraining_config` keeps `vox_patch`, which its LegoFormer pretraining run does
-not use), and that stem, at the same thread count, is the sweep's stem value for value (its `stem_hash` is equal).
+not use); pretrained at the same thread count it is the sweep's stem value for value (on data/synthetic-small both
+have `stem_hash` d8f334636b459364), so the 4³ and 8³ arms build on one stem.
 
 Writes results/decoding_patches.{json,md} and results/decoding_patches/<scheme>-p<side>-seed<seed>.csv.gz.
 """
