@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lego.base import atomic
-from lego.experiments.paper import BASELINE_LABELS, BASELINE_RULE, CATEGORY_ORDER, METRICS, PAPER_DIR, load_paper, paper_values
+from lego.experiments.paper import BASELINE_LABELS, BASELINE_RULE, METRICS, PAPER_DIR, load_paper, paper_values
+from lego.experiments import extras
 from lego.experiments.ablations import ABLATIONS
 
 
@@ -41,8 +42,8 @@ def table_figure(t):
 
     if ABLATIONS[t.ablation].figure == "grid":
         return grid_figure(t)
-    extra_panel = t.ablation == "decoding_schemes"
-    n = len(METRICS) + extra_panel
+    panels = extras.panels(t.ablation)
+    n = len(METRICS) + len(panels)
     fig, axes = plt.subplots(1, n, figsize=(5 * n, 4))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     ours = [s for s in t.series if s.kind == "ours"]
@@ -72,24 +73,8 @@ def table_figure(t):
         ax.set_ylabel(label)
         ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
     axes[0].legend(fontsize=7, loc="best")
-    if extra_panel:
-        ax = axes[-1]
-        names, times, mems = [], [], []
-        for value, g in t.groups.items():
-            names.append(ABLATIONS[t.ablation].label(value))
-            times.append(g.extra("inference", "time_ms_median")[0] or 0.0)
-            mems.append(g.extra("inference", "peak_memory_mb")[0])
-        bars = ax.bar(names, times, color=colours[: len(names)])
-        for b, m in zip(bars, mems):
-            if m is not None:
-                ax.annotate(f"{m:.0f} MB", (b.get_x() + b.get_width() / 2, b.get_height()), ha="center",
-                            va="bottom", fontsize=8)
-        positive = [x for x in times if x > 0]
-        if positive and max(positive) > 20 * min(positive):  # the autoregressive scheme dwarfs the others
-            ax.set_yscale("log")
-        ax.set_ylabel("forward time, ms (peak memory on the bars)")
-        ax.set_title("inference cost per scheme (ours)", fontsize=10)
-        ax.tick_params(axis="x", labelsize=8)
+    for draw, ax in zip(panels, axes[len(METRICS):]):
+        draw(t, ax)
     fig.tight_layout()
     return fig
 
@@ -133,41 +118,6 @@ def grid_figure(t):
         ax.grid(alpha=0.3)
         ax.set_title(f"{t.title}: {label}" if metric != "block_coverage" else f"{label} (ours only)", fontsize=10)
     axes[0].legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    return fig
-
-
-def categories_figure(t):
-    """main_results: single-view IoU per category, ours solid and the paper hatched, per model."""
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    paper = t.csv_extra
-    cats = [c for c in CATEGORY_ORDER if any(r.get("category") == c for r in paper)]
-    cats += sorted({r["category"] for r in paper if r.get("category") and r["category"] not in cats
-                    and r["category"] != "overall"}) + ["overall"]
-    fig, ax = plt.subplots(figsize=(12, 3.8))
-    models = [ABLATIONS["main_results"].label(v) for v in t.groups]
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    w = 0.8 / (2 * len(models))
-    x = np.arange(len(cats))
-    for i, model in enumerate(models):
-        ours = {r["category"]: r for r in paper if r.get("series") == model and r["metric"] == "iou"}
-        o = [ours.get(c, {}).get("ours_mean") or 0.0 for c in cats]
-        p = [ours.get(c, {}).get("paper") or 0.0 for c in cats]
-        ax.bar(x + (2 * i) * w - 0.4 + w / 2, o, w, color=colours[i], label=f"{model} (ours)")
-        ax.bar(x + (2 * i + 1) * w - 0.4 + w / 2, p, w, color=colours[i], alpha=0.35, hatch="//",
-               label=f"{model} (paper)")
-    base = {r["category"]: r.get("ours_mean") for r in paper if r.get("setting") == "category_mean"
-            and r["metric"] == "iou"}
-    ax.scatter(x, [base.get(c) if base.get(c) is not None else np.nan for c in cats], color="k", marker="_", s=300,
-               label=BASELINE_LABELS["category_mean"], zorder=3)
-    ax.set_xticks(x)
-    ax.set_xticklabels(cats, rotation=30, ha="right", fontsize=8)
-    ax.set_ylabel("IoU, 1 view")
-    ax.set_title("Single-view IoU per category", fontsize=10)
-    ax.legend(fontsize=7, ncol=3)
-    ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return fig
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, NOTEBOOK_DIR, get_ablation, parse_names
+from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
 from lego.base.atomic import read_json
 from lego.base.config import PRESETS, LegoConfig, resolve
 from lego.base.errors import UsageError
@@ -258,9 +258,8 @@ class Run:
 
     @property
     def notebook(self) -> Path:
-        """notebooks/ablations/<ablation>.ipynb, or in LEGO_ABLATION_NOTEBOOKS (tests point it at stand-ins)."""
-        folder = os.environ.get("LEGO_ABLATION_NOTEBOOKS") or NOTEBOOK_DIR
-        return project_path(Path(folder) / f"{self.ablation}.ipynb")
+        """The ablation's notebook (its experiment-file entry), or its stand-in in $LEGO_ABLATION_NOTEBOOKS (tests)."""
+        return project_path(notebook_path(ABLATIONS[self.ablation]))
 
     def status(self) -> str:
         """"done" (metrics.json of these parameters and of this run's model), "failed" (status.json says

@@ -32,7 +32,7 @@ def _grid(t, metric: str, tex: bool = False) -> tuple[list[str], list[list[str]]
         header = ["views"] + [s.label for s in t.series]
         rows = [[str(k)] + [s.cells[metric][k].text(tex) for s in t.series] for k in t.views]
     else:
-        header = ["model" if t.ablation == "main_results" else "training views"] + [str(k) for k in t.views]
+        header = [ABLATIONS[t.ablation].row_header] + [str(k) for k in t.views]
         rows = [[s.label] + [s.cells[metric][k].text(tex) for k in t.views] for s in t.series]
     return header, rows
 
@@ -95,8 +95,8 @@ def to_markdown(t) -> str:
         lines += [f"**{caption}**", "", *_md_table(header, rows), ""]
     lines += [discussion.markdown(t)]
     lines += [f"![{t.title}](figures/{t.ablation}.png)", ""]
-    if t.ablation == "main_results":
-        lines += ["![per category](figures/main_results_categories.png)", ""]
+    for alt, name in t.images:
+        lines += [f"![{alt}](figures/{name})", ""]
     return "\n".join(lines)
 
 

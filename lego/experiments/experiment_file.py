@@ -1,0 +1,111 @@
+"""The experiment file (config/config.yaml) and its schema (workflow/schemas/config.schema.yaml).
+
+The schema is the one declaration of the sweep's settings and of an ablation entry: Snakemake validates the config
+with it (workflow/rules/common.smk), `python -m lego sweep` validates with it and builds its options from the
+settings' properties (`setting_options`), and `lego.experiments.ablations` builds its records from the entries.
+
+    load(path=None, **overrides)  -> the validated config, every default filled in
+    effective_file(config, dir)   -> a content-addressed copy the workflow's jobs read (`--experiment FILE`)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import yaml
+
+from lego.base import atomic
+from lego.base.errors import UsageError
+from lego.base.paths import project_path, project_root
+from lego.compute.fingerprint import canonical_json, short_hash
+
+CONFIG_FILE = Path("config") / "config.yaml"
+SCHEMA_FILE = Path("workflow") / "schemas" / "config.schema.yaml"
+ENV_VAR = "LEGO_EXPERIMENT"  # another experiment file for every reader (tests; `lego job --experiment` sets it)
+ABLATIONS_KEY = "ablations"
+
+
+def schema() -> dict[str, Any]:
+    return yaml.safe_load((project_root() / SCHEMA_FILE).read_text())
+
+
+def default_path() -> Path:
+    return project_path(os.environ.get(ENV_VAR) or CONFIG_FILE)
+
+
+def read(path: str | os.PathLike) -> dict[str, Any]:
+    """The YAML (or JSON) mapping in `path`; one line naming the file when it is not one."""
+    p = project_path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except OSError as err:
+        raise UsageError(f"{path}: cannot read the experiment file ({err.strerror or err})") from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        raise UsageError(f"{path}:{where} not valid YAML ({getattr(err, 'problem', None) or err})") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{path}: expected a mapping of settings and `ablations:`, got {type(data).__name__}")
+    return data
+
+
+def merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """`update` over `base`, mappings merged key by key (as Snakemake merges --configfile over configfile:)."""
+    out = dict(base)
+    for k, v in update.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _fill_defaults(validator_class):
+    """A validator that also writes each property's `default` into the instance (the jsonschema FAQ's recipe)."""
+    validate_properties = validator_class.VALIDATORS["properties"]
+
+    def set_defaults(validator, properties, instance, schema_):
+        if isinstance(instance, dict):
+            for name, sub in properties.items():
+                if isinstance(sub, dict) and "default" in sub:
+                    instance.setdefault(name, json.loads(json.dumps(sub["default"])))
+        yield from validate_properties(validator, properties, instance, schema_)
+
+    return jsonschema.validators.extend(validator_class, {"properties": set_defaults})
+
+
+def validate(config: dict[str, Any], source: str = str(CONFIG_FILE)) -> dict[str, Any]:
+    """`config` checked against the schema, with its defaults filled in; one line naming the key otherwise."""
+    config = json.loads(json.dumps(config))  # a copy of plain JSON types
+    validator = _fill_defaults(jsonschema.Draft202012Validator)(schema())
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        e = errors[0]
+        where = ".".join(str(p) for p in e.absolute_path) or "(top level)"
+        raise UsageError(f"{source}: {where}: {e.message}")
+    return config
+
+
+def load(path: str | os.PathLike | None = None, **overrides: Any) -> dict[str, Any]:
+    """The experiment file (default config/config.yaml, or $LEGO_EXPERIMENT), `overrides` over its settings
+    (None leaves a setting as the file has it), validated with every default filled in."""
+    source = path if path is not None else default_path()
+    config = read(source)
+    config.update({k: v for k, v in overrides.items() if v is not None})
+    return validate(config, str(source))
+
+
+def setting_properties() -> dict[str, dict[str, Any]]:
+    """The sweep's settings as the schema declares them (name -> its property: type, default, description)."""
+    return {k: v for k, v in schema()["properties"].items() if k != ABLATIONS_KEY}
+
+
+def effective_file(config: dict[str, Any], folder: str | os.PathLike) -> Path:
+    """The validated config as JSON in `folder`/experiment-<hash>.json (the same config, the same file: several
+    sweeps and jobs never write one another's). The workflow's jobs read it with `--experiment`."""
+    text = canonical_json(config)
+    path = project_path(folder) / f"experiment-{short_hash(config, 12)}.json"
+    if not path.is_file() or path.read_text() != text:
+        atomic.write_text(path, text)
+    return path
