@@ -1,41 +1,59 @@
-"""`python -m lego job KIND ...`: one job of the main job's workflow (workflow/Snakefile runs these).
+"""`python -m lego job KIND ...`: one job of the main job's workflow (workflow/rules/*.smk run these).
 
-    python -m lego job stem KEY       PLAN-ARGS   pretrain one stem
-    python -m lego job model KEY      PLAN-ARGS   train and evaluate one model
-    python -m lego job baselines      PLAN-ARGS   the trivial baselines
-    python -m lego job report ABL/RUN PLAN-ARGS   execute one ablation notebook (loads its model)
-    python -m lego job tutorial NAME --out DIR    execute one tutorial
+    python -m lego job stem KEY       --experiment FILE   pretrain one stem
+    python -m lego job model KEY      --experiment FILE   train and evaluate one model
+    python -m lego job baselines      --experiment FILE   the trivial baselines
+    python -m lego job report ABL/RUN --experiment FILE   execute one ablation notebook (loads its model)
+    python -m lego job tutorial NAME --out DIR            execute one tutorial
 
-PLAN-ARGS are the sweep's own (--preset, --data, --results, --models, --stems, --seeds, --only,
---eval-views, --max-steps): the job rebuilds the same `lego.experiments.plan.Plan` and looks its work up there.
+FILE is the experiment file the workflow validated (config/config.yaml with the sweep's settings written onto it);
+the job rebuilds the same `lego.experiments.plan.Plan` from it and looks its work up there. The sweep's settings
+can also be given as options (`--preset tiny --seeds 2`: the same options as `lego sweep`, from the schema).
 """
 
 from __future__ import annotations
 
+import argparse
+from typing import Any
 
-def add_plan_args(p) -> None:
-    from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS
+from lego.experiments import experiment_file
+from lego.experiments import tasks as jobs
+from lego.experiments.plan import Plan, Settings
+from lego.jobs.model_cache import default_data_dir
 
-    p.add_argument("--preset", required=True, metavar="NAME", help="config preset of every run (tiny, small, paper-m, ...)")
-    p.add_argument("--data", metavar="DIR", help="dataset root (default data/synthetic-small or -tiny for those presets)")
-    p.add_argument("--results", default="results", metavar="DIR", help="where run folders and tables go (default results)")
-    p.add_argument("--models", default="runs/models", metavar="DIR", help="trained-model cache (default runs/models)")
-    p.add_argument("--stems", default="runs/stems", metavar="DIR", help="pretrained-stem cache (default runs/stems)")
-    p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds 0..N-1 per setting (default 1)")
-    p.add_argument("--only", metavar="ABLATION[,...]", help=f"ablations to run (default all: {', '.join(ABLATIONS)})")
-    p.add_argument("--eval-views", default=EVAL_VIEWS, metavar="K,K,...", help=f"evaluation view counts ({EVAL_VIEWS})")
-    p.add_argument("--max-steps", type=int, default=-1, metavar="N",
-                   help="bound every training to N steps (default: the preset's max_steps)")
+_TYPES = {"integer": int, "string": str}
 
 
-def settings_from_args(args):
-    from lego.jobs.model_cache import default_data_dir
-    from lego.experiments.plan import Settings
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
 
-    only = tuple(s.strip() for s in args.only.split(",") if s.strip()) if args.only else ()
-    return Settings(preset=args.preset, data=args.data or default_data_dir(args.preset), results=args.results,
-                    models=args.models, stems=args.stems, seeds=args.seeds, only=only, eval_views=args.eval_views,
-                    max_steps=args.max_steps, tutorials=getattr(args, "tutorials", None) or "")
+
+def add_plan_args(p: argparse.ArgumentParser) -> None:
+    """--experiment FILE and one option per setting of the experiment file's schema (its type, description and
+    default: the file's own value when the option is not given)."""
+    p.add_argument("--experiment", "--configfile", dest="experiment", default=None, metavar="FILE",
+                   help=f"the experiment file (default {experiment_file.CONFIG_FILE}, or ${experiment_file.ENV_VAR})")
+    for name, prop in experiment_file.setting_properties().items():
+        kind = prop.get("type")
+        metavar = "N" if kind == "integer" else ("A,B,..." if kind == "array" else name.upper())
+        p.add_argument(_option(name), dest=name, default=None, type=_TYPES.get(kind, str), metavar=metavar,
+                       help=f"{prop.get('description', '')} (default: the experiment file's)")
+
+
+def settings_from_args(args: argparse.Namespace):
+    """The sweep's settings: the experiment file with the options given written onto it, validated."""
+    overrides: dict[str, Any] = {}
+    for name, prop in experiment_file.setting_properties().items():
+        value = getattr(args, name, None)
+        if value is None:
+            continue
+        if prop.get("type") == "array":
+            value = [s.strip() for s in str(value).split(",") if s.strip()]
+        overrides[name] = value
+    if overrides.get("preset") and "data" not in overrides and getattr(args, "experiment", None) is None:
+        overrides["data"] = default_data_dir(overrides["preset"])  # --preset tiny: data/synthetic-tiny
+    config = experiment_file.load(args.experiment, **overrides)
+    return Settings.from_config(config)
 
 
 def register(sub) -> None:
@@ -56,9 +74,6 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from lego.experiments import tasks as jobs
-    from lego.experiments.plan import Plan
-
     if args.kind == "tutorial":
         print(jobs.tutorial(args.target, args.out))
         return 0

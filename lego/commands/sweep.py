@@ -1,8 +1,11 @@
 """`python -m lego sweep` (the main job on its engine), `collect` (tables), `tutorials` (executed copies).
 
-    python -m lego sweep --preset small [--only query_count,train_views] [--seeds N] [--cores K]
-                         [--executor local|slurm] [--tutorials DIR] [--data DIR] [--results DIR] [--dry-run]
-                         [-- SNAKEMAKE-ARGS...]
+    python -m lego sweep [--experiment FILE] [--preset small] [--only query_count,train_views] [--seeds N]
+                         [--cores K] [--executor local|slurm] [--tutorials DIR] [--data DIR] [--results DIR]
+                         [--dry-run] [-- SNAKEMAKE-ARGS...]
+
+Every setting option writes onto the experiment file (config/config.yaml, or --experiment FILE merged over it);
+the options are generated from its schema (workflow/schemas/config.schema.yaml).
     python -m lego collect [--results DIR] [--preset NAME] [--only ABLATION,...]
     python -m lego tutorials [--out results/tutorials] [--only 01,04]
 
@@ -32,8 +35,6 @@ def register(sub) -> None:
                    help="slurm executor: the partition of every job (default $LEGO_SLURM_PARTITION, else SLURM's)")
     p.add_argument("--slurm-account", default=None, metavar="NAME",
                    help="slurm executor: the account of every job (default $LEGO_SLURM_ACCOUNT)")
-    p.add_argument("--tutorials", default=None, metavar="DIR",
-                   help="also execute the tutorials at their defaults into DIR (.ipynb and .html)")
     p.add_argument("--dry-run", action="store_true", help="list the runs, their state and Snakemake's jobs; run nothing")
     p.add_argument("--since", type=float, default=None, metavar="EPOCH",
                    help="count the run record's total wall time from this Unix time (`make tables` passes its start)")

@@ -22,6 +22,7 @@ from typing import Sequence
 
 from lego.base.errors import UsageError
 from lego.base.paths import project_root
+from lego.experiments import experiment_file
 from lego.experiments.plan import Settings
 
 SNAKEFILE = Path("workflow") / "Snakefile"
@@ -32,11 +33,10 @@ INFORMATIONAL = {"-n", "--dry-run", "--dag", "--rulegraph", "--filegraph", "--su
 
 
 def config_args(s: Settings) -> list[str]:
-    """The settings as Snakemake `--config KEY=VALUE` items (read back by `Settings.from_mapping`)."""
-    items = {"preset": s.preset, "data": s.data, "results": s.results, "models": s.models, "stems": s.stems,
-             "seeds": s.seeds, "eval_views": s.eval_views, "max_steps": s.max_steps,
-             "only": ",".join(s.only), "tutorials": s.tutorials}
-    return ["--config", *(f"{k}={v}" for k, v in items.items())]
+    """The settings as Snakemake's `--configfile FILE`: the validated experiment config with the sweep's options
+    written onto it (the same file the workflow's jobs read)."""
+    folder = Path(s.models).parent / "experiments"
+    return ["--configfile", str(experiment_file.effective_file(s.to_config(), folder))]
 
 
 def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
@@ -48,7 +48,9 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
     root = project_root()
     cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(root / SNAKEFILE), "--directory", str(root),
            *config_args(s),
-           "--rerun-triggers", "mtime", "params"]  # keys name the outputs; Snakemake's code trigger would re-run all
+           # keys name the outputs and lego.experiments.outputs checks what is there; Snakemake's code trigger
+           # would re-run every job after an edit of a rule's shell line
+           "--rerun-triggers", "mtime", "params"]
     if executor == "local":
         # one GPU training at a time: it takes every visible GPU through Lightning's DDP (devices="auto")
         cmd += ["--resources", "gpu=1", "--cores", str(cores or os.cpu_count() or 1)]

@@ -88,12 +88,15 @@ def validate(config: dict[str, Any], source: str = str(CONFIG_FILE)) -> dict[str
 
 
 def load(path: str | os.PathLike | None = None, **overrides: Any) -> dict[str, Any]:
-    """The experiment file (default config/config.yaml, or $LEGO_EXPERIMENT), `overrides` over its settings
-    (None leaves a setting as the file has it), validated with every default filled in."""
-    source = path if path is not None else default_path()
-    config = read(source)
+    """The experiment file (config/config.yaml, or $LEGO_EXPERIMENT), `path` merged over it as Snakemake merges a
+    --configfile over its configfile (a new ablation entry is added, a setting replaced), then `overrides` over its
+    settings (None leaves a setting as it is); validated, with every default filled in."""
+    config = read(default_path())
+    source = str(default_path())
+    if path is not None:
+        config, source = merge(config, read(path)), str(path)
     config.update({k: v for k, v in overrides.items() if v is not None})
-    return validate(config, str(source))
+    return validate(config, source)
 
 
 def setting_properties() -> dict[str, dict[str, Any]]:

@@ -8,10 +8,11 @@ nothing re-derives a run id, a config or a model key.
     model   one unique training (several runs share it)        -> runs/models/<model-key>/cache.json
     stem    one pretrained CNN stem per dataset and stem config -> runs/stems/<stem-key>/stem.json
 
-A run id is a readable slug of the grid value and the seed plus a hash of every notebook parameter that
-changes the result (`run_identity`); a model key hashes the config's model identity, the dataset's
-fingerprint and the training code's (`lego.compute.fingerprint.model_key`). Both name the job's output, so a
-change of code, data or preset re-runs exactly what it touches.
+A run id is a readable slug of the grid value and the seed (`run_id`: results/query_count/q12-seed0); its metrics.json
+carries a hash of every notebook parameter that changes the result (`run_identity`). A model key is a readable
+prefix and a hash of the config's model identity, the dataset's fingerprint and the training code's version
+(`lego.compute.fingerprint.model_key`). `lego.experiments.outputs` says whether an output present on disk is a
+complete one of this plan; the workflow remakes one that is not.
 """
 
 from __future__ import annotations
@@ -23,7 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+from lego.data.taxonomy import N_RENDERINGS
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
+from lego.experiments.ablations import use as use_ablations
 from lego.base.atomic import read_json
 from lego.base.config import PRESETS, LegoConfig, resolve
 from lego.base.errors import UsageError
@@ -85,7 +88,14 @@ def run_identity(ablation: str, **params: Any) -> dict[str, Any]:
     digest = short_hash({"ablation": ablation, **key}, 8)
     value = params[abl.param]
     return {"ablation": ablation, "params": key, "params_hash": digest,
-            "run_id": f"{abl.setting(value)}-seed{params.get('SEED', 0)}-{digest}", "setting": {abl.param: value}}
+            "run_id": run_id(ablation, value, params.get("SEED", 0)), "setting": {abl.param: value}}
+
+
+def run_id(ablation: str, value: Any, seed: int) -> str:
+    """A run's folder name under results/<ablation>/: its arm's slug and its seed (e.g. q12-seed0). What else
+    the run depends on (preset, dataset, view counts, steps) names the results folder or is checked from its
+    metrics.json (`params_hash`)."""
+    return f"{get_ablation(ablation).setting(value)}-seed{int(seed)}"
 
 
 def current_model_key(metrics: dict[str, Any]) -> str | None:
@@ -173,9 +183,20 @@ def baselines_per_object_path(results: str | os.PathLike, data_dir: str | os.Pat
 
 
 # ------------------------------------------------------------------------------------ the plan
+SETTING_NAMES = ("preset", "data", "results", "models", "stems", "seeds", "only", "eval_views", "max_steps", "tutorials")
+
+
+def default_results(preset: str, data: str) -> str:
+    """results/ for the committed `small` tables (preset small on data/synthetic-small); any other preset or dataset
+    gets results/<preset>-<dataset folder>, so its runs never mix with (or overwrite) the committed ones."""
+    name = Path(os.path.normpath(str(data))).name
+    return "results" if (preset, name) == ("small", "synthetic-small") else f"results/{preset}-{name}"
+
+
 @dataclass(frozen=True)
 class Settings:
-    """What a sweep was asked for: the arguments of `python -m lego sweep` (and the workflow's config)."""
+    """What a sweep was asked for: the sweep keys of the experiment file (config/config.yaml, validated against
+    workflow/schemas/config.schema.yaml, which declares each of them once) and its ablations."""
 
     preset: str
     data: str
@@ -187,53 +208,49 @@ class Settings:
     eval_views: str = EVAL_VIEWS
     max_steps: int = -1
     tutorials: str = ""  # folder of the tutorials' executed copies ("" = none)
+    experiment: dict[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
 
     def __post_init__(self):
         for name in ("data", "results", "models", "stems", "tutorials"):  # paths are kept as the strings given
             object.__setattr__(self, name, str(getattr(self, name)))
+        if not self.results:
+            object.__setattr__(self, "results", default_results(self.preset, self.data))
         object.__setattr__(self, "only", tuple(self.only))
         if self.preset not in PRESETS:
-            raise UsageError(f"--preset {self.preset}: expected one of {', '.join(PRESETS)}")
+            raise UsageError(f"preset {self.preset}: expected one of {', '.join(PRESETS)}")
         if int(self.seeds) < 1:
-            raise UsageError(f"--seeds {self.seeds}: expected at least 1")
+            raise UsageError(f"seeds {self.seeds}: expected at least 1")
         parse_names(self.only or None)
-        views = parse_views(self.eval_views, name="--eval-views")
-        from lego.data.taxonomy import N_RENDERINGS
-
+        views = parse_views(self.eval_views, name="eval_views")
         if views[-1] > N_RENDERINGS:  # else every run would fail after its training
-            raise UsageError(f"--eval-views {self.eval_views}: {views[-1]} views is more than the {N_RENDERINGS} "
+            raise UsageError(f"eval_views {self.eval_views}: {views[-1]} views is more than the {N_RENDERINGS} "
                              "renderings per object of the 3D-R2N2 layout")
         if int(self.max_steps) == 0 or int(self.max_steps) < -1:
-            raise UsageError(f"--max-steps {self.max_steps}: expected a positive count, or -1 for the preset's own")
+            raise UsageError(f"max_steps {self.max_steps}: expected a positive count, or -1 for the preset's own")
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> "Settings":
+        """The settings of a validated experiment config (`lego.experiments.experiment_file.load`); its ablations
+        become the ones every reader sees."""
+        use_ablations(config)
+        only = config.get("only") or ()
+        if isinstance(only, str):  # `snakemake --config only=a,b`
+            only = [s.strip() for s in only.split(",") if s.strip()]
+        return cls(**{k: config[k] for k in SETTING_NAMES if k != "only"}, only=tuple(only), experiment=config)
+
+    def to_config(self) -> dict[str, Any]:
+        """The experiment config of these settings (what the workflow's jobs read back)."""
+        return {**self.experiment, **{k: getattr(self, k) for k in SETTING_NAMES}, "only": list(self.only)}
 
     @property
     def logs_dir(self) -> Path:
         """runs/logs beside the model cache: one log per job of the workflow."""
-        return project_path(self.models).parent / "logs"
+        return Path(self.models).parent / "logs"
 
     @property
     def benchmarks_dir(self) -> Path:
         """runs/benchmarks beside the model cache: Snakemake's wall time and memory of each job."""
-        return project_path(self.models).parent / "benchmarks"
-
-    def args(self) -> list[str]:
-        """These settings as `python -m lego job ...` arguments (the jobs rebuild the same plan)."""
-        out = ["--preset", self.preset, "--data", self.data, "--results", self.results, "--models", self.models,
-               "--stems", self.stems, "--seeds", str(self.seeds), "--eval-views", self.eval_views,
-               "--max-steps", str(self.max_steps)]
-        if self.only:
-            out += ["--only", ",".join(self.only)]
-        return out
-
-    @classmethod
-    def from_mapping(cls, d: dict[str, Any]) -> "Settings":
-        only = d.get("only") or ()
-        if isinstance(only, str):
-            only = tuple(s.strip() for s in only.split(",") if s.strip())
-        return cls(preset=str(d["preset"]), data=str(d["data"]), results=str(d.get("results", "results")),
-                   models=str(d.get("models", "runs/models")), stems=str(d.get("stems", "runs/stems")),
-                   seeds=int(d.get("seeds", 1)), only=tuple(only), eval_views=str(d.get("eval_views", EVAL_VIEWS)),
-                   max_steps=int(d.get("max_steps", -1)), tutorials=str(d.get("tutorials") or ""))
+        return Path(self.models).parent / "benchmarks"
 
 
 @dataclass

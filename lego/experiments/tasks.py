@@ -26,6 +26,8 @@ from typing import Any
 
 from lego.base import atomic
 from lego.base.errors import LegoError
+from lego.experiments import outputs
+from lego.experiments.graph import tutorial_digest
 from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, tutorial_notebooks
 from lego.base.paths import project_path
 
@@ -119,7 +121,8 @@ def report(plan: Plan, name: str, *, timeout: float | None = None) -> dict[str, 
     run.run_dir.mkdir(parents=True, exist_ok=True)
     run.metrics_path.unlink(missing_ok=True)
     base = {"ablation": run.ablation, "run_id": run.run_id, "params_hash": run.params_hash, "params": run.params,
-            "model_key": run.model_key, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            "model_key": run.model_key, "notebook_digest": outputs.file_digest([run.notebook]),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
     cmd = [sys.executable, "-m", "papermill", str(run.notebook), str(run.run_dir / "notebook.ipynb"),
            "-y", json.dumps(run.params), "-k", "python3", "--cwd", str(run.run_dir), "--no-progress-bar",
            "--log-level", "WARNING"]
@@ -160,6 +163,7 @@ def tutorial(name: str, out_dir: str | os.PathLike, *, timeout: float | None = N
            "--no-progress-bar", "--log-level", "WARNING"]
     rc = run_notebook(cmd, log_path, notebook_env(tiny=os.environ.get("LEGO_TINY") == "1", **(env or {})), timeout)
     if rc == 0:
+        outputs.record_digest(executed, tutorial_digest(name))
         html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],
                               capture_output=True, text=True)
         if html.returncode == 0:

@@ -1,0 +1,189 @@
+"""What the workflow's rules (workflow/rules/*.smk) ask of the plan: outputs by path, each job's inputs, resources and
+priority. Nothing here imports torch, so Snakemake parses the graph in well under a second.
+
+Paths are the settings' strings joined (relative to the repository root, where Snakemake runs), never made
+absolute, so a target given as `results/query_count/q12-seed0/metrics.json` is the same file as the rule's output.
+An output that is complete and of this plan (`lego.experiments.outputs`) needs no inputs: the committed results
+ship without the models that made them, and Snakemake would otherwise remake a missing model for a present report.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from lego.base.errors import DataError
+from lego.base.paths import project_path, project_root
+from lego.data.synth import FORMAT_VERSION
+from lego.data.taxonomy import STAMP_FILE, TAXONOMY_FILE
+from lego.experiments import experiment_file, outputs
+from lego.experiments.ablations import ABLATIONS, notebook_path
+from lego.experiments.plan import (FIRST, STEM_THREADS, TRAIN_THREADS, Plan, Settings,  # noqa: F401 (rules read them)
+                                   default_results, synthetic_size, tutorial_notebooks)
+
+WEIGHTS_DIR = Path("weights")  # what the tutorials load besides their notebook and the data
+DEFAULT_RESOURCES = {"threads": TRAIN_THREADS, "gpu": 0, "mem_mb": 3_000, "runtime": 120, "priority": 0}
+
+
+def _join(*parts: str) -> str:
+    return os.path.join(*parts)
+
+
+class Graph:
+    """The plan of one workflow invocation, built once the dataset exists (before that its keys cannot be known)."""
+
+    def __init__(self, config: dict[str, Any], *, checkpoints=None, main: bool = True, dry_run: bool = False):
+        self.settings = Settings.from_config(experiment_file.validate(config, "the workflow's config"))
+        self.config = self.settings.to_config()
+        self.checkpoints = checkpoints
+        self.main = main
+        self.dry_run = dry_run
+        self.lego_command = f"{shlex.quote(sys.executable)} -m lego"
+        self.experiment_file = experiment_file.effective_file(self.config, Path(self.settings.models).parent
+                                                              / "experiments")
+        self._plan: Plan | None = None
+        self._checked = False
+        self._incomplete: set[Path] = set()
+
+    # ---------------------------------------------------------------------------------------- the data
+    @property
+    def synthetic_size(self) -> str | None:
+        return synthetic_size(self.settings.data)
+
+    @property
+    def data_marker_path(self) -> str:
+        """The file whose presence says the dataset is there: a synthetic dataset's stamp, else its split file."""
+        return _join(self.settings.data, STAMP_FILE if self.synthetic_size else TAXONOMY_FILE)
+
+    def data_input(self, wildcards=None) -> str:
+        return self.data_marker_path
+
+    def data_exists(self) -> bool:
+        return project_path(self.data_marker_path).is_file()
+
+    @property
+    def ablation_names(self) -> list[str]:
+        return list(ABLATIONS)
+
+    # ---------------------------------------------------------------------------------------- the plan
+    def plan(self) -> Plan:
+        """The plan; a synthetic dataset that is not there yet is made first (the `dataset` checkpoint)."""
+        if self._plan is None:
+            if not self.data_exists():
+                if self.synthetic_size and self.checkpoints is not None:
+                    self.checkpoints.dataset.get()  # Snakemake makes it, then asks again
+                raise DataError(f"{self.settings.data}: no dataset there (expected a dataset in the 3D-R2N2 layout)")
+            self._plan = Plan.build(self.settings)
+            self.check_outputs()
+        return self._plan
+
+    def check_outputs(self) -> list[tuple[Path, str]]:
+        """Move aside every output of the plan that is present but not complete (a real run, main process only);
+        a dry run lists them. -> [(path, why)]."""
+        if self._checked or self._plan is None:
+            return []
+        self._checked = True
+        found = outputs.incomplete_outputs(self._plan, self.notebook_digests(), self.tutorial_digests(),
+                                           project_path(self.tutorials_dir) if self.settings.tutorials else None)
+        self._incomplete = {project_path(path) for path, _ in found}
+        for path, why in found:
+            if self.main and not self.dry_run:
+                where = outputs.move_aside(path)
+                print(f"lego: {path} is not complete ({why}): moved to {where}; it is made again", file=sys.stderr)
+            elif self.main:
+                print(f"lego: {path} is not complete ({why}): a run moves it aside and makes it again",
+                      file=sys.stderr)
+        return found
+
+    def notebook_digests(self) -> dict[str, str]:
+        return {name: outputs.file_digest([project_path(notebook_path(a))]) for name, a in ABLATIONS.items()}
+
+    @property
+    def tutorials_dir(self) -> str:
+        return self.settings.tutorials or "results/tutorials"
+
+    def tutorial_names(self) -> list[str]:
+        return [p.stem for p in tutorial_notebooks()]
+
+    def tutorial_digests(self) -> dict[str, str]:
+        return {name: tutorial_digest(name) for name in self.tutorial_names()}
+
+    # ---------------------------------------------------------------------------------------- outputs
+    def run_path(self, run) -> str:
+        return _join(self.settings.results, run.ablation, run.run_id, "metrics.json")
+
+    def model_path(self, key: str) -> str:
+        return _join(self.settings.models, key, "cache.json")
+
+    def stem_path(self, key: str) -> str:
+        return _join(self.settings.stems, key, "stem.json")
+
+    def baselines_output(self, wildcards=None) -> str:
+        """results/baselines/<dataset folder>.csv.gz: the baselines' per-object scores on the test split."""
+        return _join(self.settings.results, "baselines", f"{Path(os.path.normpath(self.settings.data)).name}.csv.gz")
+
+    def tables_path(self) -> str:
+        return _join(self.settings.results, "tables.md")
+
+    def final_outputs(self) -> list[str]:
+        out = [self.tables_path()]
+        if self.settings.tutorials:
+            self.plan()  # checks the executed copies too
+            out += [_join(self.settings.tutorials, f"{n}.{ext}") for n in self.tutorial_names() for ext in ("ipynb", "html")]
+        return out
+
+    # ---------------------------------------------------------------------------------------- inputs
+    def model_inputs(self, wildcards) -> list[str]:
+        p = self.plan()
+        m = p.model(wildcards.key)
+        return [self.data_marker_path] + ([self.stem_path(m.stem_key)] if m.stem_key else [])
+
+    def _run(self, wildcards):
+        return self.plan().run(f"{wildcards.ablation}/{wildcards.setting}-seed{wildcards.seed}")
+
+    def report_inputs(self, wildcards) -> dict[str, Any]:
+        """Its notebook, model and the baselines; nothing for a complete metrics.json of this plan."""
+        run = self._run(wildcards)
+        if run.metrics_path.is_file() and run.run_dir not in self._incomplete:  # present and complete
+            return {}
+        return {"notebook": str(notebook_path(ABLATIONS[run.ablation])), "model": self.model_path(run.model_key),
+                "baselines": self.baselines_output()}
+
+    def tables_inputs(self, wildcards) -> list[str]:
+        return [self.run_path(r) for r in self.plan().runs] + [self.baselines_output()]
+
+    def tutorial_inputs(self, wildcards) -> dict[str, Any]:
+        """Its notebook, weights/ and the data; nothing for a complete executed copy (checked by the digest of
+        those contents, not their mtimes)."""
+        executed = project_path(self.tutorials_dir) / f"{wildcards.name}.ipynb"
+        if executed.is_file() and outputs.tutorial_problem(executed, tutorial_digest(wildcards.name)) is None:
+            return {}
+        return {"notebook": str(Path("notebooks") / f"{wildcards.name}.ipynb"), "data": self.data_marker_path}
+
+    # ---------------------------------------------------------------------------------------- resources
+    def model_resources(self, key: str) -> dict[str, Any]:
+        """A training's threads, memory, time limit and priority; defaults while the dataset is not there yet
+        (a model asked for by its path from a fresh clone: its resources are known once the plan is)."""
+        if self._plan is None and not self.data_exists():
+            return DEFAULT_RESOURCES
+        p = self.plan()
+        return p.model(key).resources if key in p.models else DEFAULT_RESOURCES
+
+    def report_priority(self, ablation: str, setting: str, seed: str) -> int:
+        if self._plan is None and not self.data_exists():
+            return 0
+        run = self.plan().run(f"{ablation}/{setting}-seed{seed}")
+        return self.model_resources(run.model_key)["priority"] + 1
+
+
+def tutorial_digest(name: str) -> str:
+    """The identity of what tutorial `name` loads: its notebook, every file under weights/, the synthetic data's
+    format version (its data is made from that, deterministically)."""
+    weights = sorted((project_root() / WEIGHTS_DIR).glob("*"))
+    return outputs.file_digest([project_root() / "notebooks" / f"{name}.ipynb", *weights]) + f"-data{FORMAT_VERSION}"
+
+
+__all__ = ["Graph", "default_results", "tutorial_digest", "FIRST", "STEM_THREADS", "TRAIN_THREADS"]

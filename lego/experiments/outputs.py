@@ -1,0 +1,142 @@
+"""Whether an output of the workflow that is on disk is a complete one of this plan, and what to do with one that is not.
+
+Snakemake decides what to run from the files that are there: an output present is done. This module makes "present"
+mean "complete and of this plan": before Snakemake looks (workflow/rules/common.smk, in the main process of a real
+run), every output that is damaged (truncated, unreadable) or made by other inputs (another model key, notebook or
+parameters) is moved aside into `<folder>/.replaced/` (never deleted: a wrong verdict loses nothing), so Snakemake
+remakes it. A dry run moves nothing and lists them instead.
+
+    metrics.json   of a report: readable, its parameters' hash, its model's key and its notebook's digest
+    cache.json     of a model: readable, its key, and model.pt beside it a readable zip (torch.save's format)
+    stem.json      of a stem: readable, its key
+    <name>.ipynb   of a tutorial: a readable notebook whose inputs' digest is the one recorded in it, .html beside it
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+import zipfile
+from pathlib import Path
+from typing import Any, Iterable
+
+from lego.base import atomic
+from lego.base.atomic import read_json
+
+REPLACED = ".replaced"  # where an output that is not complete goes
+DIGEST_KEY = "lego_inputs"  # an executed tutorial's metadata: the digest of what it loaded
+
+
+def file_digest(paths: Iterable[str | os.PathLike]) -> str:
+    """SHA-256 (16 hex digits) of the files' names and bytes, in the order given (a missing file counts as absent)."""
+    h = hashlib.sha256()
+    for p in paths:
+        p = Path(p)
+        h.update(p.name.encode() + b"\0")
+        if p.is_file():
+            h.update(p.read_bytes())
+        h.update(b"\1")
+    return h.hexdigest()[:16]
+
+
+def report_problem(run, notebook_digest: str) -> str | None:
+    """Why the run's metrics.json is not a complete output of this plan (None: it is)."""
+    m = read_json(run.metrics_path)
+    if m is None:
+        return "not readable JSON (truncated?)"
+    if "overall" not in m or m.get("ablation") != run.ablation:
+        return "not the metrics of this run"
+    if m.get("params_hash") != run.params_hash:
+        return "made with other parameters"
+    if (m.get("model") or {}).get("key") != run.model_key:
+        return f"made by model {(m.get('model') or {}).get('key')}, this plan trains {run.model_key}"
+    status = read_json(run.run_dir / "status.json") or {}
+    if status.get("notebook_digest") != notebook_digest:
+        return "made by another version of its notebook"
+    return None
+
+
+def model_problem(folder: Path, key: str) -> str | None:
+    record = read_json(folder / "cache.json")
+    if record is None:
+        return "cache.json is not readable JSON"
+    if record.get("key") != key:
+        return f"cache.json names model {record.get('key')}"
+    try:
+        with zipfile.ZipFile(folder / "model.pt") as z:
+            z.namelist()
+    except (OSError, zipfile.BadZipFile) as err:
+        return f"model.pt is not a readable checkpoint ({err})"
+    return None
+
+
+def stem_problem(folder: Path, key: str) -> str | None:
+    record = read_json(folder / "stem.json")
+    if record is None:
+        return "stem.json is not readable JSON"
+    return None if record.get("key", key) == key else f"stem.json names stem {record.get('key')}"
+
+
+def tutorial_problem(notebook: Path, digest: str) -> str | None:
+    try:
+        meta = json.loads(notebook.read_text()).get("metadata", {})
+    except (OSError, ValueError):
+        return "not a readable notebook"
+    if meta.get(DIGEST_KEY) != digest:
+        return "executed from other inputs (its notebook, weights or data changed)"
+    html = notebook.with_suffix(".html")
+    if not html.is_file() or html.stat().st_size == 0:
+        return "its .html export is missing"
+    return None
+
+
+def move_aside(path: Path) -> Path:
+    """Move `path` (a file or folder) into <its folder>/.replaced/<name>.<time>; -> where it went."""
+    target = path.parent / REPLACED / f"{path.name}.{time.strftime('%Y%m%d-%H%M%S')}"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    n = 0
+    while target.exists():
+        n += 1
+        target = target.with_name(f"{target.name}.{n}")
+    shutil.move(str(path), str(target))
+    return target
+
+
+def incomplete_outputs(plan, notebook_digests: dict[str, str], tutorial_digests: dict[str, str],
+                       tutorials_dir: Path | None) -> list[tuple[Path, str]]:
+    """[(what to move aside, why)] of every output of the plan that is present but not complete."""
+    found: list[tuple[Path, str]] = []
+    for run in plan.runs:
+        if run.metrics_path.exists():
+            why = report_problem(run, notebook_digests[run.ablation])
+            if why:
+                found.append((run.run_dir, why))
+    for m in plan.models.values():
+        if m.done_path.exists():
+            why = model_problem(m.folder, m.key)
+            if why:
+                found.append((m.folder, why))
+    for key in plan.stems:
+        folder = plan.stem_path(key).parent
+        if (folder / "stem.json").exists():
+            why = stem_problem(folder, key)
+            if why:
+                found.append((folder, why))
+    if tutorials_dir is not None:
+        for name, digest in tutorial_digests.items():
+            nb = tutorials_dir / f"{name}.ipynb"
+            if nb.exists():
+                why = tutorial_problem(nb, digest)
+                if why:
+                    found.append((nb, why))
+    return found
+
+
+def record_digest(notebook: Path, digest: str) -> None:
+    """Write the inputs' digest into an executed notebook's metadata (atomically)."""
+    nb: dict[str, Any] = json.loads(notebook.read_text())
+    nb.setdefault("metadata", {})[DIGEST_KEY] = digest
+    atomic.write_text(notebook, json.dumps(nb, indent=1, ensure_ascii=False) + "\n")

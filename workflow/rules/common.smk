@@ -1,0 +1,32 @@
+# The config, validated against the schema; the settings and the plan every rule reads (lego.experiments.graph).
+import os
+
+from snakemake.utils import validate
+
+from lego.experiments import graph
+
+validate(config, schema="../schemas/config.schema.yaml")
+
+G = graph.Graph(config, checkpoints=checkpoints, main=workflow.is_main_process, dry_run=workflow.dryrun)
+S = G.settings
+LEGO = G.lego_command  # this Python's `-m lego`, quoted
+EXPERIMENT = str(G.experiment_file)  # the validated config as the jobs read it
+LOGS = str(S.logs_dir)  # one log per job
+BENCH = str(S.benchmarks_dir)  # one Snakemake benchmark (wall time, memory) per job: the run record reads them
+RESULTS = S.results
+MODELS = S.models
+STEMS = S.stems
+TUTORIALS = S.tutorials or "results/tutorials"
+
+
+wildcard_constraints:
+    ablation="|".join(G.ablation_names),
+    setting=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
+    seed=r"[0-9]+",
+    key=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
+    stem=r"stem-[A-Za-z0-9_.-]+",
+    name=r"[0-9][0-9]_[A-Za-z0-9_]+",
+
+
+def final_outputs(wildcards):
+    return G.final_outputs()

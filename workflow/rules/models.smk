@@ -1,0 +1,82 @@
+# The dataset (a synthetic one is made here), the pretrained stems, the models and the baselines.
+
+
+if G.synthetic_size:
+
+    checkpoint dataset:
+        output:
+            G.data_marker_path,
+        params:
+            lego=LEGO,
+            data=lambda w, output: os.path.dirname(output[0]),
+            size=G.synthetic_size,
+        threads: workflow.cores
+        resources:
+            mem_mb=8000,
+            runtime=60,
+        log:
+            f"{LOGS}/dataset.log",
+        shell:
+            "{params.lego} data synth --out {params.data:q} --preset {params.size} --seed 0 > {log:q} 2>&1"
+
+
+rule stem:
+    input:
+        G.data_input,
+    output:
+        f"{STEMS}/{{stem}}/stem.json",
+    params:
+        lego=LEGO,
+        experiment=EXPERIMENT,
+    priority: graph.FIRST  # every training of its setup waits for it (else the trainings of other setups always win)
+    threads: graph.STEM_THREADS
+    resources:
+        mem_mb=6000,
+        runtime=120,
+    log:
+        f"{LOGS}/stem-{{stem}}.log",
+    benchmark:
+        f"{BENCH}/stem-{{stem}}.tsv"
+    shell:
+        "{params.lego} job stem {wildcards.stem:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+
+
+rule model:
+    input:
+        G.model_inputs,
+    output:
+        f"{MODELS}/{{key}}/cache.json",
+    params:
+        lego=LEGO,
+        experiment=EXPERIMENT,
+    threads: lambda w: G.model_resources(w.key)["threads"]
+    priority: lambda w: G.model_resources(w.key)["priority"]  # seed by seed, the longest trainings first
+    resources:
+        mem_mb=lambda w: G.model_resources(w.key)["mem_mb"],
+        runtime=lambda w: G.model_resources(w.key)["runtime"],
+        gpu=lambda w: G.model_resources(w.key)["gpu"],
+    log:
+        f"{LOGS}/model-{{key}}.log",
+    benchmark:
+        f"{BENCH}/model-{{key}}.tsv"
+    shell:
+        "{params.lego} job model {wildcards.key:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+
+
+rule baselines:
+    input:
+        G.data_input,
+    output:
+        G.baselines_output(),  # the baselines' per-object scores (committed with the results); the job caches the rest
+    params:
+        lego=LEGO,
+        experiment=EXPERIMENT,
+    priority: graph.FIRST  # every report waits for it
+    threads: graph.TRAIN_THREADS
+    resources:
+        mem_mb=3000,
+        runtime=60,
+    log:
+        f"{LOGS}/baselines.log",
+    shell:
+        "{params.lego} job baselines --experiment {params.experiment:q} > {log:q} 2>&1"

@@ -1,0 +1,42 @@
+# One report per run (its ablation's notebook executed by papermill; it loads its model), then the tables.
+
+
+rule report:
+    input:
+        unpack(G.report_inputs),
+    output:
+        f"{RESULTS}/{{ablation}}/{{setting}}-seed{{seed}}/metrics.json",
+    params:
+        lego=LEGO,
+        experiment=EXPERIMENT,
+        run=lambda w: f"{w.ablation}/{w.setting}-seed{w.seed}",
+    priority: lambda w: G.report_priority(w.ablation, w.setting, w.seed)  # just above its model's
+    threads: graph.TRAIN_THREADS
+    resources:
+        mem_mb=3000,
+        runtime=60,
+    log:
+        f"{LOGS}/report-{{ablation}}-{{setting}}-seed{{seed}}.log",
+    benchmark:
+        f"{BENCH}/report-{{ablation}}-{{setting}}-seed{{seed}}.tsv"
+    shell:
+        "{params.lego} job report {params.run:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+
+
+rule tables:
+    input:
+        G.tables_inputs,
+    output:
+        f"{RESULTS}/tables.md",
+    params:
+        lego=LEGO,
+        results=lambda w, output: os.path.dirname(output[0]),
+        preset=S.preset,
+        only=",".join(S.only) or "all",
+    resources:
+        mem_mb=3000,
+        runtime=30,
+    log:
+        f"{LOGS}/tables.log",
+    shell:
+        "{params.lego} collect --results {params.results:q} --preset {params.preset:q} --only {params.only:q} > {log:q} 2>&1"
