@@ -35,8 +35,7 @@ INFORMATIONAL = {"-n", "--dry-run", "--dag", "--rulegraph", "--filegraph", "--su
 def config_args(s: Settings) -> list[str]:
     """The settings as Snakemake's `--configfile FILE`: the validated experiment config with the sweep's options
     written onto it (the same file the workflow's jobs read)."""
-    folder = Path(s.models).parent / "experiments"
-    return ["--configfile", str(experiment_file.effective_file(s.to_config(), folder))]
+    return ["--configfile", experiment_file.effective_file(s.to_config(), s)]
 
 
 def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
@@ -47,10 +46,7 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
         raise UsageError(f"--executor {executor}: expected one of {', '.join(EXECUTORS)}")
     root = project_root()
     cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(root / SNAKEFILE), "--directory", str(root),
-           *config_args(s),
-           # keys name the outputs and lego.experiments.outputs checks what is there; Snakemake's code trigger
-           # would re-run every job after an edit of a rule's shell line
-           "--rerun-triggers", "mtime", "params"]
+           *config_args(s)]  # the rerun triggers: workflow/profiles/default (plain `snakemake` reads it too)
     if executor == "local":
         # one GPU training at a time: it takes every visible GPU through Lightning's DDP (devices="auto")
         cmd += ["--resources", "gpu=1", "--cores", str(cores or os.cpu_count() or 1)]

@@ -21,7 +21,7 @@ import yaml
 from lego.base import atomic
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
-from lego.compute.fingerprint import canonical_json, short_hash
+from lego.compute.fingerprint import canonical_json
 
 CONFIG_FILE = Path("config") / "config.yaml"
 SCHEMA_FILE = Path("workflow") / "schemas" / "config.schema.yaml"
@@ -104,11 +104,14 @@ def setting_properties() -> dict[str, dict[str, Any]]:
     return {k: v for k, v in schema()["properties"].items() if k != ABLATIONS_KEY}
 
 
-def effective_file(config: dict[str, Any], folder: str | os.PathLike) -> Path:
-    """The validated config as JSON in `folder`/experiment-<hash>.json (the same config, the same file: several
-    sweeps and jobs never write one another's). The workflow's jobs read it with `--experiment`."""
+def effective_file(config: dict[str, Any], settings) -> str:
+    """The validated config as JSON in runs/experiments/<results folder>.json, which the workflow's jobs read with
+    `--experiment`. One file per results folder: a sweep of it holds Snakemake's lock, and a change of the config
+    (more seeds) keeps the path, so Snakemake's params trigger does not re-run every job for it."""
+    slug = os.path.normpath(settings.results).strip(os.sep).replace(os.sep, "_").replace(".", "_") or "results"
+    path = Path(settings.models).parent / "experiments" / f"{slug}.json"
     text = canonical_json(config)
-    path = project_path(folder) / f"experiment-{short_hash(config, 12)}.json"
-    if not path.is_file() or path.read_text() != text:
-        atomic.write_text(path, text)
-    return path
+    target = project_path(path)
+    if not target.is_file() or target.read_text() != text:
+        atomic.write_text(target, text)
+    return str(path)

@@ -3,8 +3,9 @@ priority. Nothing here imports torch, so Snakemake parses the graph in well unde
 
 Paths are the settings' strings joined (relative to the repository root, where Snakemake runs), never made
 absolute, so a target given as `results/query_count/q12-seed0/metrics.json` is the same file as the rule's output.
-An output that is complete and of this plan (`lego.experiments.outputs`) needs no inputs: the committed results
-ship without the models that made them, and Snakemake would otherwise remake a missing model for a present report.
+Every input is `ancient` in the rules: an output that is present is done (Snakemake does not remake a missing
+intermediate for a present output, so the committed results need no models), and `lego.experiments.outputs` makes
+"present" mean "complete and of this plan" by moving aside, before Snakemake looks, whatever is not.
 """
 
 from __future__ import annotations
@@ -35,18 +36,15 @@ def _join(*parts: str) -> str:
 class Graph:
     """The plan of one workflow invocation, built once the dataset exists (before that its keys cannot be known)."""
 
-    def __init__(self, config: dict[str, Any], *, checkpoints=None, main: bool = True, dry_run: bool = False):
+    def __init__(self, config: dict[str, Any], *, checkpoints=None, workflow=None):
         self.settings = Settings.from_config(experiment_file.validate(config, "the workflow's config"))
         self.config = self.settings.to_config()
         self.checkpoints = checkpoints
-        self.main = main
-        self.dry_run = dry_run
+        self.workflow = workflow  # Snakemake's; None outside Snakemake (tests, `lego sweep --dry-run`)
         self.lego_command = f"{shlex.quote(sys.executable)} -m lego"
-        self.experiment_file = experiment_file.effective_file(self.config, Path(self.settings.models).parent
-                                                              / "experiments")
+        self.experiment_file = experiment_file.effective_file(self.config, self.settings)
         self._plan: Plan | None = None
         self._checked = False
-        self._incomplete: set[Path] = set()
 
     # ---------------------------------------------------------------------------------------- the data
     @property
@@ -86,17 +84,34 @@ class Graph:
         if self._checked or self._plan is None:
             return []
         self._checked = True
-        found = outputs.incomplete_outputs(self._plan, self.notebook_digests(), self.tutorial_digests(),
-                                           project_path(self.tutorials_dir) if self.settings.tutorials else None)
-        self._incomplete = {project_path(path) for path, _ in found}
+        tutorials = self.tutorial_digests() if self.settings.tutorials else {}  # only where this run makes them
+        found = outputs.incomplete_outputs(self._plan, self.notebook_digests(), tutorials,
+                                           project_path(self.tutorials_dir), project_path(self.baselines_output()))
         for path, why in found:
-            if self.main and not self.dry_run:
+            if self.executes():
                 where = outputs.move_aside(path)
                 print(f"lego: {path} is not complete ({why}): moved to {where}; it is made again", file=sys.stderr)
-            elif self.main:
+            else:
                 print(f"lego: {path} is not complete ({why}): a run moves it aside and makes it again",
                       file=sys.stderr)
         return found
+
+    def executes(self) -> bool:
+        """Whether this is Snakemake's main process about to run jobs (not a dry run, a --summary, a --rulegraph
+        or a job's own process on a cluster node): only then are incomplete outputs moved aside. At parse time
+        Snakemake has not chosen its executor yet, so its command line says (`informational_run`)."""
+        w = self.workflow
+        if w is None or not w.is_main_process:
+            return False
+        if w.executor_plugin is not None:
+            return not w.dryrun
+        return not informational_run(sys.argv[1:])
+
+    def check_before_run(self) -> None:
+        """Check the outputs now (the rules' files call this once parsed) when the dataset is there, so Snakemake
+        sees what was moved aside from its first look at the files; else once the dataset is made."""
+        if self.data_exists():
+            self.plan()
 
     def notebook_digests(self) -> dict[str, str]:
         return {name: outputs.file_digest([project_path(notebook_path(a))]) for name, a in ABLATIONS.items()}
@@ -144,23 +159,18 @@ class Graph:
     def _run(self, wildcards):
         return self.plan().run(f"{wildcards.ablation}/{wildcards.setting}-seed{wildcards.seed}")
 
-    def report_inputs(self, wildcards) -> dict[str, Any]:
-        """Its notebook, model and the baselines; nothing for a complete metrics.json of this plan."""
+    def report_inputs(self, wildcards) -> dict[str, str]:
+        """Its notebook, its model and the baselines (the rules mark every input `ancient`: what an output is made
+        from is checked by content and key, `lego.experiments.outputs`, not by modification times)."""
         run = self._run(wildcards)
-        if run.metrics_path.is_file() and run.run_dir not in self._incomplete:  # present and complete
-            return {}
         return {"notebook": str(notebook_path(ABLATIONS[run.ablation])), "model": self.model_path(run.model_key),
                 "baselines": self.baselines_output()}
 
     def tables_inputs(self, wildcards) -> list[str]:
         return [self.run_path(r) for r in self.plan().runs] + [self.baselines_output()]
 
-    def tutorial_inputs(self, wildcards) -> dict[str, Any]:
-        """Its notebook, weights/ and the data; nothing for a complete executed copy (checked by the digest of
-        those contents, not their mtimes)."""
-        executed = project_path(self.tutorials_dir) / f"{wildcards.name}.ipynb"
-        if executed.is_file() and outputs.tutorial_problem(executed, tutorial_digest(wildcards.name)) is None:
-            return {}
+    def tutorial_inputs(self, wildcards) -> dict[str, str]:
+        """Its notebook and the data (weights/ enters the digest `outputs.tutorial_problem` checks)."""
         return {"notebook": str(Path("notebooks") / f"{wildcards.name}.ipynb"), "data": self.data_marker_path}
 
     # ---------------------------------------------------------------------------------------- resources
@@ -177,6 +187,26 @@ class Graph:
             return 0
         run = self.plan().run(f"{ablation}/{setting}-seed{seed}")
         return self.model_resources(run.model_key)["priority"] + 1
+
+
+INFORMATIONAL = {"--dry-run", "--dryrun", "--summary", "--detailed-summary", "--list-changes", "--lc", "--rulegraph",
+                 "--dag", "--filegraph", "--d3dag", "--lint", "--list-rules", "--list-target-rules", "--lt", "--unlock",
+                 "--cleanup-metadata", "--list-untracked", "--list-input-changes", "--li", "--list-params-changes", "--lp",
+                 "--list-code-changes", "--lc", "--delete-all-output", "--delete-temp-output", "--print-compilation",
+                 "--export-cwl", "--containerize", "--generate-unit-tests", "--version", "--help"}  # run no job
+SHORT_INFORMATIONAL = set("nlSDhv")  # -n, -l, -S, -D, -h, -v (also inside a group such as -np)
+
+
+def informational_run(argv: list[str]) -> bool:
+    """Whether a Snakemake command line runs no job (a dry run, a summary, a drawing of the graph, a lint, ...)."""
+    for a in argv:
+        if a == "--":
+            break
+        if a.split("=", 1)[0] in INFORMATIONAL:
+            return True
+        if a.startswith("-") and not a.startswith("--") and a[1:].isalpha() and SHORT_INFORMATIONAL & set(a[1:]):
+            return True
+    return False
 
 
 def tutorial_digest(name: str) -> str:

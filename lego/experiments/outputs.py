@@ -106,14 +106,22 @@ def move_aside(path: Path) -> Path:
 
 
 def incomplete_outputs(plan, notebook_digests: dict[str, str], tutorial_digests: dict[str, str],
-                       tutorials_dir: Path | None) -> list[tuple[Path, str]]:
-    """[(what to move aside, why)] of every output of the plan that is present but not complete."""
+                       tutorials_dir: Path, baselines: Path) -> list[tuple[Path, str]]:
+    """[(what to move aside, why)] of every output of the plan that is present but not complete. The tables are
+    complete when every run they are made from is: a report remade (or new: more seeds) makes them again."""
     found: list[tuple[Path, str]] = []
+    runs_missing = not baselines.is_file()
     for run in plan.runs:
         if run.metrics_path.exists():
             why = report_problem(run, notebook_digests[run.ablation])
             if why:
                 found.append((run.run_dir, why))
+                runs_missing = True
+        else:
+            runs_missing = True
+    tables = plan.tables_path()
+    if tables.exists() and runs_missing:
+        found.append((tables, "a run or the baselines it is made from is missing or made again"))
     for m in plan.models.values():
         if m.done_path.exists():
             why = model_problem(m.folder, m.key)
@@ -125,13 +133,12 @@ def incomplete_outputs(plan, notebook_digests: dict[str, str], tutorial_digests:
             why = stem_problem(folder, key)
             if why:
                 found.append((folder, why))
-    if tutorials_dir is not None:
-        for name, digest in tutorial_digests.items():
-            nb = tutorials_dir / f"{name}.ipynb"
-            if nb.exists():
-                why = tutorial_problem(nb, digest)
-                if why:
-                    found.append((nb, why))
+    for name, digest in tutorial_digests.items():
+        nb = tutorials_dir / f"{name}.ipynb"
+        if nb.exists():
+            why = tutorial_problem(nb, digest)
+            if why:
+                found.append((nb, why))
     return found
 
 

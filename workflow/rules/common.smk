@@ -7,7 +7,7 @@ from lego.experiments import graph
 
 validate(config, schema="../schemas/config.schema.yaml")
 
-G = graph.Graph(config, checkpoints=checkpoints, main=workflow.is_main_process, dry_run=workflow.dryrun)
+G = graph.Graph(config, checkpoints=checkpoints, workflow=workflow)
 S = G.settings
 LEGO = G.lego_command  # this Python's `-m lego`, quoted
 EXPERIMENT = str(G.experiment_file)  # the validated config as the jobs read it
@@ -30,3 +30,6 @@ wildcard_constraints:
 
 def final_outputs(wildcards):
     return G.final_outputs()
+
+
+G.check_before_run()  # an output on disk that is not complete is moved aside before Snakemake looks

@@ -22,7 +22,7 @@ if G.synthetic_size:
 
 rule stem:
     input:
-        G.data_input,
+        ancient(G.data_marker_path),
     output:
         f"{STEMS}/{{stem}}/stem.json",
     params:
@@ -43,7 +43,7 @@ rule stem:
 
 rule model:
     input:
-        G.model_inputs,
+        lambda w: [ancient(p) for p in G.model_inputs(w)],
     output:
         f"{MODELS}/{{key}}/cache.json",
     params:
@@ -65,7 +65,7 @@ rule model:
 
 rule baselines:
     input:
-        G.data_input,
+        ancient(G.data_marker_path),
     output:
         G.baselines_output(),  # the baselines' per-object scores (committed with the results); the job caches the rest
     params:

@@ -3,7 +3,7 @@
 
 rule report:
     input:
-        unpack(G.report_inputs),
+        unpack(lambda w: {k: ancient(v) for k, v in G.report_inputs(w).items()}),
     output:
         f"{RESULTS}/{{ablation}}/{{setting}}-seed{{seed}}/metrics.json",
     params:
@@ -25,7 +25,7 @@ rule report:
 
 rule tables:
     input:
-        G.tables_inputs,
+        lambda w: [ancient(p) for p in G.tables_inputs(w)],
     output:
         f"{RESULTS}/tables.md",
     params:

@@ -5,7 +5,7 @@
 
 rule tutorial:
     input:
-        unpack(G.tutorial_inputs),
+        unpack(lambda w: {k: ancient(v) for k, v in G.tutorial_inputs(w).items()}),
     output:
         notebook=f"{TUTORIALS}/{{name}}.ipynb",
         html=f"{TUTORIALS}/{{name}}.html",
