@@ -34,6 +34,8 @@ from lego.experiments.table_model import (Cell, Group, Series, Table, baseline_s
                                           difference_series, mean_std)
 
 
+RUN_FOLDER = "_folder"  # the key under which a scanned metrics.json keeps the folder it was read from
+
 # ------------------------------------------------------------------------------------ our runs
 
 def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) -> tuple[list[dict], list[dict], list[dict]]:
@@ -48,6 +50,7 @@ def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) ->
     for run_dir in sorted(p for p in folder.iterdir() if p.is_dir()):
         m = read_json(run_dir / "metrics.json")
         if m is not None and m.get("ablation") == ablation and "overall" in m:
+            m[RUN_FOLDER] = str(run_dir)  # where its per-object metrics are (its folder, whatever its name)
             key = plan.current_model_key(m) if check_models else None
             if key is not None and (m.get("model") or {}).get("key") != key:
                 stale.append(m)

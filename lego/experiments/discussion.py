@@ -62,7 +62,7 @@ def per_object_by_seed(table, group) -> dict[int, "pd.DataFrame"] | None:  # noq
         return None
     frames = {}
     for run in group.runs:
-        folder = Path(table.results_dir) / table.ablation / run["run_id"]
+        folder = Path(run.get("_folder") or Path(table.results_dir) / table.ablation / run["run_id"])
         path = folder / "per_object.csv.gz"
         frame = _per_object(str(folder), path.stat().st_mtime_ns) if path.is_file() else None
         if frame is None:
