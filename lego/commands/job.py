@@ -14,8 +14,10 @@ can also be given as options (`--preset tiny --seeds 2`: the same options as `le
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Any
 
+from lego.base.paths import project_path
 from lego.experiments import experiment_file
 from lego.experiments import tasks as jobs
 from lego.experiments.plan import Plan, Settings
@@ -77,6 +79,8 @@ def run(args) -> int:
     if args.kind == "tutorial":
         print(jobs.tutorial(args.target, args.out))
         return 0
+    if args.experiment:  # the report's notebook kernel reads the same ablations (an entry of the user's own, too)
+        os.environ[experiment_file.ENV_VAR] = str(project_path(args.experiment))
     plan = Plan.build(settings_from_args(args))
     if args.kind == "stem":
         print(jobs.stem(plan, args.target))

@@ -53,6 +53,8 @@ def register(sub) -> None:
     c.add_argument("--results", default="results", metavar="DIR")
     c.add_argument("--preset", default=None, metavar="NAME", help="use the runs of this preset (needed if several)")
     c.add_argument("--only", metavar="ABLATION[,...]")
+    c.add_argument("--experiment", default=None, metavar="FILE",
+                   help="the experiment file whose ablations to collect (default config/config.yaml)")
     c.set_defaults(func=run_collect)
 
 
@@ -78,6 +80,10 @@ def run_collect(args) -> int:
 
     if not project_path(args.results).is_dir():
         raise UsageError(f"--results {args.results}: no such folder (expected the folder of a sweep's run folders)")
+    if getattr(args, "experiment", None):
+        from lego.experiments import ablations, experiment_file
+
+        ablations.use(experiment_file.load(args.experiment))
     written = collect(args.results, preset=args.preset, only=_only(args.only))
     for name, paths in written.items():
         print(f"{name}: " + ", ".join(str(p) for p in paths.values()))

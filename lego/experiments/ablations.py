@@ -96,7 +96,7 @@ class Ablation:
 
 def from_entry(name: str, entry: dict[str, Any]) -> Ablation:
     """The record of one validated experiment-file entry (defaults filled in by the schema)."""
-    paper = entry["paper"]
+    paper = {"table": "", "model": "LegoFormer-M", "setting": "", **entry.get("paper", {})}
     arms_in = entry.get("arms") or [{"value": v} for v in entry["values"]]
     arms = []
     for a in arms_in:

@@ -36,7 +36,8 @@ from lego.base.views import parse_views
 
 TINY_VIEWS = 4  # LEGO_TINY=1: evaluate at most this many views
 TINY_MAX_STEPS = 5  # LEGO_TINY=1: train at most this many steps
-HASH_EXCLUDED = frozenset({"RUN_DIR", "MODEL_CACHE"})  # where a run is written does not change its result
+HASH_EXCLUDED = frozenset({"RUN_DIR", "MODEL_CACHE", "ABLATION"})  # where a run is written (and the name the generic
+# notebook is told, notebooks/ablations/ablation.ipynb) do not change its result
 STEM_THREADS = 2  # torch threads of a stem pretraining: fixed, so the stem (and all after it) is the same anywhere
 TRAIN_THREADS = 1  # torch threads of one CPU training, report or tutorial (a small model is fastest on one core)
 
@@ -339,7 +340,7 @@ class Plan:
                               "MAX_STEPS": int(s.max_steps), abl.param: value}
                     info = run_identity(name, **params)
                     run_dir = results / name / info["run_id"]
-                    params.update(RUN_DIR=str(run_dir), MODEL_CACHE=str(project_path(s.models)))
+                    params.update(RUN_DIR=str(run_dir), MODEL_CACHE=str(project_path(s.models)), ABLATION=name)
                     cfg = ablation_config(name, s.preset, value, seed=seed, max_steps=s.max_steps)
                     key = _model_key(cfg, s.data)
                     runs.append(Run(name, value, seed, params, info["run_id"], info["params_hash"], run_dir, cfg, key))

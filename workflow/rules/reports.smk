@@ -32,11 +32,12 @@ rule tables:
         lego=LEGO,
         results=lambda w, output: os.path.dirname(output[0]),
         preset=S.preset,
-        only=",".join(S.only) or "all",
+        only=",".join(S.only),
+        experiment=EXPERIMENT,
     resources:
         mem_mb=3000,
         runtime=30,
     log:
         f"{LOGS}/tables.log",
     shell:
-        "{params.lego} collect --results {params.results:q} --preset {params.preset:q} --only {params.only:q} > {log:q} 2>&1"
+        "{params.lego} collect --results {params.results:q} --preset {params.preset:q} --only {params.only:q} --experiment {params.experiment:q} > {log:q} 2>&1"

@@ -80,7 +80,7 @@ $defs:
   ablation:
     type: object
     additionalProperties: false
-    required: [title, notebook, param, paper]
+    required: [title, notebook, param]
     oneOf:
       - required: [values]
       - required: [arms]
@@ -98,9 +98,10 @@ $defs:
       paper:
         type: object
         additionalProperties: false
-        required: [table]
+        description: the paper table beside which the collector shows this ablation (none for an ablation of your own)
+        default: {}
         properties:
-          table: {type: string, description: "lego/experiments/paper_tables/<table>.csv"}
+          table: {type: string, default: "", description: "lego/experiments/paper_tables/<table>.csv"}
           model: {type: string, default: LegoFormer-M}
           setting: {type: string, default: "", description: "the paper series of a value, a format of {value}"}
       reference: {$ref: "#/$defs/value"}
