@@ -69,6 +69,12 @@ def test_examples_and_categories_come_from_the_metrics():
     assert tutorial.best_and_worst([0.4, 0.9, 0.1, 0.9]) == (1, 2)
     with pytest.raises(UsageError, match="no scores"):
         tutorial.best_and_worst([])
+    # the taught examples: the median object (the lower one of an even count) and the worst, NaN ignored
+    assert tutorial.median_and_worst([0.4, 0.9, 0.1, 0.9]) == (0, 2)
+    assert tutorial.median_and_worst([0.5, float("nan"), 0.2, 0.99]) == (0, 2)
+    assert tutorial.median_and_worst([0.7]) == (0, 0)
+    with pytest.raises(UsageError, match="no scores"):
+        tutorial.median_and_worst([float("nan")])
     model, prior = {"car": 0.8, "airplane": 0.42, "lamp": 0.5}, {"car": 0.7, "airplane": 0.49, "lamp": 0.5}
     assert tutorial.below_prior(model, prior) == ["airplane", "lamp"]  # level is not beating it
     text = tutorial.categories_sentence(model, prior)

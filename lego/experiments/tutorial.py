@@ -218,6 +218,21 @@ def best_and_worst(scores, labels=None) -> tuple[int, int]:
     return int(np.nanargmax(values)), int(np.nanargmin(values))
 
 
+def median_and_worst(scores) -> tuple[int, int]:
+    """Indices of the median and the lowest score: a typical object and one that fails, chosen from the metrics
+    rather than by hand. The best object teaches little (on the synthetic data it is a speaker that fills most of
+    the grid); the median is the lower one of an even count, ties broken by the first index."""
+    import numpy as np
+
+    values = np.asarray(scores, dtype=float)
+    if values.size == 0 or np.isnan(values).all():
+        from lego.base.errors import UsageError
+
+        raise UsageError("median_and_worst: no scores (expected at least one evaluated object)")
+    order = [int(i) for i in np.argsort(values, kind="stable") if not np.isnan(values[i])]  # ascending, NaN dropped
+    return order[(len(order) - 1) // 2], order[0]
+
+
 def below_prior(model: dict[str, float], prior: dict[str, float]) -> list[str]:
     """The categories whose model score does not exceed the category prior's (both {category: score}), in order."""
     return [c for c in model if c in prior and not model[c] > prior[c]]
