@@ -21,7 +21,7 @@ import umsgpack
 from matplotlib.figure import Figure
 
 from lego.model import part_volumes
-from lego.viz import (PALETTE, aggregate, chair_boxes, denormalize, draw_voxels, factors_from_boxes,
+from lego.viz import (GRID_AXES, PALETTE, aggregate, chair_boxes, denormalize, draw_voxels, factors_from_boxes,
                       offline_scene, part_labels, part_summary, part_values, plot_aggregation, plot_gallery, plot_parts,
                       plot_patch_attention, plot_query_attention, plot_reconstruction, plot_training,
                       plot_view_attention, plot_views, plot_voxels,
@@ -278,6 +278,36 @@ def test_faint_parts_are_drawn_relative_to_their_own_maximum():
     assert "like the sum" in absolute._suptitle.get_text()
     with pytest.raises(ValueError, match="relative"):
         plot_parts(f, relative=1.5)
+
+
+def test_voxel_figures_share_the_fixed_grid_frame_with_named_axes():
+    """A 1-voxel object and a full grid are drawn in the same n^3 frame (a small object looks small), with each
+    display axis named after its array axis: the paper's factor name and the world direction (GRID_AXES)."""
+    n = 8
+    small, full = np.zeros((n, n, n), bool), np.ones((n, n, n), bool)
+    small[3, 0, 5] = True
+    fig = plot_voxels([small, full])
+    limits = [(ax.get_xlim(), ax.get_ylim(), ax.get_zlim()) for ax in fig.axes]
+    assert limits[0] == limits[1]
+    np.testing.assert_allclose(np.array(limits[0]), [[-0.5, 0.5], [-0.5, 0.5], [0.0, 1.0]])
+    ax = fig.axes[0]
+    assert (ax.get_xlabel(), ax.get_zlabel(), ax.get_ylabel()) == GRID_AXES  # display x, z (up), y: array axes 0, 1, 2
+    assert "paper z" in GRID_AXES[0] and "world x" in GRID_AXES[0] and "up" in GRID_AXES[1]
+    # display y runs against array axis 2 (a rotation, no mirror): its index 0 sits at +0.5, index n at -0.5
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["0", str(n // 2), str(n)]
+    np.testing.assert_allclose(ax.get_yticks(), [0.5, 0.0, -0.5])
+    np.testing.assert_allclose(ax.get_zticks(), [0.0, 0.5, 1.0])
+
+
+def test_faint_parts_are_translucent_and_named_faint():
+    """A part that never reaches tau alone is drawn see-through, so it does not pass for a solid block."""
+    f = factors_from_boxes(chair_boxes(16), 16)
+    f = {k: torch.cat([v[:, :1], v[:, 1:] * 0.6], dim=1) for k, v in f.items()}  # part 1 solid, parts 2-6 peak at 0.216
+    fig = plot_parts(f, threshold=0.3)
+    part_axes = fig.axes[1:]
+    alphas = [ax.collections[0].get_facecolor()[:, 3].max() for ax in part_axes]
+    assert alphas[0] == 1.0 and all(a < 0.5 for a in alphas[1:])
+    assert "faint" not in part_axes[0].get_title() and all("faint" in ax.get_title() for ax in part_axes[1:])
 
 
 def test_aggregation_strip_wraps_into_balanced_rows():

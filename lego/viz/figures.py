@@ -1,7 +1,9 @@
 """Matplotlib figures, each one call from a notebook returning the Figure.
 
 Voxel renders draw the exposed faces (`voxel_faces`) as one shaded Poly3DCollection: a 32^3
-object takes a fraction of a second, unlike `Axes3D.voxels`. Attention figures take the model's
+object takes a fraction of a second, unlike `Axes3D.voxels`. Every render shows the whole fixed n^3
+grid (a small object looks small) with its three axes labelled by `GRID_AXES`: the array index, the
+paper's name of the factor along it and the world direction, one convention for every tutorial. Attention figures take the model's
 output["attention"] dict (lists per layer of (b, heads, q, t) / (b, heads, q, q) tensors).
 """
 
@@ -16,7 +18,7 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from lego.base.atomic import atomic_path
-from lego.viz.meshes import GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, to_world, voxel_faces
+from lego.viz.meshes import GRID_AXES, GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, to_world, voxel_faces
 from lego.viz.parts import aggregate, n_parts, part_labels, part_values
 
 # Flat shading: a light from above, front-left in the display frame (Z up), plus ambient.
@@ -64,30 +66,43 @@ def plot_views(images, index: int = 0, ncols: int | None = None, size: float = 2
 
 
 # ------------------------------------------------------------------------------------------ voxels
-def draw_voxels_mpl(ax, volume=None, color=PRED_COLOR, labels=None, threshold: float = 0.5, elev: float = 20.0,
-                    azim: float = 35.0, up_axis: int = UP_AXIS, title: str | None = None, zoom: float = 1.25, frame=None) -> None:
-    """Render one grid into a 3D Axes: exposed faces, flat-shaded; `labels` (n, n, n) colours by part.
+def _label_axes(ax, n: int, up_axis: int, labels: bool) -> None:
+    """Ticks at grid indices 0, n/2, n on the three display axes, each named after its grid axis (`GRID_AXES`)."""
+    origin = to_world(np.zeros(3), n, up_axis)  # (3,) display position of grid corner (0, 0, 0)
+    setters = ((ax.set_xticks, ax.set_xticklabels, ax.set_xlabel), (ax.set_yticks, ax.set_yticklabels, ax.set_ylabel),
+               (ax.set_zticks, ax.set_zticklabels, ax.set_zlabel))
+    for grid_axis in range(3):
+        step = to_world(np.eye(3)[grid_axis] * n, n, up_axis) - origin  # (3,) where this grid axis runs on display
+        shown = int(np.argmax(np.abs(step)))
+        ticks = [0, n // 2, n]
+        positions = [origin[shown] + step[shown] * t / n for t in ticks]
+        set_ticks, set_labels, set_label = setters[shown]
+        set_ticks(positions)
+        set_labels([str(t) for t in ticks], fontsize=5)
+        set_label(GRID_AXES[grid_axis] if labels else "", fontsize=5, labelpad=-9)
+    ax.tick_params(axis="both", pad=-4, length=0)
+    ax.grid(False)
 
-    frame: (lo (3,), hi (3,)) display-frame box to fit (see `world_bounds`); default the object's own box.
-    """
-    ax.set_axis_off()
+
+def draw_voxels_mpl(ax, volume=None, color=PRED_COLOR, labels=None, threshold: float = 0.5, elev: float = 20.0,
+                    azim: float = 35.0, up_axis: int = UP_AXIS, title: str | None = None, zoom: float = 0.9,
+                    axis_labels: bool = True, alpha: float = 1.0) -> None:
+    """Render one grid into a 3D Axes, in the fixed frame of the whole n^3 grid with its axes labelled (ticks at
+    0, n/2, n; `axis_labels=False` keeps the ticks and drops the names, for small multiples): exposed faces,
+    flat-shaded; `labels` (n, n, n) colours by part (-1 = empty); `alpha` < 1 draws the faces translucent."""
     if title:
         ax.set_title(title, fontsize=9)
     occ = occupancy(volume, threshold) if labels is None else np.asarray(labels) >= 0
     n = occ.shape[0]
     ax.view_init(elev=elev, azim=azim)
     ax.set_box_aspect((1, 1, 1), zoom=zoom)
+    ax.set_xlim(-0.5, 0.5), ax.set_ylim(-0.5, 0.5), ax.set_zlim(0, 1)  # the whole grid (`to_world`'s frame)
+    _label_axes(ax, n, up_axis, axis_labels)
     if not occ.any():
-        ax.set_xlim(-0.5, 0.5), ax.set_ylim(-0.5, 0.5), ax.set_zlim(0, 1)
         ax.text2D(0.5, 0.5, "empty", transform=ax.transAxes, ha="center", color="0.5")
         return
     mesh = voxel_faces(occ)
     quads = to_world(mesh.quads(), n, up_axis)  # (F, 4, 3)
-    lo, hi = (quads.reshape(-1, 3).min(0), quads.reshape(-1, 3).max(0)) if frame is None else map(np.asarray, frame)
-    centre, half = (lo + hi) / 2, max((hi - lo).max() / 2, 0.5 / n)  # equal ranges: cubes stay cubes
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
     # face normals in the display frame: rotate the grid-axis normals like the vertices
     normals = to_world(mesh.normals.astype(np.float32) * n, n, up_axis) - to_world(np.zeros(3), n, up_axis)
     el, az = np.radians(elev), np.radians(azim)
@@ -103,7 +118,9 @@ def draw_voxels_mpl(ax, volume=None, color=PRED_COLOR, labels=None, threshold: f
         palette = np.array([hex_to_rgb(part_color(q)) for q in range(max(int(lab.max()) + 1, 1))])
         base = palette[lab]
     colors = np.clip(base * shade[:, None], 0, 1)
-    ax.add_collection3d(Poly3DCollection(quads, facecolors=colors, edgecolors=colors * 0.85, linewidths=0.2))
+    rgba = np.concatenate([colors, np.full((len(colors), 1), alpha)], axis=1)  # (F, 4)
+    edges = np.concatenate([colors * 0.85, np.full((len(colors), 1), alpha)], axis=1)
+    ax.add_collection3d(Poly3DCollection(quads, facecolors=rgba, edgecolors=edges, linewidths=0.2))
 
 
 def world_bounds(*volumes, threshold: float = 0.5, up_axis: int = UP_AXIS):
@@ -147,10 +164,9 @@ def plot_reconstruction(gt=None, pred=None, factors: dict | None = None, thresho
         panels.append(("prediction", dict(volume=p[index] if p.ndim == 4 else p, threshold=threshold)))
     if not panels:
         raise ValueError("plot_reconstruction: give at least one of gt, pred, factors")
-    frame = world_bounds(*[kw["volume"] >= kw["threshold"] if "volume" in kw else kw["labels"] >= 0 for _, kw in panels])
     fig, axes = _grid(1, len(panels), size, projection="3d")
     for ax, (title, kw) in zip(axes, panels):
-        draw_voxels_mpl(ax, title=title, frame=frame, **kw, **view)
+        draw_voxels_mpl(ax, title=title, **kw, **view)
     fig.subplots_adjust(left=0, right=1, bottom=0, top=0.92, wspace=0)
     return fig
 
@@ -175,13 +191,11 @@ def plot_gallery(gts, factors: dict | None = None, preds=None, categories=None, 
     for col, i in enumerate(indices):
         pred_kw = dict(labels=part_labels(factors, None, threshold, i)) if factors is not None else \
             dict(volume=p[i], threshold=threshold)
-        pred_occ = pred_kw["labels"] >= 0 if "labels" in pred_kw else p[i] >= threshold
-        frame = world_bounds(g[i] >= 0.5, pred_occ)
         name = categories[i] if categories is not None else f"sample {i}"
         ax = fig.add_subplot(2, len(indices), col + 1, projection="3d")
-        draw_voxels_mpl(ax, g[i], GT_COLOR, threshold=0.5, title=f"{name}: ground truth", frame=frame, **view)
+        draw_voxels_mpl(ax, g[i], GT_COLOR, threshold=0.5, title=f"{name}: ground truth", axis_labels=col == 0, **view)
         ax = fig.add_subplot(2, len(indices), len(indices) + col + 1, projection="3d")
-        draw_voxels_mpl(ax, title=f"prediction at \u03c4 = {threshold:g}", frame=frame, **pred_kw, **view)
+        draw_voxels_mpl(ax, title=f"prediction at \u03c4 = {threshold:g}", axis_labels=False, **pred_kw, **view)
     for ax in fig.axes:
         ax.title.set_fontsize(8)
     fig.subplots_adjust(left=0, right=1, bottom=0, top=1 - 0.3 / fig.get_figheight(), wspace=0, hspace=0.1)
@@ -208,7 +222,8 @@ def plot_parts(factors: dict, threshold: float = 0.3, index: int = 0, ncols: int
     relative: draw part q where it reaches `relative` x its own maximum (default half of it), so a faint
         part is still seen; None draws every part at the absolute `threshold`, like the sum. With trained
         models most parts never reach tau = 0.3 on their own: only their sum does. Each title gives the
-        part's maximum and its voxels at tau; the figure's title says which rule drew the parts.
+        part's maximum and its voxels at tau; the figure's title says which rule drew the parts. A part with
+        no voxel >= tau on its own is drawn translucent and titled "faint", so it does not pass for a solid block.
     gt: the ground truth (n, n, n) or (b, n, n, n) (sample `index`), drawn first in grey; category: its name.
     """
     values = part_values(factors, index)  # (q, n, n, n)
@@ -232,9 +247,10 @@ def plot_parts(factors: dict, threshold: float = 0.3, index: int = 0, ncols: int
     panels.append((f"sum of {q} parts \u2265 \u03c4 ({summary['sum_voxels']} vox)", dict(labels=labels)))
     n_lead = len(panels)
     for i in range(q):
-        title = f"part {i + 1}: max {summary['max'][i]:.2f}\n{int(summary['voxels_at_tau'][i])} vox \u2265 \u03c4"
-        panels.append((title, dict(volume=parts[i], color=part_color(i), threshold=0.5)))
-    frame = world_bounds(labels >= 0, *parts, *([panels[0][1]["volume"] >= 0.5] if gt is not None else []))
+        faint = summary["voxels_at_tau"][i] == 0  # never >= tau on its own: drawn translucent, named faint
+        title = (f"part {i + 1}: max {summary['max'][i]:.2f}\n" + ("faint: 0 vox \u2265 \u03c4" if faint else
+                 f"{int(summary['voxels_at_tau'][i])} vox \u2265 \u03c4"))
+        panels.append((title, dict(volume=parts[i], color=part_color(i), threshold=0.5, alpha=0.2 if faint else 1.0)))
     ncols = max(1, min(ncols, q))
     width, rows = max(ncols, n_lead), 1 + math.ceil(q / ncols)  # row 1: ground truth and sum; then the parts
     fig = plt.figure(figsize=(size * width, size * rows * 1.08 + 0.5))
@@ -242,7 +258,7 @@ def plot_parts(factors: dict, threshold: float = 0.3, index: int = 0, ncols: int
         p = j - n_lead  # part number, < 0 for the lead panels
         slot = j + 1 if p < 0 else width * (1 + p // ncols) + p % ncols + 1
         ax = fig.add_subplot(rows, width, slot, projection="3d")
-        draw_voxels_mpl(ax, title=title, frame=frame, **kw, **view)
+        draw_voxels_mpl(ax, title=title, axis_labels=j == 0, **kw, **view)
         ax.title.set_fontsize(8)
     head = f"{category}: " if category else ""
     fig.suptitle(f"{head}{rule}", fontsize=9)
@@ -255,13 +271,13 @@ def plot_aggregation(factors: dict, threshold: float = 0.3, index: int = 0, ks=N
     """The progressive aggregation strip: parts 1..k accumulated, min(1, sum), for each k in ks (default 1..q),
     wrapped into rows of at most `ncols` panels (balanced: 12 panels make 2 rows of 6, 16 make 2 of 8)."""
     ks = list(ks) if ks is not None else list(range(1, n_parts(factors) + 1))
-    frame = world_bounds(aggregate(factors, None, index) >= threshold)  # one frame: the object grows in place
     nrows = math.ceil(len(ks) / max(1, ncols))
     ncols = math.ceil(len(ks) / nrows)
     fig = plt.figure(figsize=(size * ncols, size * nrows))
     for i, k in enumerate(ks):
         ax = fig.add_subplot(nrows, ncols, i + 1, projection="3d")
-        draw_voxels_mpl(ax, labels=part_labels(factors, k, threshold, index), title=f"k = {k}", frame=frame, **view)
+        draw_voxels_mpl(ax, labels=part_labels(factors, k, threshold, index), title=f"k = {k}", axis_labels=i == 0,
+                        **view)
     fig.subplots_adjust(left=0, right=1, bottom=0, top=1 - 0.3 / fig.get_figheight(), wspace=0, hspace=0.15)
     return fig
 

@@ -21,6 +21,10 @@ PRED_COLOR = "#4c8bd6"  # a prediction without parts
 
 # The data's up axis: ShapeNetVox32 grids read with binvox_rw's convention are [x, y, z], y up.
 UP_AXIS = 1
+# The three array axes of a grid, as the 3D figures label them: the index, the paper's name of the factor along it
+# (z ⊗ y ⊗ x, §3.1) and the world direction of the 3D-R2N2 frame (`lego.data.camera`: the grid is indexed [x, y, z],
+# y up, the object's front towards +x). The paper's z runs along world x and its x along world z; only y agrees.
+GRID_AXES = ("axis 0: paper z\nworld x (front)", "axis 1: paper y\nworld y (up)", "axis 2: paper x\nworld z")
 
 
 def hex_to_rgb(color: str | tuple) -> np.ndarray:
