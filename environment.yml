@@ -40,4 +40,5 @@ dependencies:
       - "sphinx>=7.2"
       - "myst-nb>=1.0"
       - "pydata-sphinx-theme>=0.15"
+      - "sphinx-mathjax-offline>=0.0.2"
       - "-e .[dev]"

@@ -8,13 +8,18 @@ every other file a page links to (a .py, the Snakefile, a figure) is copied into
 
 The notebooks are rendered with the outputs they were committed with (myst-nb, `nb_execution_mode = "off"`):
 building the site never runs a notebook.
+
+The site reads offline: MathJax 3 is served from the build (`sphinx-mathjax-offline` copies it into
+`_static/mathjax/`), and myst-nb adds no widget scripts from a CDN (`nb_ipywidgets_js = {}`; the executed
+tutorials' widgets need a live kernel anyway). tests/test_docs_site.py checks that no built page loads a remote
+script.
 """
 
 project = "lego"
 author = "the lego authors"
 copyright = "the lego authors (MIT licence)"
 
-extensions = ["myst_nb"]
+extensions = ["myst_nb", "sphinx-mathjax-offline"]  # the second sets mathjax_path to its copy
 root_doc = "docs/index"
 
 # the pages of the site: everything else under the repository root is not a page
@@ -41,6 +46,7 @@ nb_execution_mode = "off"  # render the stored outputs; never execute a notebook
 nb_merge_streams = True  # a cell's stdout as one block, not one block per write
 myst_heading_anchors = 3  # `page.md#a-heading` links, slugged as GitHub does
 myst_enable_extensions = ["dollarmath"]
+nb_ipywidgets_js = {}  # no require.js / widget manager from a CDN: the site loads no remote script
 
 html_theme = "pydata_sphinx_theme"
 html_title = "lego: LegoFormer, reproduced"

@@ -10,6 +10,10 @@ test_viz_browser.py; skipped, saying why, only where it cannot provide one) each
 loaded (`naturalWidth > 0`), reported by a small script added to a copy of the page. The browser resolves no host
 name: the site's own files are what is checked (the tutorials' MathJax and widget scripts come from a CDN and are
 left out).
+
+The site reads offline: no built page loads a script from another host (MathJax 3 is copied into the build by
+`sphinx-mathjax-offline`, myst-nb's widget scripts are off), and in Chromium, with no host name resolving, the
+formulas of a page are typeset (MathJax's `mjx-container` elements in the DOM).
 """
 
 from __future__ import annotations
@@ -108,6 +112,21 @@ def test_every_internal_link_names_a_file_of_the_site(site):
     assert [p.stem[:2] for p in tutorials] == ["01", "02", "03", "04", "05", "06", "07"]
 
 
+def test_no_page_loads_a_remote_script_and_mathjax_is_served_from_the_site(site):
+    pages = sorted(p for p in site.rglob("*.html") if p.relative_to(site).parts[0] != "_static")
+    remote, mathjax = [], set()
+    for page in pages:
+        for tag, target in _parse(page).links:
+            if tag == "script" and _is_external(target):
+                remote.append(f"{page.relative_to(site)}: {target}")
+            if tag == "script" and "mathjax" in target.lower():
+                mathjax.add((page.parent / unquote(urlsplit(target).path)).resolve())
+    assert not remote, f"{len(remote)} remote scripts (the site must read offline):\n" + "\n".join(remote[:20])
+    assert mathjax, "no page loads MathJax: the formulas would show as raw TeX"
+    assert mathjax == {(site / "_static" / "mathjax" / "tex-chtml.js").resolve()}, mathjax
+    assert (site / "_static" / "mathjax" / "tex-chtml.js").stat().st_size > 100_000  # the real file, not a stub
+
+
 # added before </body> of a copy of the page: after the load event (every eager image fetched or failed), one
 # element lists each image, its URL and whether it decoded
 REPORT = """<script>
@@ -134,7 +153,9 @@ def _images_in_browser(chromium: str, page: Path, profile: Path) -> dict:
         copy.unlink()
     found = re.search(r'<div id="lego-image-report"[^>]*>(.*?)</div>', res.stdout, re.S)
     assert found, f"{page.name}: no image report in the DOM (exit {res.returncode}): {res.stderr[-2000:]}"
-    return json.loads(html.unescape(found.group(1)))
+    report = json.loads(html.unescape(found.group(1)))
+    report["math"] = res.stdout.count("<mjx-container")  # formulas MathJax typeset (the DOM after the time budget)
+    return report
 
 
 def _chromium_cmd(chromium: str, profile: Path, page: Path) -> list[str]:
@@ -158,3 +179,5 @@ def test_pages_load_in_chromium_with_every_image(site, chromium, tmp_path):
         assert len(report["imgs"]) >= max(min_images, in_html), f"{name}: {len(report['imgs'])} images in the DOM"
         failed = [i["src"] for i in report["imgs"] if not i["ok"]]
         assert not failed, f"{name}: {len(failed)} of {len(report['imgs'])} images did not load: {failed}"
+        if 'class="math' in page.read_text(encoding="utf-8"):  # the page has formulas: offline, they are typeset
+            assert report["math"] > 0, f"{name}: its formulas were not typeset with the network off"
