@@ -12,6 +12,7 @@ import csv
 import json
 import time
 import math
+import re
 import os
 import signal
 import sys
@@ -29,6 +30,7 @@ from lego.jobs import model_cache
 from lego.experiments.plan import Plan, Settings
 from lego.commands.cli import main
 from lego.base.errors import DataError, UsageError
+from lego.base.paths import project_root
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = collect.PAPER_DIR
@@ -540,6 +542,12 @@ def test_tutorials_are_executed_into_notebook_and_html(tmp_path, monkeypatch):
     nb = nbformat.read(executed, as_version=4)
     assert any(c.get("outputs") for c in nb.cells if c.cell_type == "code")
     assert (tmp_path / "tutorials" / "03_data.html").stat().st_size > 10_000
+    # readable offline and on another machine: no CDN script, MathJax beside the export, no absolute repository path
+    html = (tmp_path / "tutorials" / "03_data.html").read_text(encoding="utf-8")
+    assert re.findall(r"<script[^>]*\ssrc=\"([^\"]*)\"", html) == ["mathjax/tex-svg.js"]
+    assert (tmp_path / "tutorials" / "mathjax" / "tex-svg.js").is_file()
+    outputs = json.dumps([c.get("outputs") for c in nb.cells if c.cell_type == "code"])
+    assert str(project_root()) not in outputs, "an executed copy shows this machine's absolute path"
     with pytest.raises(UsageError, match="no tutorial matches"):
         plan.tutorial_notebooks(["99"])
     with pytest.raises(jobs.JobFailed, match="tutorial 99_nope: no notebooks/99_nope.ipynb"):

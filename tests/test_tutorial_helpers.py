@@ -58,6 +58,21 @@ def test_shipped_weights_serve_only_their_model_and_dataset(shipped, tmp_path):
         tutorial.shipped_record()
 
 
+def test_several_shipped_models_each_serve_their_own(shipped, tmp_path):
+    """weights/ holds the shared -M, the -S and the 6-query model: each config finds its own file, by identity."""
+    out, data, _ = shipped
+    record = json.loads(out.with_suffix(".json").read_text())
+    six = {**record, "config": resolve("tiny", {"n_queries": 6}).to_dict(), "model_key": "m-lego-q6-tv4-seed0-abc"}
+    (out.parent / "tiny-q6-seed0.json").write_text(json.dumps(six))
+    shutil.copyfile(out, out.parent / "tiny-q6-seed0.pt")
+    (out.parent / "orphan.json").write_text(json.dumps(six))  # no .pt beside it: not a shipped model
+    assert tutorial.shipped_names() == ["small-shared-seed0", "tiny-q6-seed0"]
+    assert tutorial.shipped_checkpoint(resolve("tiny"), data) == out
+    assert tutorial.shipped_checkpoint(resolve("tiny", {"n_queries": 6}), data) == out.parent / "tiny-q6-seed0.pt"
+    assert tutorial.shipped_checkpoint(resolve("tiny", {"n_queries": 6}), data, name="small-shared-seed0") is None
+    assert tutorial.shipped_checkpoint(resolve("tiny", {"n_queries": 8}), data) is None
+
+
 def test_ship_model_refuses_an_unfinished_model(tmp_path, monkeypatch):
     monkeypatch.setattr(tutorial, "weights_dir", lambda: tmp_path / "weights")
     (tmp_path / "half").mkdir()
@@ -80,3 +95,11 @@ def test_examples_and_categories_come_from_the_metrics():
     text = tutorial.categories_sentence(model, prior)
     assert text.startswith("2 of 3 categories do **not** beat") and "airplane (0.420 against 0.490)" in text
     assert tutorial.categories_sentence({"car": 0.8}, {"car": 0.7}).startswith("Every category beats")
+
+
+def test_display_path_is_repository_relative_inside_and_unchanged_outside(tmp_path, monkeypatch):
+    """Executed copies print paths relative to the repository root, not the absolute path of the machine."""
+    monkeypatch.setattr(tutorial, "project_root", lambda: tmp_path / "repo")
+    (tmp_path / "repo" / "data" / "x").mkdir(parents=True)
+    assert tutorial.display_path(tmp_path / "repo" / "data" / "x") == "data/x"
+    assert tutorial.display_path(tmp_path / "elsewhere") == str(tmp_path / "elsewhere")

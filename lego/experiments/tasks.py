@@ -27,6 +27,7 @@ from typing import Any
 from lego.base import atomic
 from lego.base.errors import LegoError
 from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, tutorial_notebooks
+from lego.experiments.tutorial import export_html
 from lego.base.paths import project_path
 
 LOG_FILE = "papermill.log"  # in a run folder while its notebook runs; kept after a failure
@@ -160,12 +161,13 @@ def tutorial(name: str, out_dir: str | os.PathLike, *, timeout: float | None = N
            "--no-progress-bar", "--log-level", "WARNING"]
     rc = run_notebook(cmd, log_path, notebook_env(tiny=os.environ.get("LEGO_TINY") == "1", **(env or {})), timeout)
     if rc == 0:
-        html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],
-                              capture_output=True, text=True)
-        if html.returncode == 0:
+        try:  # the .html beside it, readable offline (no CDN script; MathJax from OUT/mathjax/)
+            export_html(executed)
+        except Exception as err:  # any failure of the export is this job's failure, with its reason in the log
+            log_path.write_text(f"RuntimeError: the HTML export of {executed.name} failed: {err!r}\n")
+        else:
             log_path.unlink(missing_ok=True)
             return executed
-        log_path.write_text(html.stdout + html.stderr)
     raise JobFailed(f"tutorial {name}: {error_line(log_path.read_text(errors='replace'))} (log: {log_path})")
 
 

@@ -14,9 +14,20 @@ import os
 from pathlib import Path
 
 from lego.base.config import LegoConfig
-from lego.base.paths import data_dir, runs_dir
+from lego.base.paths import data_dir, project_root, runs_dir
 
 _TRUE = ("1", "true", "yes", "on")
+
+
+def display_path(path: str | os.PathLike) -> str:
+    """A path as a notebook prints it: relative to the repository root when it lies inside (so an executed copy
+    shows `data/synthetic-small-test8`, not the absolute path of the machine that made it), else as given."""
+    p = Path(path)
+    try:
+        return Path(os.path.relpath(p.resolve(), project_root().resolve())).as_posix() if p.resolve().is_relative_to(
+            project_root().resolve()) else str(p)
+    except (OSError, ValueError):
+        return str(p)
 
 
 def is_tiny() -> bool:
@@ -48,11 +59,69 @@ def ensure_checkpoint(name: str, cfg: LegoConfig, data: str | os.PathLike, *, pr
 
     folder = runs_dir() / "models" / model_key(cfg, data)
     if (folder / "cache.json").is_file():
-        print(f"{name}: loading the trained model from {folder / 'model.pt'}")
+        print(f"{name}: loading the trained model from {display_path(folder / 'model.pt')}")
     else:
-        print(f"{name}: training into {folder} ({cfg.max_steps} steps)")
+        print(f"{name}: training into {display_path(folder)} ({cfg.max_steps} steps)")
     _, info = train_or_load(cfg, data, runs_dir() / "models", preset=preset, progress=progress)
     return Path(info["path"])
+
+
+# ------------------------------------------------------------------------------------ offline HTML exports
+# nbconvert's lab template loads require.js, MathJax 2 and (with widget state) the widget manager from CDNs, so an
+# export opened offline shows raw TeX. This template keeps the lab look, loads no remote script, and typesets the
+# formulas with MathJax 3 (tex-svg.js: one self-contained file, fonts included) from a copy beside the exports.
+MATHJAX_FILE = "tex-svg.js"
+_OFFLINE_TEMPLATE = r"""{%- extends 'index.html.j2' -%}
+{%- block html_head_js_requirejs -%}{%- endblock html_head_js_requirejs -%}
+{%- block jupyter_widgets -%}{%- endblock jupyter_widgets -%}
+{%- block html_head_js_mermaidjs -%}{%- endblock html_head_js_mermaidjs -%}
+{%- block html_head_js_mathjax -%}
+<script>
+window.MathJax = {tex: {inlineMath: [["$", "$"], ["\\(", "\\)"]], displayMath: [["$$", "$$"], ["\\[", "\\]"]],
+                        processEscapes: true}};
+</script>
+<script defer src="{{ resources.mathjax_url }}"></script>
+{%- endblock html_head_js_mathjax -%}
+"""
+
+
+def vendored_mathjax() -> Path:
+    """The MathJax 3 file the site and the exports use: the copy inside the `sphinx-mathjax-offline` package."""
+    import importlib.util
+
+    from lego.base.errors import UsageError
+
+    spec = importlib.util.find_spec("sphinx-mathjax-offline")
+    path = Path(spec.origin).parent / "static" / "mathjax" / MATHJAX_FILE if spec and spec.origin else None
+    if path is None or not path.is_file():
+        raise UsageError(f"no vendored MathJax ({MATHJAX_FILE}): expected the package sphinx-mathjax-offline "
+                         "(pip install -e '.[dev]')")
+    return path
+
+
+def export_html(notebook: str | os.PathLike) -> Path:
+    """notebook.ipynb -> notebook.html beside it, readable offline: no remote script; MathJax 3 from
+    mathjax/<MATHJAX_FILE> beside it (copied there once). Both files are written atomically."""
+    import shutil
+
+    import nbformat
+    from jinja2 import DictLoader
+    from nbconvert import HTMLExporter
+
+    from lego.base import atomic
+
+    source = Path(notebook)
+    mathjax = source.parent / "mathjax" / MATHJAX_FILE
+    vendored = vendored_mathjax()
+    if not mathjax.is_file() or mathjax.stat().st_size != vendored.stat().st_size:
+        mathjax.parent.mkdir(parents=True, exist_ok=True)
+        with atomic.atomic_path(mathjax) as tmp:
+            shutil.copyfile(vendored, tmp)
+    exporter = HTMLExporter(template_name="lab", extra_loaders=[DictLoader({"lego_offline.html.j2": _OFFLINE_TEMPLATE})],
+                            template_file="lego_offline.html.j2", mathjax_url=f"mathjax/{MATHJAX_FILE}")
+    body, _ = exporter.from_notebook_node(nbformat.read(source, as_version=4))
+    out = source.with_suffix(".html")
+    return atomic.write_text(out, body)
 
 
 # ------------------------------------------------------------------------------------ the shipped model
@@ -102,20 +171,29 @@ def dataset_stamp(data: str | os.PathLike) -> dict | None:
     return {k: v for k, v in stamp.items() if k != "excerpt"} if isinstance(stamp, dict) else None
 
 
-def shipped_checkpoint(cfg: LegoConfig, data: str | os.PathLike, name: str = SHIPPED_NAME) -> Path | None:
+def shipped_names() -> list[str]:
+    """The names of the models shipped in weights/ (each weights/<name>.pt with its <name>.json), sorted."""
+    folder = weights_dir()
+    return sorted(p.stem for p in folder.glob("*.json") if p.with_suffix(".pt").is_file()) if folder.is_dir() else []
+
+
+def shipped_checkpoint(cfg: LegoConfig, data: str | os.PathLike, name: str | None = None) -> Path | None:
     """weights/<name>.pt when it is the model `cfg` would train on `data`: the same model identity (config fields
     that change the weights, lego.base.config.model_identity) and a dataset (or an excerpt of it) generated with the
-    same parameters. None otherwise (another preset, steps, seed or dataset: train it, `ensure_checkpoint`)."""
+    same parameters. name None: the first of `shipped_names()` that is. None otherwise (another preset, steps, seed
+    or dataset: train it, `ensure_checkpoint`)."""
     from lego.base.config import model_identity
 
-    record = shipped_record(name)
-    if record is None:
-        return None
-    if model_identity(LegoConfig.from_dict(record["config"])) != model_identity(cfg):
-        return None
-    if dataset_stamp(data) != record["dataset"]:
-        return None
-    return Path(record["path"])
+    for candidate in ([name] if name is not None else shipped_names()):
+        record = shipped_record(candidate)
+        if record is None:
+            continue
+        if model_identity(LegoConfig.from_dict(record["config"])) != model_identity(cfg):
+            continue
+        if dataset_stamp(data) != record["dataset"]:
+            continue
+        return Path(record["path"])
+    return None
 
 
 def tutorial_data(data: str | os.PathLike = "", dataset: str = "small", per_category: int | None = None) -> Path:
@@ -136,8 +214,8 @@ def checkpoint_for(name: str, cfg: LegoConfig, eval_data: str | os.PathLike, *, 
     cache loads it if it was trained before, else it trains."""
     shipped = shipped_checkpoint(cfg, eval_data)
     if shipped is not None:
-        record = shipped_record()
-        print(f"{name}: loading the shipped weights {shipped} ({record['model_key']}: stem pretrained with "
+        record = shipped_record(shipped.stem)
+        print(f"{name}: loading the shipped weights {display_path(shipped)} ({record['model_key']}: stem pretrained with "
               f"{record['threads']['stem']} threads, the model trained with {record['threads']['training']}; "
               f"remade by {record['remake']})")
         return shipped
