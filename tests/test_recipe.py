@@ -56,4 +56,5 @@ def test_architecture_figure_draws_every_preset():
     fig = viz.plot_architecture(("small", "paper-m"))
     texts = [t.get_text() for t in fig.axes[0].texts]
     assert "(b, v, 3, 224, 224)" in texts and "(b, v, 3, 48, 48)" in texts and "(b, q, 768)" in texts
+    assert "learned\nqueries (q)" in texts and "memory (cross-attention)" in texts  # what enters the decoder
     matplotlib.pyplot.close(fig)
