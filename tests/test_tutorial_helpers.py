@@ -71,6 +71,9 @@ def test_several_shipped_models_each_serve_their_own(shipped, tmp_path):
     assert tutorial.shipped_checkpoint(resolve("tiny", {"n_queries": 6}), data) == out.parent / "tiny-q6-seed0.pt"
     assert tutorial.shipped_checkpoint(resolve("tiny", {"n_queries": 6}), data, name="small-shared-seed0") is None
     assert tutorial.shipped_checkpoint(resolve("tiny", {"n_queries": 8}), data) is None
+    # the training curve of a shipped model lies beside it; of a cached run, in its folder
+    assert tutorial.training_log(out) == out.with_suffix(".metrics.csv")
+    assert tutorial.training_log(tmp_path / "models" / "k" / "model.pt") == tmp_path / "models" / "k" / "metrics.csv"
 
 
 def test_ship_model_refuses_an_unfinished_model(tmp_path, monkeypatch):

@@ -157,6 +157,14 @@ def shipped_record(name: str = SHIPPED_NAME) -> dict | None:
     return {**record, "path": str(weights)}
 
 
+def training_log(checkpoint: str | os.PathLike) -> Path:
+    """The training log (metrics.csv) of a checkpoint: weights/<name>.metrics.csv beside a shipped one, else the
+    metrics.csv of its run folder."""
+    path = Path(checkpoint)
+    shipped = path.resolve().parent == weights_dir().resolve()
+    return path.with_suffix(".metrics.csv") if shipped else path.parent / "metrics.csv"
+
+
 def dataset_stamp(data: str | os.PathLike) -> dict | None:
     """The synthetic dataset's generation parameters (lego_synth.json) without the excerpt entry: the same for the full
     dataset and every excerpt of it; None for a dataset lego did not generate (e.g. the real ShapeNet)."""
