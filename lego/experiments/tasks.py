@@ -29,6 +29,7 @@ from lego.base.errors import LegoError
 from lego.experiments import outputs
 from lego.experiments.graph import tutorial_digest
 from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, tutorial_notebooks
+from lego.experiments.tutorial import export_html
 from lego.base.paths import project_path
 
 LOG_FILE = "papermill.log"  # in a run folder while its notebook runs; kept after a failure
@@ -164,12 +165,13 @@ def tutorial(name: str, out_dir: str | os.PathLike, *, timeout: float | None = N
     rc = run_notebook(cmd, log_path, notebook_env(tiny=os.environ.get("LEGO_TINY") == "1", **(env or {})), timeout)
     if rc == 0:
         outputs.record_digest(executed, tutorial_digest(name))
-        html = subprocess.run([sys.executable, "-m", "jupyter", "nbconvert", "--to", "html", str(executed)],
-                              capture_output=True, text=True)
-        if html.returncode == 0:
+        try:  # the .html beside it, readable offline (no CDN script; MathJax from OUT/mathjax/)
+            export_html(executed)
+        except Exception as err:  # any failure of the export is this job's failure, with its reason in the log
+            log_path.write_text(f"RuntimeError: the HTML export of {executed.name} failed: {err!r}\n")
+        else:
             log_path.unlink(missing_ok=True)
             return executed
-        log_path.write_text(html.stdout + html.stderr)
     raise JobFailed(f"tutorial {name}: {error_line(log_path.read_text(errors='replace'))} (log: {log_path})")
 
 
