@@ -1,5 +1,5 @@
-"""The package's house: its import graph has no circle, each layer imports only the layers below it, and
-the code sets that identify a model (`lego.compute.fingerprint`) name real files and cover what training imports."""
+"""The package's house: its import graph has no circle, and each layer imports only the layers below it.
+(What identifies a model is an explicit version, lego/compute/versions.py, guarded by tests/test_golden.py.)"""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from lego.compute import fingerprint
+import lego
 
-PACKAGE = Path(fingerprint.__file__).resolve().parents[1]
+PACKAGE = Path(lego.__file__).resolve().parent
 # From the ground up; a module may import its own layer and the layers below it.
 LAYERS = ("base", "compute", "model", "data", "engine", "jobs", "experiments", "viz", "commands")
 FLOOR = {"base": 0, "compute": 1, "model": 1, "data": 1, "engine": 2, "jobs": 3, "experiments": 4, "viz": 4,
@@ -79,28 +79,3 @@ def test_each_layer_imports_only_layers_below_it():
     assert not upward, "imports from a higher layer: " + "; ".join(sorted(upward))
     loose = sorted(m for m in graph if m.count(".") == 1 and m not in ("lego.__main__",) and m.split(".")[1] not in FLOOR)
     assert not loose, f"modules outside the layer folders {LAYERS}: {loose}"
-
-
-@pytest.mark.parametrize("name", ["TRAINING_CODE", "EVAL_CODE", "BASELINE_CODE"])
-def test_code_sets_name_existing_files(name):
-    for pattern in getattr(fingerprint, name):
-        assert list(PACKAGE.glob(pattern)), f"fingerprint.{name}: {pattern!r} matches no file under lego/"
-
-
-def test_training_code_covers_what_training_imports():
-    """A training's weights depend on every module it runs, except the ground floor (errors, paths, config:
-    config values are in the model identity itself) and the bookkeeping that does not touch the weights."""
-    bookkeeping = {"lego.engine.callbacks", "lego.engine.checkpoint", "lego.engine.stops", "lego.engine.run_folder",
-                   "lego.compute.fingerprint",  # names the model, computes nothing of it
-                   "lego.compute.metrics"}  # the IoU training logs (no checkpoint is chosen by it)
-    graph = import_graph()
-    covered = {module_name(p) for pattern in fingerprint.TRAINING_CODE for p in PACKAGE.glob(pattern)}
-    seen, todo = set(), ["lego.engine.train", "lego.engine.stem"]
-    while todo:
-        m = todo.pop()
-        if m in seen or m in bookkeeping or m.startswith("lego.base"):
-            continue
-        seen.add(m)
-        todo.extend(graph.get(m, ()))
-    missing = sorted(m for m in seen - covered if not m.endswith(("lego.data", "lego.model")))
-    assert not missing, f"fingerprint.TRAINING_CODE misses modules training imports: {missing}"

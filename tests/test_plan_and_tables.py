@@ -92,12 +92,12 @@ def test_configs_share_the_base_model(fake_data):
     assert fingerprint.model_key(cfg, fake_data) != key("train_views", 0)
 
 
-def test_a_change_of_the_training_code_retrains(fake_data, monkeypatch):
+def test_a_bump_of_the_training_version_retrains(fake_data, monkeypatch):
     cfg = plan.ablation_config("query_count", "tiny", 12)
     before = fingerprint.model_key(cfg, fake_data)
-    assert fingerprint.code_fingerprint() == fingerprint.code_fingerprint(fingerprint.TRAINING_CODE) != fingerprint.code_fingerprint(("plan.py",))
-    monkeypatch.setattr(fingerprint, "code_fingerprint", lambda patterns=fingerprint.TRAINING_CODE: "edited")
-    assert fingerprint.model_key(cfg, fake_data) != before
+    monkeypatch.setattr(fingerprint, "TRAINING_VERSION", fingerprint.TRAINING_VERSION + 1)
+    after = fingerprint.model_key(cfg, fake_data)
+    assert after != before and after.rsplit("-", 1)[0] == before.rsplit("-", 1)[0]  # the readable prefix stays
 
 
 def test_plan_trains_each_unique_model_once(fake_data, tmp_path):

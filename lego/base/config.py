@@ -10,7 +10,9 @@ fields matter here" list is derived from those tags:
   logging     what is logged and validated along the way
   evaluation  test-time settings (the occupancy threshold)
 `model_fields()`, `same_model_fields()` (the sweep's model key and the tutorial's run hash) and
-`resumable_fields()` (what `train --resume` may change) are the derived lists.
+`resumable_fields()` (what `train --resume` may change) are the derived lists. A field the code reads only in some
+configs says so where it is declared too (`read_when`: e.g. vox_patch only for the patch schemes), and
+`read_fields(cfg)` leaves the others out of cfg's identity: a value nothing reads never makes a second model or stem.
 
 Every ablation switch of the paper is a field here (`n_queries`, `scheme`, `share_layers`,
 `train_views`, ...); nothing is a copied module. The config is saved in every checkpoint and run
@@ -23,7 +25,7 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from lego.base.errors import ConfigError, UsageError
 
@@ -72,10 +74,40 @@ MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION = "model", "training", "hardware"
 ROLES = (MODEL, TRAINING, HARDWARE, LOGGING, EVALUATION)
 
 
-def _f(default: Any, role: str, *, resumable: bool = False):
-    """A config field with its role (see the module docstring); `resumable`: may change on --resume."""
+def _f(default: Any, role: str, *, resumable: bool = False, read_when: Callable[["LegoConfig"], bool] | None = None):
+    """A config field with its role (see the module docstring); `resumable`: may change on --resume; `read_when`:
+    the configs in which any code reads the field (None: every config). tests/test_golden.py checks these by
+    recording which fields a training reads."""
     assert role in ROLES, role
-    return field(default=default, metadata={"role": role, "resumable": resumable})
+    return field(default=default, metadata={"role": role, "resumable": resumable, "read_when": read_when})
+
+
+def _vgg16(cfg: "LegoConfig") -> bool:
+    return cfg.backbone == "vgg16"
+
+
+def _cnn(cfg: "LegoConfig") -> bool:
+    return cfg.backbone == "cnn"
+
+
+def _variant_m(cfg: "LegoConfig") -> bool:
+    return cfg.variant == "m"
+
+
+def _variant_s(cfg: "LegoConfig") -> bool:
+    return cfg.variant == "s"
+
+
+def _rank1_scheme(cfg: "LegoConfig") -> bool:
+    return cfg.scheme == "lego"
+
+
+def _patch_scheme(cfg: "LegoConfig") -> bool:
+    return cfg.scheme in ("naive", "naive_nar")
+
+
+def _drawn_views(cfg: "LegoConfig") -> bool:
+    return cfg.train_views == 0
 
 
 @dataclass
@@ -86,19 +118,19 @@ class LegoConfig:
 
     # ---------------------------------------------------------------- backbone (§3.1 "Backbone and Embedding")
     backbone: str = _f("vgg16", MODEL)  # "vgg16": ImageNet VGG16 features[:18] (paper); "cnn": a small CNN trained from scratch (CPU presets)
-    pretrained_backbone: bool = _f(False, TRAINING)  # load torchvision's ImageNet VGG16 weights (downloads once; off in tests, on for real training)
-    freeze_backbone: bool = _f(True, TRAINING)  # the paper freezes VGG16; only the conv blocks after it train (ignored for "cnn", which always trains)
+    pretrained_backbone: bool = _f(False, TRAINING, read_when=_vgg16)  # load torchvision's ImageNet VGG16 weights (downloads once; off in tests, on for real training)
+    freeze_backbone: bool = _f(True, TRAINING, read_when=_vgg16)  # the paper freezes VGG16; only the conv blocks after it train (ignored for "cnn", which always trains)
     stem: str = _f("trained", TRAINING)  # "cnn" backbone: "trained" with the model (from scratch); "pretrained": the dataset's
     #   pretrained stem (lego.engine.stem), frozen, and training runs on its cached features: our counterpart of the frozen ImageNet VGG16
-    stem_steps: int = _f(2500, TRAINING)  # stem="pretrained": training steps of the one full-model run that pretrains the stem
+    stem_steps: int = _f(2500, TRAINING, read_when=lambda cfg: cfg.stem == "pretrained")  # stem="pretrained": training steps of the one full-model run that pretrains the stem
     image_size: int = _f(224, MODEL)  # input side in pixels (the paper resizes the 128px crop to 224)
-    cnn_width: int = _f(32, MODEL)  # "cnn" backbone: channels of the first stage, doubled at every further stage
-    cnn_stages: int = _f(3, MODEL)  # "cnn" backbone: stages of conv-BN-ReLU + stride 2; feature map side = image_size / 2**cnn_stages
-    m_channels: int = _f(64, MODEL)  # -M: channels of the last conv block; the flattened map (8x8x64 in the paper) becomes one token
-    s_channels: int = _f(48, MODEL)  # -S: channels of the 1x1 conv block (28x28x48 in the paper)
-    s_patch: int = _f(4, MODEL)  # -S: side of the square feature patch that becomes one token (7x7 = 49 tokens in the paper)
-    s_patch_projection: bool = _f(True, MODEL)  # -S: project each patch with a Linear (paper); False feeds the raw values (public code)
-    s_token_layout: str = _f("paper", MODEL)  # -S: "paper": patch (h, w) flattened (p1 p2 c) gets the 2D encoding of (h, w); "public":
+    cnn_width: int = _f(32, MODEL, read_when=_cnn)  # "cnn" backbone: channels of the first stage, doubled at every further stage
+    cnn_stages: int = _f(3, MODEL, read_when=_cnn)  # "cnn" backbone: stages of conv-BN-ReLU + stride 2; feature map side = image_size / 2**cnn_stages
+    m_channels: int = _f(64, MODEL, read_when=_variant_m)  # -M: channels of the last conv block; the flattened map (8x8x64 in the paper) becomes one token
+    s_channels: int = _f(48, MODEL, read_when=_variant_s)  # -S: channels of the 1x1 conv block (28x28x48 in the paper)
+    s_patch: int = _f(4, MODEL, read_when=_variant_s)  # -S: side of the square feature patch that becomes one token (7x7 = 49 tokens in the paper)
+    s_patch_projection: bool = _f(True, MODEL, read_when=_variant_s)  # -S: project each patch with a Linear (paper); False feeds the raw values (public code)
+    s_token_layout: str = _f("paper", MODEL, read_when=_variant_s)  # -S: "paper": patch (h, w) flattened (p1 p2 c) gets the 2D encoding of (h, w); "public":
     #   the public code's layout, flattened (c p1 p2) and given the encoding of (w, h) (lego.model.positional.patch_tokens)
 
     # ---------------------------------------------------------------- transformer (pre-norm, §3.1)
@@ -112,14 +144,14 @@ class LegoConfig:
     share_layers: bool = _f(False, MODEL)  # ALBERT-style sharing: one encoder and one decoder layer, each applied n times (Supp. "Reducing model dimensionality")
 
     # ---------------------------------------------------------------- decoder queries (§3.1 "Decoding")
-    n_queries: int = _f(12, MODEL)  # learned queries = rank-1 parts (scheme "lego"); the naive schemes fix their own count
+    n_queries: int = _f(12, MODEL, read_when=_rank1_scheme)  # learned queries = rank-1 parts (scheme "lego"); the naive schemes fix their own count
     query_init: str = _f("normal", TRAINING)  # "normal": N(0, 1) (paper); "uniform": U[0, 1) (public code)
     decoder_mask: str = _f("no_self", MODEL)  # "no_self": a query may not attend to itself (paper); "none": no mask (public -S code)
 
     # ---------------------------------------------------------------- output
     n_vox: int = _f(32, MODEL)  # side of the occupancy grid
-    vox_patch: int = _f(4, MODEL)  # naive schemes: side of the 3D patch one decoder output predicts (8^3 = 512 patches of 4^3)
-    factor_bias_init: float = _f(0.0, TRAINING)  # scheme "lego": initial bias of FC_{z,y,x}; 0 keeps the reference init, < 0 starts
+    vox_patch: int = _f(4, MODEL, read_when=_patch_scheme)  # naive schemes: side of the 3D patch one decoder output predicts (8^3 = 512 patches of 4^3)
+    factor_bias_init: float = _f(0.0, TRAINING, read_when=_rank1_scheme)  # scheme "lego": initial bias of FC_{z,y,x}; 0 keeps the reference init, < 0 starts
     #   with small parts (sigmoid(b)^3 each), so fewer voxels start above 1, where the clip passes no gradient
     clip_output: bool = _f(True, MODEL)  # P = min(1, sum of parts): clipping acts as boolean OR (§3.1)
     threshold: float = _f(0.3, EVALUATION)  # occupancy threshold tau at test time (§4.1)
@@ -130,15 +162,15 @@ class LegoConfig:
     seed: int = _f(0, TRAINING)
     optimizer: str = _f("adagrad", TRAINING)  # "adagrad" (paper) or "adamw"
     lr: float = _f(0.01, TRAINING)  # learning rate (Adagrad 0.01 in the paper)
-    weight_decay: float = _f(0.0, TRAINING)  # AdamW only
+    weight_decay: float = _f(0.0, TRAINING, read_when=lambda cfg: cfg.optimizer == "adamw")  # AdamW only
     warmup_steps: int = _f(10_000, TRAINING)  # linear warm-up over this many steps
     lr_schedule: str = _f("constant", TRAINING)  # after warm-up: "constant" (paper, no decay) or "cosine" (decays to 0 at max_steps)
     batch_size: int = _f(128, TRAINING)
     max_steps: int = _f(80_000, TRAINING, resumable=True)  # 80K for -M, 160K for -S in the paper; -1 = no step limit
     max_epochs: int = _f(-1, TRAINING, resumable=True)  # -1 = no epoch limit
     train_views: int = _f(8, TRAINING)  # views per training sample (-M); 0 = a count drawn per batch from [train_views_low, train_views_high)
-    train_views_low: int = _f(1, TRAINING)
-    train_views_high: int = _f(10, TRAINING)  # exclusive, as in the paper's [1, 10)
+    train_views_low: int = _f(1, TRAINING, read_when=_drawn_views)
+    train_views_high: int = _f(10, TRAINING, read_when=_drawn_views)  # exclusive, as in the paper's [1, 10)
     val_views: int = _f(4, LOGGING)  # views per validation sample (-S always uses 1)
     val_every_steps: int = _f(1000, LOGGING)  # validate every this many training steps
     log_every_steps: int = _f(50, LOGGING)
@@ -356,10 +388,18 @@ def same_model_fields() -> tuple[str, ...]:
     return fields_with_role(MODEL, TRAINING, HARDWARE)
 
 
+def read_fields(cfg: "LegoConfig") -> tuple[str, ...]:
+    """The fields some code reads under `cfg`: every field but those whose `read_when` is false for it."""
+    return tuple(f.name for f in fields(LegoConfig)
+                 if f.metadata.get("read_when") is None or f.metadata["read_when"](cfg))
+
+
 def model_identity(cfg: "LegoConfig") -> dict[str, Any]:
-    """The part of a config that identifies a trained model: hash this (with the data and code) to key runs."""
+    """The part of a config that identifies a trained model (the same-model fields cfg's code reads): hash this,
+    with the data and lego.compute.versions.TRAINING_VERSION, to key runs."""
     data = cfg.to_dict()
-    return {name: data[name] for name in same_model_fields()}
+    read = set(read_fields(cfg))
+    return {name: data[name] for name in same_model_fields() if name in read}
 
 
 def resumable_fields() -> tuple[str, ...]:

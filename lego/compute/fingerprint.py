@@ -1,8 +1,10 @@
-"""Identities: of a dataset, of the package's code, and of a trained model.
+"""Identities: of a dataset, of a trained model, of an evaluation and of the baselines.
 
 Two trainings are "the same model" when their configs agree on `lego.base.config.model_identity` (the
-model, training and hardware fields), on the dataset and on the training code. `model_key` is that
-identity as a readable folder name; the sweep's model cache and the tutorials' runs both use it.
+model, training and hardware fields the code reads), on the dataset and on `lego.compute.versions.TRAINING_VERSION`
+(what training computes, named by hand and guarded by tests/test_golden.py). `model_key` is that identity as a
+readable folder name; the sweep's model cache and the tutorials' runs both use it. `describe_key_mismatch` says,
+for a committed run, which identity made its model and which this code has.
 """
 
 from __future__ import annotations
@@ -10,20 +12,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
+from lego.base.config import model_identity
 from lego.base.errors import DataError
 from lego.base.paths import project_path
-
-# The sources, relative to lego/, whose change changes what they produce. Data generation (synth, shapes, render,
-# camera) is not here: its output is the dataset, identified by `data_fingerprint` (lego.data.synth.FORMAT_VERSION).
-DATA_READING_CODE = ("data/__init__.py", "data/binvox.py", "data/datamodule.py", "data/layout.py", "data/shapenet.py",
-                     "data/taxonomy.py", "data/transforms.py")
-TRAINING_CODE = ("model/*.py", *DATA_READING_CODE, "compute/losses.py", "engine/lit.py", "engine/datamodules.py",
-                 "engine/train.py", "engine/trainer.py", "engine/stem.py")  # what a trained model depends on
-EVAL_CODE = ("engine/evaluate.py", "compute/scoring.py", "compute/metrics.py", *DATA_READING_CODE)  # its test results
-BASELINE_CODE = ("jobs/baselines.py", "engine/evaluate.py", "compute/scoring.py", "compute/metrics.py", *DATA_READING_CODE)
+from lego.compute.versions import BASELINE_VERSION, EVAL_VERSION, KEY_ERAS, TRAINING_VERSION
 
 
 def canonical_json(data: Any) -> str:
@@ -52,24 +46,11 @@ def data_fingerprint(data_dir: str | os.PathLike) -> str:
     return h.hexdigest()[:12]
 
 
-def code_fingerprint(patterns: Sequence[str] = TRAINING_CODE) -> str:
-    """Hash of the package sources matching `patterns` (relative to lego/): after a fix there, the
-    cached models or results that depend on them are recomputed."""
-    package = Path(__file__).resolve().parents[1]  # lego/
-    h = hashlib.sha256()
-    for pattern in patterns:
-        for path in sorted(package.glob(pattern)):
-            h.update(path.relative_to(package).as_posix().encode() + b"\0" + path.read_bytes())
-    return h.hexdigest()[:12]
-
-
 def model_digest(cfg, data_dir: str | os.PathLike, n: int = 12) -> str:
     """The one decision of "the same model": a hash of the config's model identity
-    (`lego.base.config.model_identity`), the dataset's fingerprint and the training code's."""
-    from lego.base.config import model_identity
-
+    (`lego.base.config.model_identity`), the dataset's fingerprint and TRAINING_VERSION."""
     return short_hash({"config": model_identity(cfg), "data": data_fingerprint(data_dir),
-                       "code": code_fingerprint()}, n)
+                       "training_version": TRAINING_VERSION}, n)
 
 
 def model_key(cfg, data_dir: str | os.PathLike) -> str:
@@ -77,3 +58,32 @@ def model_key(cfg, data_dir: str | os.PathLike) -> str:
     digest = model_digest(cfg, data_dir)
     tv = "tv1-10" if cfg.train_views == 0 else f"tv{cfg.train_views}"
     return f"{cfg.variant}-{cfg.scheme}-q{cfg.n_queries}-{tv}{'-shared' if cfg.share_layers else ''}-seed{cfg.seed}-{digest}"
+
+
+def eval_identity() -> dict[str, int]:
+    """What an evaluation's cached results depend on beyond the model and the request: EVAL_VERSION."""
+    return {"eval_version": EVAL_VERSION}
+
+
+def baseline_identity() -> str:
+    """The trivial baselines' code identity (beside the dataset's fingerprint): their own version and the metrics'."""
+    return short_hash({"eval_version": EVAL_VERSION, "baseline_version": BASELINE_VERSION}, 8)
+
+
+def describe_key_mismatch(metrics: dict[str, Any]) -> str | None:
+    """For a finished run's metrics.json: None when its model was trained at this code's TRAINING_VERSION, else one
+    line saying which identity made the model (a TRAINING_VERSION, or the source-hash keys before versions existed)
+    and which this code has, so that `lego sweep` would train it again. The dataset's fingerprint is not compared
+    here (`lego.experiments.plan.current_model_key` recomputes the whole key where the dataset is on this machine)."""
+    model = metrics.get("model") if isinstance(metrics.get("model"), dict) else {}
+    made = model.get("training_version")
+    if made == TRAINING_VERSION:
+        return None
+    run = f"{metrics.get('ablation', '?')}/{metrics.get('run_id', '?')}"
+    if made is None:
+        commit = str((metrics.get("env") or {}).get("git_commit") or "unknown")[:7]
+        era = f"{KEY_ERAS['source-hash']}, at commit {commit}"
+    else:
+        era = f"TRAINING_VERSION={made}"
+    return (f"{run}: its model {model.get('key', '?')} was keyed by {era}; this code keys models by "
+            f"TRAINING_VERSION={TRAINING_VERSION} (lego/compute/versions.py), so `lego sweep` would train it again")

@@ -8,8 +8,8 @@ objects are never seen), and its CNN stem is kept. Every model of a sweep then f
 and trains its neck, transformer and heads on the stem's features, computed once for all 24 views
 of every object (no PNG decoding, no stem forward/backward per step).
 
-`ensure_stem(cfg, data_root, cache_dir)` makes it once per (dataset fingerprint, stem-relevant
-config, training code) and returns a `PretrainedStem`. Under `<cache_dir>/<key>/`:
+`ensure_stem(cfg, data_root, cache_dir)` makes it once per (dataset fingerprint, what the pretraining
+reads of the config, TRAINING_VERSION and STEM_VERSION: `stem_key`) and returns a `PretrainedStem`. Under `<cache_dir>/<key>/`:
     run/                     the pretraining's `lego.engine.train.fit` run folder (resumable)
     stem.pt                  {"format", "state_dict" (the stem's weights), "stem_hash", "config"}: weights_only-loadable
     stem.json                the key, the dataset's fingerprint, the pretraining config, the command that makes it
@@ -42,7 +42,8 @@ import torch
 from lego.base.atomic import file_lock
 from lego.base.config import ABLATION_BASE, LegoConfig, model_identity
 from lego.base.errors import DataError
-from lego.compute.fingerprint import TRAINING_CODE, code_fingerprint, data_fingerprint, short_hash
+from lego.compute.fingerprint import data_fingerprint, short_hash
+from lego.compute.versions import STEM_VERSION, TRAINING_VERSION
 from lego.base.paths import runs_dir
 
 FORMAT = "lego-stem-1"
@@ -60,10 +61,11 @@ def pretraining_config(cfg: LegoConfig) -> LegoConfig:
 
 
 def stem_key(cfg: LegoConfig, data_root: str | os.PathLike) -> str:
-    """Cache key: a readable prefix + a hash of the pretraining config, the data and the stem's code."""
-    pre = pretraining_config(cfg)
-    digest = short_hash({"config": model_identity(pre), "data": data_fingerprint(data_root),
-                         "code": code_fingerprint(TRAINING_CODE)}, 12)
+    """Cache key: a readable prefix + a hash of what the pretraining reads (the identity of its config,
+    `model_identity(pretraining_config(cfg))`: the same-model fields that config's code reads, so no field of the
+    patch schemes, of -S or of a drawn view count), the data, TRAINING_VERSION and STEM_VERSION."""
+    digest = short_hash({"config": model_identity(pretraining_config(cfg)), "data": data_fingerprint(data_root),
+                         "training_version": TRAINING_VERSION, "stem_version": STEM_VERSION}, 12)
     return f"stem-cnn{cfg.cnn_width}x{cfg.cnn_stages}-{cfg.image_size}px-{cfg.stem_steps}steps-{digest}"
 
 
@@ -280,6 +282,7 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
                        folder / "stem.pt")
             record = {"format": FORMAT, "key": key, "data_root": str(data_root), "data_fingerprint": fingerprint,
                       "stem_hash": digest, "pretraining_config": pre.to_dict(), "train_split_only": True,
+                      "training_version": TRAINING_VERSION, "stem_version": STEM_VERSION,
                       "train_seconds": seconds, "resumed": resume,
                       "command": make_command(cfg, data_root, preset),
                       "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}

@@ -3,11 +3,11 @@
 Trained models live under MODEL_CACHE (default runs/models/): <model-key>/ is the `lego.engine.train.fit`
 run folder (model.pt, checkpoints/last.ckpt, ...), plus cache.json once training finished and
 eval-<hash>.json (its test results, shared by the tables that use it). The key
-(`lego.compute.fingerprint.model_key`) hashes the config's model identity, the dataset's fingerprint and the
-training code's; the evaluation and baseline caches hash their own code too, so a fix there is
-never hidden by a cached result. A file lock (<model-key>.lock) makes concurrent runs that need the
+(`lego.compute.fingerprint.model_key`) hashes the config's model identity, the dataset's fingerprint and
+TRAINING_VERSION; the evaluation and baseline caches hash EVAL_VERSION (and BASELINE_VERSION) too, so a change of
+what they compute is never hidden by a cached result (lego/compute/versions.py says when to bump each). A file lock (<model-key>.lock) makes concurrent runs that need the
 same model wait for one training; a training that was interrupted resumes from its last checkpoint.
-The trivial baselines are cached there too (baselines-<data>-<code>-<tau>.json).
+The trivial baselines are cached there too (baselines-<data>-<versions>-<tau>.json).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from typing import Any, Sequence
 from lego.base import atomic
 from lego.base.atomic import file_lock, read_json
 from lego.base.errors import UsageError
-from lego.compute.fingerprint import BASELINE_CODE, EVAL_CODE, code_fingerprint, data_fingerprint, model_key, short_hash
+from lego.compute.fingerprint import baseline_identity, data_fingerprint, eval_identity, model_key, short_hash
+from lego.compute.versions import TRAINING_VERSION
 from lego.base.paths import project_path
 
 
@@ -47,7 +48,8 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
                   preset: str = "custom", progress: bool = False, stem_cache: str | os.PathLike | None = None):
     """-> (model in eval mode, info). Trains `cfg` on `data_dir` once per cache; later calls load it.
 
-    info: {"key", "path", "reused" (bool), "train_seconds" (of the training that made it), "global_step"}.
+    info: {"key", "path", "reused" (bool), "train_seconds" (of the training that made it), "global_step",
+    "training_version" (lego.compute.versions.TRAINING_VERSION of the training that made it)}.
     Concurrent callers with the same key wait on the key's file lock while one trains. A training
     interrupted midway (checkpoints/last.ckpt without cache.json) is resumed.
     """
@@ -70,7 +72,8 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
                           stem_cache=None if stem_cache is None else project_path(stem_cache),
                 model_summary=False)
             record = {"key": key, "config": cfg.to_dict(), "data_dir": str(data_dir), "preset": preset,
-                      "data_fingerprint": data_fingerprint(data_dir), "resumed": resume,
+                      "data_fingerprint": data_fingerprint(data_dir), "training_version": TRAINING_VERSION,
+                      "resumed": resume,
                       "train_seconds": round(time.perf_counter() - start, 2),
                       "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
             atomic.write_json(folder / "cache.json", record)
@@ -79,7 +82,8 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
 
     step = checkpoint_info(folder / "model.pt").get("global_step")
     return model, {"key": key, "path": str(folder / "model.pt"), "reused": reused,
-                   "train_seconds": record.get("train_seconds"), "global_step": step}
+                   "train_seconds": record.get("train_seconds"), "global_step": step,
+                   "training_version": record.get("training_version")}
 
 
 
@@ -127,7 +131,7 @@ def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int]
         return run()
     folder = project_path(cache_dir) / key
     spec = {"views": list(views), "threshold": cfg.threshold, "split": "test", "per_object": True,
-            "code": code_fingerprint(EVAL_CODE)}
+            **eval_identity()}
     path = folder / f"eval-{short_hash(spec, 8)}.json"
     with file_lock(project_path(cache_dir) / f"{key}.lock"):
         results = read_json(path)
@@ -138,9 +142,9 @@ def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int]
 
 
 def baselines_path(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> Path:
-    """Where `baselines` keeps the baselines of a dataset at tau (named by the data's and the code's fingerprints)."""
-    return (project_path(cache_dir)
-            / f"baselines-{data_fingerprint(data_dir)}-{code_fingerprint(BASELINE_CODE)[:8]}-tau{tau:g}.json")
+    """Where `baselines` keeps the baselines of a dataset at tau (named by the data's fingerprint and the baselines'
+    identity, `lego.compute.fingerprint.baseline_identity`)."""
+    return project_path(cache_dir) / f"baselines-{data_fingerprint(data_dir)}-{baseline_identity()}-tau{tau:g}.json"
 
 
 def baselines_raw(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> dict:
