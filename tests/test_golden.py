@@ -108,8 +108,8 @@ def check(part: str, version_name: str, summary: str, now: dict[str, Any], toler
         pytest.fail(f"{summary}\n" + "\n".join(diffs[:12]) + (f"\n  ... {len(diffs) - 12} more" if len(diffs) > 12 else ""),
                     pytrace=False)
     if keys:
-        pytest.fail(f"keys changed while {version_name} did not (what enters a key changed: a config field, its role "
-                    f"or read_when, the dataset fingerprint), so every cached result would be remade; if meant, "
+        pytest.fail(f"keys changed while {version_name} did not (what enters a key changed: TRAINING_VERSION, which "
+                    f"enters the stem key, a config field, its role or read_when, the dataset fingerprint), so every cached result would be remade; if meant, "
                     f"{REWRITE}\n  " + "\n  ".join(keys), pytrace=False)
 
 
