@@ -41,7 +41,7 @@ def ensure_checkpoint(name: str, cfg: LegoConfig, data: str | os.PathLike, *, pr
     """model.pt of `cfg` trained on `data`, from the shared model cache runs_dir()/models (the one the
     ablation sweep fills, `lego.jobs.model_cache`): returned at once if that model was trained before (by a
     tutorial or by `make tables`), resumed if its training was interrupted, trained otherwise. The
-    cache key (`lego.compute.fingerprint.model_key`) is the model identity: config, data and training code;
+    cache key (`lego.compute.fingerprint.model_key`) is the model identity: config, data and TRAINING_VERSION;
     `name` only labels the message."""
     from lego.compute.fingerprint import model_key
     from lego.jobs.model_cache import train_or_load
