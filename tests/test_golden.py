@@ -27,11 +27,11 @@ REWRITE = "rewrite the goldens with `LEGO_UPDATE_GOLDEN=1 pytest tests/test_gold
 
 # Tolerances, relative: a loss to itself, a weight group's sum to its abs-sum, its abs-sum and norm to themselves.
 # Measured on this project's 2-core CPU (tests/golden_cases.py, cases as committed), one thread against two (two
-# threads sum in another order, as another CPU's kernels do): losses differ by at most 5.5e-7, weight statistics by
-# 8.9e-6 (m_naive_full, whose single query's attention scores get a rounding-noise gradient), everything else by
-# 1e-8. A learning rate 1% higher changes every case's losses by 2.3e-3 to 6.9e-3 and its weights by 2.7e-4 to
-# 1.2e-3 (0.01% higher: losses 1.9e-5 to 5.7e-5). TOLERANCE sits between: 11x the rounding, 2.7x below the
-# weights' and 23x below the losses' response to a 1% lr change.
+# threads sum in another order, as another CPU's kernels do): losses differ by at most 5.5e-7; weight statistics by
+# 8.9e-6 in m_naive_full (its single query attends to itself alone, so its query and key weights get a rounding-noise
+# gradient) and by 6e-9 elsewhere. A learning rate 1% higher changes the losses by 6.7e-4 (stem) to 6.9e-3 and the
+# weights by 2.7e-4 to 1.2e-3 (0.01% higher: losses by 7e-6 to 5.7e-5, which passes). TOLERANCE sits between: 11x
+# the largest rounding difference, 2.7x below the smallest response to a 1% lr change.
 TOLERANCE = 1e-4
 # The model trained on a pretrained stem's features, and those features, carry the rounding noise of the stem's
 # pretraining (biases with an exactly-zero gradient, see golden_cases.NOISE_SUFFIXES, in eval-mode BatchNorm): one
@@ -41,7 +41,7 @@ NOISY_TOLERANCE = 3e-2
 NOISY = {"m_on_stem", "stem.features"}
 # Evaluation and baselines: metrics in [0, 1], absolute. An untrained model from a fixed seed and the baselines gave
 # identical numbers at one and two threads; 1e-3 leaves room for a few voxels at the threshold on another CPU
-# (one voxel is ~1e-4 of a mean IoU over these 3 objects).
+# (a voxel moves a mean IoU over these 3 objects by about 1e-4 or less: each box holds thousands of voxels).
 EVAL_TOLERANCE = 1e-3
 
 
