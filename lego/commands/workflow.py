@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import Sequence
 
 from lego.base.errors import UsageError
-from lego.base.paths import project_root
-from lego.experiments import experiment_file
+from lego.base.paths import project_path, project_root
+from lego.experiments import experiment_file, outputs
+from lego.experiments.ablations import ABLATIONS, notebook_path
 from lego.experiments.plan import Settings
 
 SNAKEFILE = Path("workflow") / "Snakefile"
@@ -133,14 +134,25 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | 
 
 
 def status_lines(plan) -> list[str]:
-    """One line per run of the plan (its state and model) and a summary: what a dry run shows of ours."""
-    lines = []
+    """One line per run of the plan (its state and model) and a summary: what a dry run shows of ours. A finished
+    run that this checkout would make again says why (e.g. its model was keyed by another TRAINING_VERSION)."""
+    digests = {n: outputs.file_digest([project_path(notebook_path(a))]) for n, a in ABLATIONS.items()}
+    lines, why_lines = [], []
     trained = {}
     for r in plan.runs:
         m = plan.models[r.model_key]
         trained.setdefault(r.model_key, m.done_path.is_file())
-        lines.append(f"{r.status():8s} {r.name:50s} model {r.model_key}")
+        why = outputs.report_problem(r, digests[r.ablation]) if r.metrics_path.exists() else "not run yet"
+        state = "done" if why is None else ("pending" if why == "not run yet" else "redo")
+        lines.append(f"{state:8s} {r.name:40s} model {r.model_key}")
+        if state == "redo":
+            why_lines.append(f"  {r.name}: {why}")
     todo = sum(not v for v in trained.values())
-    lines.append(f"{len(plan.runs)} runs, {len(trained)} distinct models ({todo} to train), "
-                 f"{len(plan.stems)} pretrained stem(s)")
+    redo = len(why_lines)
+    lines.append(f"{len(plan.runs)} runs ({redo} finished but made again), {len(trained)} distinct models "
+                 f"({todo} to train), {len(plan.stems)} pretrained stem(s)")
+    if why_lines:
+        lines += ["why the finished runs are made again:", *why_lines[:5]]
+        if redo > 5:
+            lines.append(f"  ... and {redo - 5} more for the same kind of reason")
     return lines

@@ -9,15 +9,16 @@ for a committed run, which identity made its model and which this code has.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 from typing import Any
 
-from lego.base.config import model_identity
+from lego.base.config import ABLATION_BASE, LegoConfig, model_identity
 from lego.base.errors import DataError
 from lego.base.paths import project_path
-from lego.compute.versions import BASELINE_VERSION, EVAL_VERSION, KEY_ERAS, TRAINING_VERSION
+from lego.compute.versions import BASELINE_VERSION, EVAL_VERSION, KEY_ERAS, STEM_VERSION, TRAINING_VERSION
 
 
 def canonical_json(data: Any) -> str:
@@ -87,3 +88,24 @@ def describe_key_mismatch(metrics: dict[str, Any]) -> str | None:
         era = f"TRAINING_VERSION={made}"
     return (f"{run}: its model {model.get('key', '?')} was keyed by {era}; this code keys models by "
             f"TRAINING_VERSION={TRAINING_VERSION} (lego/compute/versions.py), so `lego sweep` would train it again")
+
+
+# ------------------------------------------------------------------------------------ the pretrained stem
+# The paper's shared ablation setup (lego.base.config.ABLATION_BASE): the one model whose stem every run shares.
+PRETRAIN_SETUP = {**ABLATION_BASE, "val_views": 4, "seed": 0}
+
+
+def pretraining_config(cfg: LegoConfig) -> LegoConfig:
+    """The config of the run that pretrains `cfg`'s stem: cfg's own settings, the shared ablation setup,
+    stem="trained" and max_steps=cfg.stem_steps."""
+    return dataclasses.replace(cfg, **PRETRAIN_SETUP, stem="trained", max_steps=cfg.stem_steps,
+                               max_epochs=-1).validate()
+
+
+def stem_key(cfg: LegoConfig, data_root: str | os.PathLike) -> str:
+    """Cache key: a readable prefix + a hash of what the pretraining reads (the identity of its config,
+    `model_identity(pretraining_config(cfg))`: the same-model fields that config's code reads, so no field of the
+    patch schemes, of -S or of a drawn view count), the data, TRAINING_VERSION and STEM_VERSION."""
+    digest = short_hash({"config": model_identity(pretraining_config(cfg)), "data": data_fingerprint(data_root),
+                         "training_version": TRAINING_VERSION, "stem_version": STEM_VERSION}, 12)
+    return f"stem-cnn{cfg.cnn_width}x{cfg.cnn_stages}-{cfg.image_size}px-{cfg.stem_steps}steps-{digest}"

@@ -42,31 +42,14 @@ import torch
 from lego.base.atomic import file_lock
 from lego.base.config import ABLATION_BASE, LegoConfig, model_identity
 from lego.base.errors import DataError
-from lego.compute.fingerprint import data_fingerprint, short_hash
+from lego.compute.fingerprint import (PRETRAIN_SETUP, data_fingerprint, pretraining_config,  # noqa: F401
+                                      short_hash, stem_key)  # (re-exported: the stem's identity, torch-free)
 from lego.compute.versions import STEM_VERSION, TRAINING_VERSION
 from lego.base.paths import runs_dir
 
 FORMAT = "lego-stem-1"
 FEATURE_SPLITS = ("train", "val")  # training and validation; the sweep adds "test" (lego.jobs.model_cache.evaluate_model)
-# The paper's shared ablation setup (lego.base.config.ABLATION_BASE): the one model whose stem every run shares.
-PRETRAIN_SETUP = {**ABLATION_BASE, "val_views": 4, "seed": 0}
 EXTRACT_CHUNK = 16  # objects per stem forward while extracting features
-
-
-def pretraining_config(cfg: LegoConfig) -> LegoConfig:
-    """The config of the run that pretrains `cfg`'s stem: cfg's own settings, the shared ablation setup,
-    stem="trained" and max_steps=cfg.stem_steps."""
-    return dataclasses.replace(cfg, **PRETRAIN_SETUP, stem="trained", max_steps=cfg.stem_steps,
-                               max_epochs=-1).validate()
-
-
-def stem_key(cfg: LegoConfig, data_root: str | os.PathLike) -> str:
-    """Cache key: a readable prefix + a hash of what the pretraining reads (the identity of its config,
-    `model_identity(pretraining_config(cfg))`: the same-model fields that config's code reads, so no field of the
-    patch schemes, of -S or of a drawn view count), the data, TRAINING_VERSION and STEM_VERSION."""
-    digest = short_hash({"config": model_identity(pretraining_config(cfg)), "data": data_fingerprint(data_root),
-                         "training_version": TRAINING_VERSION, "stem_version": STEM_VERSION}, 12)
-    return f"stem-cnn{cfg.cnn_width}x{cfg.cnn_stages}-{cfg.image_size}px-{cfg.stem_steps}steps-{digest}"
 
 
 def state_hash(state: dict[str, torch.Tensor]) -> str:

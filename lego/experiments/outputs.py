@@ -25,6 +25,7 @@ from typing import Any, Iterable
 
 from lego.base import atomic
 from lego.base.atomic import read_json
+from lego.compute.fingerprint import describe_key_mismatch
 
 REPLACED = ".replaced"  # where an output that is not complete goes
 DIGEST_KEY = "lego_inputs"  # an executed tutorial's metadata: the digest of what it loaded
@@ -52,7 +53,7 @@ def report_problem(run, notebook_digest: str) -> str | None:
     if m.get("params_hash") != run.params_hash:
         return "made with other parameters"
     if (m.get("model") or {}).get("key") != run.model_key:
-        return f"made by model {(m.get('model') or {}).get('key')}, this plan trains {run.model_key}"
+        return describe_key_mismatch(m) or f"made by model {(m.get('model') or {}).get('key')}, this plan trains {run.model_key}"
     status = read_json(run.run_dir / "status.json") or {}
     if status.get("notebook_digest") != notebook_digest:
         return "made by another version of its notebook"

@@ -30,7 +30,7 @@ from lego.experiments.ablations import use as use_ablations
 from lego.base.atomic import read_json
 from lego.base.config import PRESETS, LegoConfig, resolve
 from lego.base.errors import UsageError
-from lego.compute.fingerprint import data_fingerprint, model_key, short_hash
+from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
 from lego.base.paths import project_path
 from lego.base.views import parse_views
 
@@ -323,8 +323,6 @@ class Plan:
 
     @classmethod
     def build(cls, settings: Settings) -> "Plan":
-        from lego.engine.stem import stem_key
-
         s = settings
         data_root = project_path(s.data)
         data_fingerprint(data_root) if data_root.exists() else None  # a one-line DataError for a non-dataset
