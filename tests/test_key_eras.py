@@ -8,7 +8,7 @@ from pathlib import Path
 from lego.compute import fingerprint
 from lego.compute.versions import TRAINING_VERSION
 
-COMMITTED = Path(__file__).resolve().parents[1] / "results" / "query_count" / "q12-seed0-f00eee1c" / "metrics.json"
+COMMITTED = Path(__file__).resolve().parents[1] / "results" / "query_count" / "q12-seed0" / "metrics.json"
 
 
 def test_a_committed_run_of_the_source_hash_era_is_named_so():

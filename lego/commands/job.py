@@ -30,13 +30,20 @@ def _option(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
+def _kind(prop: dict[str, Any]) -> str:
+    """A setting's JSON type as an option reads it: "array" (a comma-separated list), "integer" or "string"."""
+    kinds = prop.get("type")
+    kinds = kinds if isinstance(kinds, list) else [kinds]
+    return next((k for k in ("array", "integer") if k in kinds), "string")
+
+
 def add_plan_args(p: argparse.ArgumentParser) -> None:
     """--experiment FILE and one option per setting of the experiment file's schema (its type, description and
     default: the file's own value when the option is not given)."""
     p.add_argument("--experiment", "--configfile", dest="experiment", default=None, metavar="FILE",
                    help=f"the experiment file (default {experiment_file.CONFIG_FILE}, or ${experiment_file.ENV_VAR})")
     for name, prop in experiment_file.setting_properties().items():
-        kind = prop.get("type")
+        kind = _kind(prop)
         metavar = "N" if kind == "integer" else ("A,B,..." if kind == "array" else name.upper())
         p.add_argument(_option(name), dest=name, default=None, type=_TYPES.get(kind, str), metavar=metavar,
                        help=f"{prop.get('description', '')} (default: the experiment file's)")
@@ -49,7 +56,7 @@ def settings_from_args(args: argparse.Namespace):
         value = getattr(args, name, None)
         if value is None:
             continue
-        if prop.get("type") == "array":
+        if _kind(prop) == "array":
             value = [s.strip() for s in str(value).split(",") if s.strip()]
         overrides[name] = value
     if overrides.get("preset") and "data" not in overrides and getattr(args, "experiment", None) is None:

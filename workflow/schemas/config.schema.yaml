@@ -34,9 +34,9 @@ properties:
     description: seeds 0..N-1 of every setting
     default: 1
   only:
-    type: array
+    type: [array, string]
     items: {type: string}
-    description: ablations to run (default every enabled one)
+    description: ablations to run, a list or comma-separated (default every enabled one)
     default: []
   eval_views:
     type: string
