@@ -15,21 +15,25 @@ Snakemake as it is (e.g. `-- --forcerun model` or `-- --dag`).
 
 from __future__ import annotations
 
+from lego.base.errors import UsageError
+from lego.base.paths import project_path
+from lego.commands import workflow
+from lego.commands.job import add_plan_args, settings_from_args
+from lego.compute.fingerprint import data_fingerprint
+from lego.experiments.plan import Plan, synthetic_size
+
 
 def _only(text: str | None) -> list[str] | None:
     return [s.strip() for s in text.split(",") if s.strip()] if text else None
 
 
 def register(sub) -> None:
-    from lego.commands.job import add_plan_args
-    from lego.commands.workflow import EXECUTORS
-
     p = sub.add_parser("sweep", help="run the ablation sweep as a Snakemake workflow (dataset, stem, models, "
                                      "notebooks, tables), locally or on SLURM")
     add_plan_args(p)
     p.add_argument("--cores", type=int, default=None, metavar="K",
                    help="local executor: cores Snakemake may use (default all); each training uses one")
-    p.add_argument("--executor", default="local", choices=EXECUTORS,
+    p.add_argument("--executor", default="local", choices=workflow.EXECUTORS,
                    help="local (this machine) or slurm (sbatch, profile workflow/profiles/slurm)")
     p.add_argument("--slurm-partition", default=None, metavar="NAME",
                    help="slurm executor: the partition of every job (default $LEGO_SLURM_PARTITION, else SLURM's)")
@@ -74,9 +78,7 @@ def run_tutorials(args) -> int:
 
 
 def run_collect(args) -> int:
-    from lego.experiments.collect import collect
-    from lego.base.errors import UsageError
-    from lego.base.paths import project_path
+    from lego.experiments.collect import collect  # matplotlib, pandas: only when collecting
 
     if not project_path(args.results).is_dir():
         raise UsageError(f"--results {args.results}: no such folder (expected the folder of a sweep's run folders)")
@@ -91,26 +93,21 @@ def run_collect(args) -> int:
 
 
 def run_sweep(args) -> int:
-    from lego.commands import workflow
-    from lego.commands.job import settings_from_args
-    from lego.base.errors import UsageError
-    from lego.base.paths import project_path
-    from lego.experiments.plan import Plan
-
     settings = settings_from_args(args)
     if args.collect_only:
+        args.results = settings.results
         return run_collect(args)
     if args.cores is not None and args.cores < 1:
         raise UsageError(f"--cores {args.cores}: expected at least 1")
-    if project_path(args.results).exists() and not project_path(args.results).is_dir():
-        raise UsageError(f"--results {args.results}: is a file (expected a folder for the run folders)")
-    from lego.compute.fingerprint import data_fingerprint
-    from lego.experiments.plan import synthetic_size
-
+    if project_path(settings.results).exists() and not project_path(settings.results).is_dir():
+        raise UsageError(f"--results {settings.results}: is a file (expected a folder for the run folders)")
     if project_path(settings.data).exists() or not synthetic_size(settings.data):
         data_fingerprint(settings.data)  # a one-line DataError unless it is a dataset (a synthetic one is made)
-    if args.dry_run and project_path(settings.data).exists():
-        print("\n".join(workflow.status_lines(Plan.build(settings))))
+    if args.dry_run:
+        if project_path(settings.data).exists():
+            print("\n".join(workflow.status_lines(Plan.build(settings))))
+        else:  # the dataset is made first; what the committed runs were made by is known without it
+            print("\n".join(workflow.committed_lines(settings)))
     return workflow.run(settings, cores=args.cores, executor=args.executor, dry_run=args.dry_run, since=args.since,
                         extra=args.snakemake_args, slurm_partition=args.slurm_partition,
                         slurm_account=args.slurm_account)

@@ -22,6 +22,8 @@ from typing import Sequence
 
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
+from lego.base.atomic import read_json
+from lego.compute.fingerprint import describe_key_mismatch
 from lego.experiments import experiment_file, outputs
 from lego.experiments.ablations import ABLATIONS, notebook_path
 from lego.experiments.plan import Settings
@@ -156,3 +158,14 @@ def status_lines(plan) -> list[str]:
         if redo > 5:
             lines.append(f"  ... and {redo - 5} more for the same kind of reason")
     return lines
+
+
+def committed_lines(settings) -> list[str]:
+    """Before the dataset exists (a fresh clone): which of the finished runs under the results folder this checkout
+    would train again, and why (`describe_key_mismatch`: the identity that keyed their models)."""
+    found = [m for name in (settings.only or ABLATIONS) for p in sorted((project_path(settings.results) / name).glob("*/metrics.json"))
+             if (m := read_json(p)) is not None]
+    why = [line for m in found if (line := describe_key_mismatch(m))]
+    lines = [f"{len(found)} finished run(s) under {settings.results}/; {len(why)} of them would be trained again "
+             "(the dataset is made first, then the plan says exactly which)"]
+    return lines + [f"  {w}" for w in why[:3]] + ([f"  ... and {len(why) - 3} more"] if len(why) > 3 else [])
