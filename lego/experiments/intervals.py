@@ -16,11 +16,17 @@ A claim of the paper (a difference with a sign) is then
     contradicted   the interval excludes zero, with the other sign (or the paper shows no difference)
     undecided      the interval includes zero
 and where the paper has no number, an interval that excludes zero is "a difference the paper does not report".
+
+The same replicates give each interval its two-sided bootstrap p-value (`bootstrap_p_value`: twice the smaller
+share of replicates on either side of zero, the smallest level at which a percentile interval excludes zero), which
+`lego.experiments.multiplicity` adjusts over a family of claims, and its half-width (`Interval.half_width`, the
+difference this design tells from zero about half the time; `Interval.detectable` at a higher power).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Mapping
 
 import numpy as np
@@ -39,9 +45,22 @@ class Interval:
     high: float
     n_objects: int
     n_seeds: int
+    p_value: float | None = None  # two-sided bootstrap p-value of "no difference" (`bootstrap_p_value`)
 
     def excludes_zero(self) -> bool:
         return self.low > 0 or self.high < 0
+
+    @property
+    def half_width(self) -> float:
+        """Half the interval's width: a true difference of this size excludes zero about half the time."""
+        return (self.high - self.low) / 2
+
+    def detectable(self, power: float = 0.8, level: float = LEVEL) -> float:
+        """The true difference this design tells from zero with probability `power` (normal approximation:
+        the half-width times (z_{level} + z_{power}) / z_{level}; 0.8 -> 1.43 half-widths at 95%)."""
+        z = NormalDist().inv_cdf
+        z_level = z(1 - (1 - level) / 2)
+        return self.half_width * (z_level + z(power)) / z_level
 
     def text(self, digits: int = 3) -> str:
         return f"{self.mean:+.{digits}f} [{self.low:+.{digits}f}, {self.high:+.{digits}f}]"
@@ -69,13 +88,11 @@ def paired_differences(setting: Mapping[int, "pd.DataFrame"], reference: Mapping
     return d.to_numpy().T, category.to_numpy()
 
 
-def stratified_bootstrap(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP, level: float = LEVEL,
-                         seed: int = BOOTSTRAP_SEED) -> Interval | None:
-    """d (seeds, objects), strata (objects,) -> the mean of d and its percentile interval, resampling the
-    seeds and, within each stratum, the objects (module docstring). None when d is empty."""
+def bootstrap_replicates(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP,
+                         seed: int = BOOTSTRAP_SEED) -> np.ndarray:
+    """d (seeds, objects), strata (objects,) -> the mean of d in each of n replicates (n,), each drawing the
+    seeds with replacement and, within each stratum, the objects (module docstring). d must not be empty."""
     n_seeds, n_objects = d.shape
-    if n_seeds == 0 or n_objects == 0:
-        return None
     rng = np.random.default_rng(seed)
     weights = np.zeros((n, n_objects))  # (replicates, objects): how often each object is drawn
     rows = np.arange(n)[:, None]
@@ -85,10 +102,30 @@ def stratified_bootstrap(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTST
         np.add.at(weights, (rows, draws), 1.0)
     per_seed = weights @ d.T / n_objects  # (replicates, seeds): each seed's object mean in each replicate
     seed_draws = rng.integers(0, n_seeds, size=(n, n_seeds))  # (replicates, seeds)
-    stats = np.take_along_axis(per_seed, seed_draws, axis=1).mean(axis=1)  # (replicates,)
+    return np.take_along_axis(per_seed, seed_draws, axis=1).mean(axis=1)  # (replicates,)
+
+
+def bootstrap_p_value(replicates: np.ndarray) -> float:
+    """Two-sided p-value of "no difference" from the replicates of the mean difference (n,): twice the smaller
+    share of replicates at or beyond zero on either side, with the +1 of a Monte-Carlo p-value (never 0: its
+    least value is 2 / (n + 1), 0.0005 at N_BOOTSTRAP), capped at 1. A percentile interval at level 1 - p
+    just reaches zero, so p < 0.05 where the 95% interval excludes zero (up to the quantiles' interpolation)."""
+    n = len(replicates)
+    tail = min(int(np.sum(replicates <= 0)), int(np.sum(replicates >= 0)))
+    return float(min(1.0, 2 * (tail + 1) / (n + 1)))
+
+
+def stratified_bootstrap(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP, level: float = LEVEL,
+                         seed: int = BOOTSTRAP_SEED) -> Interval | None:
+    """d (seeds, objects), strata (objects,) -> the mean of d, its percentile interval and its bootstrap
+    p-value, from one set of replicates (`bootstrap_replicates`). None when d is empty."""
+    n_seeds, n_objects = d.shape
+    if n_seeds == 0 or n_objects == 0:
+        return None
+    stats = bootstrap_replicates(d, strata, n=n, seed=seed)  # (replicates,)
     alpha = (1 - level) / 2
     low, high = np.quantile(stats, [alpha, 1 - alpha])
-    return Interval(float(d.mean()), float(low), float(high), n_objects, n_seeds)
+    return Interval(float(d.mean()), float(low), float(high), n_objects, n_seeds, bootstrap_p_value(stats))
 
 
 def verdict(interval: Interval, paper: float | None) -> str:
