@@ -440,3 +440,10 @@ def fscore(pred: Any, gt: Any, threshold: float = FSCORE_THRESHOLD, *, n_points:
     else:
         out = [_fscore_args(a) for a in args]
     return torch.tensor(out, dtype=torch.float32, device=_device_of(pred, gt))
+
+
+def fscore_ceiling(gt: Any, threshold: float = FSCORE_THRESHOLD, *, n_points: int = N_POINTS, seed: int = 0
+                   ) -> torch.Tensor:
+    """The protocol's ceiling per sample (b,): the F-score of the ground truth (b, N, N, N) against itself, two
+    independent samplings of the same surface (module docstring); what a perfect prediction scores."""
+    return fscore(gt, gt, threshold, n_points=n_points, seed=seed)

@@ -11,6 +11,7 @@ from typing import Any, Iterable, Sequence
 import torch
 
 FSCORE_THRESHOLD = 0.01  # F-score@1%
+ROBUSTNESS_THRESHOLDS = (0.2, 0.3, 0.4, 0.5)  # every object's IoU is also kept at these tau (0.3: the paper's)
 
 
 def coverage(out: dict, threshold: float) -> torch.Tensor | None:
@@ -31,6 +32,21 @@ def score(volume: torch.Tensor, gt: torch.Tensor, threshold: float, *, with_fsco
     pred = (volume >= threshold).cpu()  # Pix2Vox: torch.ge(volume, tau)
     truth = (gt > 0.5).cpu()
     return iou(pred, truth), (fscore(pred, truth, FSCORE_THRESHOLD) if with_fscore else None)
+
+
+def iou_at(volume: torch.Tensor, gt: torch.Tensor, thresholds: Sequence[float]) -> dict[float, torch.Tensor]:
+    """volume (b, n, n, n) probabilities, gt (b, n, n, n) -> {tau: IoU (b,) at tau} (the robustness check's)."""
+    from lego.compute.metrics import iou
+
+    truth = (gt > 0.5).cpu()
+    return {float(t): iou((volume >= t).cpu(), truth) for t in thresholds}
+
+
+def ceiling(gt: torch.Tensor) -> torch.Tensor:
+    """gt (b, n, n, n) -> the F-score@1% of each ground truth against itself (b,): the protocol's ceiling."""
+    from lego.compute.metrics import fscore_ceiling
+
+    return fscore_ceiling((gt > 0.5).cpu(), FSCORE_THRESHOLD)
 
 
 def _mean(values: Iterable[float]) -> float:

@@ -17,7 +17,11 @@ Results (`evaluate(...)` returns, `write_results` writes FILE.json + FILE.csv + 
                        "iou_category_mean": mean of the category means, "fscore": ..., "fscore_category_mean": ...}},
      "per_category": {"1": {"chair": {"taxonomy_id": "03001627", "n": int, "iou": ..., "fscore": ...}, ...}},
      "per_object": [{"taxonomy_id", "model_id", "category", "iou": {"1": ...}, "fscore": {"1": ...},
-                     "block_coverage": {"1": ...}}]  (optional)}
+                     "block_coverage": {"1": ...}, "iou_at": {"0.2": {"1": ...}, ...}, "fscore_ceiling": ...}]
+                    (optional)}
+"iou_at": each object's IoU at every tau of `lego.compute.scoring.ROBUSTNESS_THRESHOLDS`, the input of the
+threshold-robustness check (`lego.experiments.robustness`); "fscore_ceiling": the F-score@1% of the object's ground truth
+against itself (`lego.compute.metrics.fscore_ceiling`), what a perfect prediction scores (with the F-score only).
 "block_coverage" (overall and per category): the mean over objects of `lego.compute.metrics.block_coverage` at tau,
 the share of predicted occupied voxels inside a part that is itself >= tau; objects with nothing predicted
 are left out of the mean; None for the naive schemes (they have no parts).
@@ -39,7 +43,8 @@ import torch
 from lego.base import atomic
 from lego.base.config import LegoConfig
 from lego.base.errors import DataError, UsageError
-from lego.compute.scoring import FSCORE_THRESHOLD, coverage, results_dict, score, summarize  # noqa: F401 (re-exported)
+from lego.compute.scoring import (FSCORE_THRESHOLD, ROBUSTNESS_THRESHOLDS, ceiling, coverage, iou_at,  # noqa: F401
+                                  results_dict, score, summarize)  # (FSCORE_THRESHOLD, summarize: re-exported)
 from lego.base.views import DEFAULT_VIEWS, parse_views
 
 
@@ -99,6 +104,8 @@ def evaluate_batches(model, cfg: LegoConfig, batches: Iterable[dict], views: Seq
         outs = batch_outputs(model, batch, views, reuse_features=reuse_features, device=device)
         scores = {k: score(o["volume"], batch["volume"], tau, with_fscore=with_fscore) for k, o in outs.items()}
         cover = {k: coverage(o, tau) for k, o in outs.items()}
+        at_tau = {k: iou_at(o["volume"], batch["volume"], ROBUSTNESS_THRESHOLDS) for k, o in outs.items()}
+        top = ceiling(batch["volume"]) if with_fscore else None  # (b,): independent of the view count
         for i in range(batch["volume"].shape[0]):
             records.append({
                 "taxonomy_id": batch["taxonomy_id"][i], "model_id": batch["model_id"][i],
@@ -107,6 +114,8 @@ def evaluate_batches(model, cfg: LegoConfig, batches: Iterable[dict], views: Seq
                 "fscore": {str(k): float(s[1][i]) for k, s in scores.items()} if with_fscore else None,
                 "block_coverage": ({str(k): float(c[i]) for k, c in cover.items()}
                                    if all(c is not None for c in cover.values()) else None),
+                "iou_at": {f"{t:g}": {str(k): float(a[t][i]) for k, a in at_tau.items()} for t in ROBUSTNESS_THRESHOLDS},
+                "fscore_ceiling": None if top is None else float(top[i]),
             })
     return records
 

@@ -20,6 +20,7 @@ from typing import Any
 from lego.base import atomic
 from lego.base.atomic import atomic_path
 from lego.base.paths import project_path
+from lego.experiments.robustness import CEILING_COLUMN, THRESHOLDS, iou_column
 
 METRICS_FORMAT = "lego-ablation-run-1"
 
@@ -186,7 +187,7 @@ def run_metrics(run: dict[str, Any], cfg, preset: str, results: dict[str, Any], 
     {"format", "ablation", "run_id", "params", "params_hash", "setting", "preset", "seed", "views",
      "overall": {k: {"iou", "fscore", "iou_category_mean", "fscore_category_mean", "n"}},
      "per_category": {k: {category: {"iou", "fscore", "block_coverage", "n"}}}, "baselines", "model", "extra", "env",
-     ...} (block_coverage None for the naive schemes)."""
+     "val_iou_at", ...} (block_coverage None for the naive schemes; val_iou_at None where the evaluation kept none)."""
     views = [int(k) for k in results["views"]]
     overall = {str(k): dict(results["overall"][str(k)]) for k in views}
     per_cat = {str(k): {c: {"iou": v["iou"], "fscore": v.get("fscore"), "block_coverage": v.get("block_coverage"),
@@ -196,34 +197,42 @@ def run_metrics(run: dict[str, Any], cfg, preset: str, results: dict[str, Any], 
         "format": METRICS_FORMAT, **run, "preset": preset, "seed": cfg.seed, "config": cfg.to_dict(),
         "views": views, "overall": overall, "per_category": per_cat, "n_test_objects": results["meta"]["n_objects"],
         "threshold": results["meta"]["threshold"], "eval_seconds": results["meta"].get("seconds"),
+        "val_iou_at": results.get("val_iou_at"),  # {tau: {k: mean val IoU}}: the model's own tau (robustness)
         "baselines": baseline_scores, "model": model_info, "extra": extra or {}, "env": environment(),
         "wall_seconds": wall_seconds, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
 
 
 PER_OBJECT_FILE = "per_object.csv.gz"  # one row per (test object, view count): what the confidence intervals resample
-PER_OBJECT_FIELDS = ("taxonomy_id", "model_id", "category", "views", "iou", "fscore", "block_coverage")
+PER_OBJECT_FIELDS = ("taxonomy_id", "model_id", "category", "views", "iou", "fscore", "block_coverage",
+                     *(iou_column(t) for t in THRESHOLDS), CEILING_COLUMN)  # IoU at each robustness tau; F's ceiling
 
 
 def per_object_csv(records: list[dict[str, Any]]) -> bytes:
     """Per-object records (`lego.engine.evaluate`, per_object=True) -> gzipped CSV bytes, the same bytes for the
     same records (no timestamp in the gzip header; an object's rows in ascending view count, whether its records
     come from a fresh evaluation or from the JSON evaluation cache, which stores the view counts as sorted
-    strings: "1", "12", "2"); metrics rounded to 6 decimals, empty where not measured."""
+    strings: "1", "12", "2"); metrics rounded to 6 decimals, empty where not measured (records of an evaluation
+    that kept no IoU at the robustness thresholds or no F-score ceiling: the public protocol's, older caches)."""
     import csv
     import gzip
     import io
 
     def cell(metric: dict | None, key: str) -> str:
-        return "" if metric is None else f"{metric[key]:.6f}"
+        return "" if metric is None or metric.get(key) is None else f"{metric[key]:.6f}"
+
+    taus = [f"{t:g}" for t in THRESHOLDS]
 
     text = io.StringIO()
     writer = csv.writer(text, lineterminator="\n")
     writer.writerow(PER_OBJECT_FIELDS)
     for r in records:
         for key in sorted(r["iou"], key=int):
+            at = r.get("iou_at") or {}  # {tau: {view count: IoU}}
+            top = r.get("fscore_ceiling")  # one value per object, repeated on each view count's row
             writer.writerow([r["taxonomy_id"], r["model_id"], r["category"], key, cell(r["iou"], key),
-                             cell(r.get("fscore"), key), cell(r.get("block_coverage"), key)])
+                             cell(r.get("fscore"), key), cell(r.get("block_coverage"), key),
+                             *(cell(at.get(t), key) for t in taus), "" if top is None else f"{top:.6f}"])
     return gzip.compress(text.getvalue().encode(), mtime=0)
 
 

@@ -85,9 +85,15 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
 
 
 def cached_test_features(model, cfg, data_dir: str | os.PathLike, stem_cache: str | os.PathLike | None = None):
-    """The cached test-split features of `model`'s pretrained stem (`lego.engine.stem.FeatureDataset`), made once per
+    """The cached test-split features of `model`'s pretrained stem (`cached_features`)."""
+    return cached_features(model, cfg, data_dir, stem_cache, split="test")
+
+
+def cached_features(model, cfg, data_dir: str | os.PathLike, stem_cache: str | os.PathLike | None = None, *,
+                    split: str):
+    """The cached features of `split` of `model`'s pretrained stem (`lego.engine.stem.FeatureDataset`), made once per
     stem and dataset, or None where the model has no pretrained stem or the stem cache (default runs/stems)
-    does not hold exactly the stem in `model` (then the test images are evaluated). Never trains a stem."""
+    does not hold exactly the stem in `model` (then the images are evaluated). Never trains a stem."""
     if getattr(cfg, "stem", None) != "pretrained":
         return None
     from lego.base.paths import runs_dir
@@ -97,10 +103,10 @@ def cached_test_features(model, cfg, data_dir: str | os.PathLike, stem_cache: st
     folder = cache / stem_key(cfg, project_path(data_dir))
     if not (folder / "stem.json").is_file() or not (folder / "stem.pt").is_file():
         return None
-    stem = ensure_stem(cfg, project_path(data_dir), cache, splits=("test",))  # the stem is there: at most extracts features
+    stem = ensure_stem(cfg, project_path(data_dir), cache, splits=(split,))  # the stem is there: at most extracts features
     if state_hash(model.embedding.stem.state_dict()) != stem.stem_hash:
         return None
-    return stem.features("test")
+    return stem.features(split)
 
 
 def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int], *,
@@ -108,6 +114,10 @@ def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int]
                    stem_cache: str | os.PathLike | None = None) -> dict[str, Any]:
     """The test split (F-score included) at each view count -> `lego.engine.evaluate`'s results dict, with its
     per-object records ("per_object": what `lego.experiments.measure.write_run` keeps for the intervals).
+
+    The val split is evaluated too (IoU only): its mean IoU at each robustness threshold ("val_iou_at",
+    `val_iou_at`), from which `lego.experiments.robustness.chosen_threshold` picks the model's own tau without
+    looking at the test split.
 
     A model on a pretrained stem is evaluated on that stem's cached test features (`cached_test_features`,
     `lego.engine.evaluate.evaluate_features`: the same volumes as on the images, without decoding them); any
@@ -117,17 +127,27 @@ def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int]
     """
     from lego.engine.evaluate import evaluate, evaluate_features
 
-    def run() -> dict[str, Any]:
-        features = cached_test_features(model, cfg, data_dir, None if stem_cache is None else project_path(stem_cache))
+    def on(split: str, **kw) -> dict[str, Any]:
+        features = cached_features(model, cfg, data_dir, None if stem_cache is None else project_path(stem_cache),
+                                   split=split)
         if features is None:
-            return evaluate(model, cfg, project_path(data_dir), list(views), split="test", per_object=True)
-        return evaluate_features(model, cfg, features, list(views), data_root=project_path(data_dir), per_object=True)
+            return evaluate(model, cfg, project_path(data_dir), list(views), split=split, per_object=True, **kw)
+        return evaluate_features(model, cfg, features, list(views), data_root=project_path(data_dir), per_object=True,
+                                 **kw)
+
+    def run() -> dict[str, Any]:
+        from lego.data import list_objects
+
+        results = on("test")
+        has_val = bool(list_objects(project_path(data_dir), "val"))  # a dataset without a val split chooses no tau
+        results["val_iou_at"] = val_iou_at(on("val", with_fscore=False)["per_object"], views) if has_val else None
+        return results
 
     if cache_dir is None or key is None:
         return run()
     folder = project_path(cache_dir) / key
     spec = {"views": list(views), "threshold": cfg.threshold, "split": "test", "per_object": True,
-            "code": code_fingerprint(EVAL_CODE)}
+            "val_iou_at": True, "code": code_fingerprint(EVAL_CODE)}
     path = folder / f"eval-{short_hash(spec, 8)}.json"
     with file_lock(project_path(cache_dir) / f"{key}.lock"):
         results = read_json(path)
@@ -135,6 +155,14 @@ def evaluate_model(model, cfg, data_dir: str | os.PathLike, views: Sequence[int]
             results = run()
             atomic.write_json(path, results)
     return results
+
+
+def val_iou_at(records: list[dict[str, Any]], views: Sequence[int]) -> dict[str, dict[str, float]]:
+    """Per-object records of the val split (with "iou_at") -> {tau: {view count: mean IoU over the objects}}, keys
+    as strings (JSON)."""
+    taus = sorted({t for r in records for t in (r.get("iou_at") or {})}, key=float)
+    return {t: {str(k): sum(r["iou_at"][t][str(k)] for r in records) / len(records) for k in views}
+            for t in taus} if records else {}
 
 
 def baselines_path(data_dir: str | os.PathLike, tau: float, cache_dir: str | os.PathLike = "runs/models") -> Path:
