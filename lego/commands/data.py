@@ -16,6 +16,9 @@ def register(sub) -> None:
     s.add_argument("--excerpt", metavar="SPLIT:K", default=None,
                    help="only the first K objects of SPLIT per category (byte-identical to the full dataset's) and "
                         "the training split's voxels, e.g. test:8 (what tutorial 1 evaluates)")
+    s.add_argument("--confirmation", action="store_true",
+                   help="the confirmation test set: every test object of the preset's dataset drawn with the "
+                        "confirmation seed (lego.data.synth.CONFIRMATION_SEED), and its training voxels; evaluation only")
     s.set_defaults(func=run_synth)
 
     c = dsub.add_parser("check", help="scan a dataset and report every problem (exit 1 if any)")
@@ -30,6 +33,7 @@ def register(sub) -> None:
 
 def run_synth(args) -> int:
     """`python -m lego data synth --out DIR --preset NAME --seed S [--workers K] [--objects-per-category N]`."""
+    import json
     import time
 
     from lego.base.errors import UsageError
@@ -47,6 +51,18 @@ def run_synth(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers {args.workers}: expected at least 1")
     total = n * len(taxonomy.CATEGORIES)
+    if args.confirmation:
+        from lego.data.synth import CONFIRMATION_SEED, confirmation_excerpt
+
+        if args.excerpt is not None or args.seed != 0:
+            raise UsageError(f"--confirmation: it sets the seed ({CONFIRMATION_SEED}) and the excerpt (the whole test "
+                             "split) itself; expected no --seed or --excerpt beside it")
+        start = time.perf_counter()
+        root = confirmation_excerpt(args.out, n, workers=args.workers)
+        tests = sum(len(e["test"]) for e in json.loads((root / taxonomy.TAXONOMY_FILE).read_text()))
+        print(f"{root}: the confirmation test set, {tests} test objects of the {total}-object dataset drawn with "
+              f"seed {CONFIRMATION_SEED}, and its training voxels, in {time.perf_counter() - start:.1f} s")
+        return 0
     if args.excerpt is not None:
         from lego.data.synth import generate_excerpt
 

@@ -1,7 +1,10 @@
 """`python -m lego eval --ckpt CKPT --data DIR --views 1,2,3,4,5,8,12,16,20 --out FILE.json`.
 
 IoU at tau and F-score@1% per category and overall, for each view count; writes FILE.json,
-FILE.csv and FILE.md (see lego.engine.evaluate). `--baseline` instead scores the trivial baselines
+FILE.csv and FILE.md (see lego.engine.evaluate), and with --per-object FILE.per_object.csv.gz too (the per-object
+file of a run folder, `lego.experiments.measure.per_object_csv`: what the intervals resample). Any dataset in the
+layout can be evaluated, e.g. the confirmation test set (`data synth --confirmation`) of a model trained on the
+development data; the results' meta names the evaluated dataset's fingerprint. `--baseline` instead scores the trivial baselines
 (mean training grid, per-category mean grid; lego.jobs.baselines) and needs no checkpoint.
 """
 
@@ -27,7 +30,8 @@ def register(sub) -> None:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     p.add_argument("--from-scratch", action="store_true",
                    help="run the whole model for every view count (no backbone-feature reuse; for checking)")
-    p.add_argument("--per-object", action="store_true", help="also store every object's scores in the JSON")
+    p.add_argument("--per-object", action="store_true",
+                   help="also store every object's scores in the JSON and in FILE.per_object.csv.gz")
     p.add_argument("--baseline", action="store_true", help="score the trivial baselines instead of a checkpoint")
     p.set_defaults(func=run)
 
@@ -46,6 +50,8 @@ def run(args) -> int:
     writable_file(args.out, suffix=".json", what="the .csv and .md go next to it")
     out = Path(args.out)
     outputs = [out, out.with_suffix(".md")] + ([] if args.baseline else [out.with_suffix(".csv")])
+    if args.per_object and not args.baseline:
+        outputs.append(per_object_path(out))
     not_an_input(outputs, dataset_inputs(args.data) + ([Path(args.ckpt)] if args.ckpt and not args.baseline else []))
     check_device(args.device)
     if args.threshold is not None and not 0 < args.threshold < 1:
@@ -58,7 +64,10 @@ def run(args) -> int:
         return _run_baselines(args)
     if not args.ckpt:
         raise UsageError("--ckpt: required (a model.pt or .ckpt from `train`), unless --baseline is given")
+    from lego.base import atomic
+    from lego.compute.fingerprint import data_fingerprint
     from lego.engine.checkpoint import checkpoint_info, load_model
+    from lego.experiments.measure import per_object_csv
     from lego.engine.evaluate import evaluate, undefined_warning, write_results
     from lego.base.views import DEFAULT_VIEWS, parse_views
     from lego.data.layout import check_data_root
@@ -69,12 +78,14 @@ def run(args) -> int:
     views = parse_views(args.views) if args.views else (list(DEFAULT_VIEWS) if cfg.variant == "m" else [1])
     info = checkpoint_info(args.ckpt)
     meta = {"checkpoint": str(args.ckpt), "preset": info.get("preset"), "git_commit": info.get("git_commit"),
-            "global_step": info.get("global_step")}
+            "global_step": info.get("global_step"), "data_fingerprint": data_fingerprint(args.data)}
     results = evaluate(model, cfg, args.data, views, split=args.split, max_objects=args.max_objects,
                        reuse_features=not args.from_scratch, with_fscore=not args.no_fscore,
                        threshold=args.threshold, batch_size=args.batch_size, device=args.device, progress=True,
                        per_object=args.per_object, meta=meta)
     paths = write_results(results, args.out, title=f"{args.ckpt} on {args.data} ({args.split})")
+    if args.per_object:
+        paths["per_object"] = atomic.write_bytes(per_object_path(out), per_object_csv(results["per_object"]))
     warning = undefined_warning(results)
     if warning:
         print(f"python -m lego eval: warning: {warning}", file=sys.stderr)
@@ -82,6 +93,11 @@ def run(args) -> int:
                    for m, v in o.items() if m != "n"} for k, o in results["overall"].items()}
     print(json.dumps({"overall": summary, **{k: str(p) for k, p in paths.items()}}))
     return 0
+
+
+def per_object_path(out):
+    """FILE.json -> FILE.per_object.csv.gz beside it."""
+    return out.with_suffix(".per_object.csv.gz")
 
 
 def _run_baselines(args) -> int:

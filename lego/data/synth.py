@@ -16,6 +16,12 @@ generation parameters, so that an identical request is recognised as already don
 
 Deterministic: every object's random stream is derived from (seed, taxonomy id, index) only,
 so the dataset is byte-identical for a seed whatever the number of worker processes.
+
+Two draws of one generator. The dataset every model is trained on is seed 0 (DEVELOPMENT_SEED); its test split
+has been read while the recipe was chosen (results/TUNING.md), so it is the *development* split. The
+*confirmation* test set (`confirmation_excerpt`, `data synth --confirmation`) is the test split of the same
+generator, categories and size drawn with CONFIRMATION_SEED: objects no choice has seen (other model ids, other
+shapes), its own dataset and fingerprint (its stamp records the seed and the excerpt), evaluated only.
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ PRESETS = {
     "small": 160,  # CPU sweeps: 2,080 objects (1,456 train / 208 val / 416 test)
 }
 SPLIT_FRACTIONS = (0.7, 0.1, 0.2)  # train / val / test, per category
+DEVELOPMENT_SEED = 0  # the dataset seed of the data every model is trained on (its test split: the development split)
+CONFIRMATION_SEED = 1  # the dataset seed of the confirmation test set (module docstring)
 FORMAT_VERSION = 1  # bump when the generators change, so old folders are not taken as current
 
 # Pix2Vox's taxonomy names (it says "aeroplane") and 3D-R2N2's per-category IoU baselines.
@@ -236,6 +244,20 @@ def excerpt_indices(objects_per_category: int, seed: int, split: str, per_catego
     if per_category < 1:
         raise UsageError(f"objects per category of the excerpt: {per_category}, expected at least 1")
     return {tid: splits(objects_per_category, seed, tid)[split][:per_category] for tid in taxonomy.CATEGORIES}
+
+
+def confirmation_excerpt(out: str | os.PathLike, objects_per_category: int, *, workers: int | None = None,
+                         progress: bool = True) -> Path:
+    """The confirmation test set under `out`: every test object of the dataset `generate(..., objects_per_category,
+    CONFIRMATION_SEED)` would make (renderings and voxels; 416 at the `small` preset, as many as the development
+    split) and its training voxels (what the category-prior baseline is fitted on), made once (`generate_excerpt`)."""
+    n = int(objects_per_category)
+    if n < 3:
+        raise UsageError(f"objects per category: {n}, expected at least 3 for a confirmation test set (smaller "
+                         "datasets have no test split)")
+    per_category = max(len(splits(n, CONFIRMATION_SEED, tid)["test"]) for tid in taxonomy.CATEGORIES)
+    return generate_excerpt(out, n, CONFIRMATION_SEED, split="test", per_category=per_category, workers=workers,
+                            progress=progress)
 
 
 def _excerpt_stamp(n: int, seed: int, split: str, per_category: int, voxels_only: tuple[str, ...]) -> dict:
