@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lego.base import atomic
-from lego.experiments import plan
+from lego.experiments import discussion, plan
 from lego.experiments.figures import categories_figure, save_png, table_figure
 from lego.experiments.paper import (BASELINE_LABELS, BASELINE_RULE, CATEGORY_ORDER, METRICS, PAPER_DIR,  # noqa: F401
                                    load_paper, paper_values)  # (re-exported: notebooks and tests read them here)
@@ -371,13 +371,15 @@ def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = 
     written: dict[str, dict[str, Path]] = {}
     in_tables = [n for n in ABLATIONS if n in names or (results / n).is_dir()]
     mds = []
-    for name in in_tables:
-        t = build_table(name, results, paper, preset)
-        mds.append(to_markdown(t))
+    tables = {name: build_table(name, results, paper, preset) for name in in_tables}
+    family = discussion.family_of(tables.values())  # every comparison, adjusted as one family of claims
+    for name, t in tables.items():
+        md = to_markdown(t, family)
+        mds.append(md)
         if name not in names:
             continue
         out = {"csv": atomic.write_text(results / f"{name}.csv", to_csv(t)),
-               "md": atomic.write_text(results / f"{name}.md", to_markdown(t)),
+               "md": atomic.write_text(results / f"{name}.md", md),
                "tex": atomic.write_text(results / f"{name}.tex", to_tex(t))}
         if figures:
             out["png"] = save_png(table_figure(t), results / "figures" / f"{name}.png")

@@ -26,6 +26,7 @@ import numpy as np
 
 ALPHA = 0.05  # the family's error rate (Holm: family-wise; Benjamini–Hochberg: false discovery)
 METHODS = ("holm", "benjamini-hochberg")
+METHOD_LABELS = {"holm": "Holm–Bonferroni", "benjamini-hochberg": "Benjamini–Hochberg"}
 UNDECIDED = "undecided"
 FINDINGS = ("reproduced", "contradicted", "a difference the paper does not report")  # words that claim a difference
 

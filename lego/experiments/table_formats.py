@@ -80,7 +80,8 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
 
 
-def to_markdown(t) -> str:
+def to_markdown(t, family=None) -> str:
+    """The table, its discussion (comparisons adjusted within `family`, `discussion.family_of`) and figures."""
     lines = [f"## {t.title}", "", *t.notes, "",
              f"Each cell: ours (paper, `lego/experiments/paper_tables/{ABLATIONS[t.ablation].paper_table}.csv`); ± is the standard "
              "deviation over seeds; `missing` = no finished run, `failed` = its run failed (see its status.json). "
@@ -93,7 +94,7 @@ def to_markdown(t) -> str:
         lines += [f"**{label}**", "", *_md_table(header, rows), ""]
     for caption, header, rows in t.extras:
         lines += [f"**{caption}**", "", *_md_table(header, rows), ""]
-    lines += [discussion.markdown(t)]
+    lines += [discussion.markdown(t, family)]
     lines += [f"![{t.title}](figures/{t.ablation}.png)", ""]
     if t.ablation == "main_results":
         lines += ["![per category](figures/main_results_categories.png)", ""]

@@ -1,0 +1,103 @@
+"""What the discussion sets beside each verdict: the family's adjusted verdict, the half-width, P(A > B), the
+threshold word (every tau and each model's own tau chosen on val) and the F-score over its ceiling."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lego.base import atomic
+from lego.experiments import collect, discussion, measure, plan
+
+OBJECTS = [("03001627", f"chair{i}", "chair") for i in range(12)] + [("02691156", f"plane{i}", "airplane")
+                                                                     for i in range(8)]
+CEILING = {"chair": 0.9, "airplane": 0.6}
+
+
+def _run(results, shared: bool, seed: int, iou_at_4: dict[str, float], val_iou_at: dict | None,
+         fscore_4: float = 0.3) -> None:
+    """A finished weight_sharing run: at 4 views IoU iou_at_4[tau] (+- 0.01) at each tau, at 1 view 0.5 everywhere."""
+    run = plan.run_identity("weight_sharing", PRESET="tiny", DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,4",
+                            MAX_STEPS=-1, SHARE_LAYERS=shared)
+    noise = np.random.default_rng([seed, int(shared)]).normal(0, 0.01, len(OBJECTS))
+    records = []
+    for i, (t, m, c) in enumerate(OBJECTS):
+        at = {tau: {"1": 0.5, "4": float(v + noise[i])} for tau, v in iou_at_4.items()}
+        records.append({"taxonomy_id": t, "model_id": m, "category": c,
+                        "iou": {k: at["0.3"][k] for k in ("1", "4")}, "fscore": {"1": 0.3, "4": fscore_4 * CEILING[c]},
+                        "block_coverage": None, "iou_at": at, "fscore_ceiling": CEILING[c]})
+    overall = {k: {"iou": float(np.mean([r["iou"][k] for r in records])),
+                   "fscore": float(np.mean([r["fscore"][k] for r in records])), "n": len(OBJECTS)} for k in ("1", "4")}
+    folder = results / "weight_sharing" / run["run_id"]
+    atomic.write_bytes(folder / measure.PER_OBJECT_FILE, measure.per_object_csv(records))
+    atomic.write_json(folder / "metrics.json",
+                      {**run, "preset": "tiny", "seed": seed, "views": [1, 4], "overall": overall, "per_category": {},
+                       "baselines": {}, "extra": {}, "threshold": 0.3, "val_iou_at": val_iou_at,
+                       "finished": f"2026-01-0{seed + 1}"})
+
+
+def _val(best: str) -> dict:
+    """val_iou_at whose best tau (mean over view counts) is `best`."""
+    return {t: {"1": 0.5 + 0.1 * (t == best), "4": 0.6 + 0.1 * (t == best)} for t in ("0.2", "0.3", "0.4", "0.5")}
+
+
+def _table(results):
+    return collect.build_table("weight_sharing", results, collect.load_paper(collect.PAPER_DIR), "tiny")
+
+
+def _line(text: str, start: str) -> str:
+    return next(line for line in text.splitlines() if line.startswith(start))
+
+
+def test_a_verdict_that_flips_with_tau_is_fragile_and_each_models_own_tau_is_used(tmp_path):
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, _val("0.3"))
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.7, "0.5": 0.5}, _val("0.4"))
+    text = discussion.markdown(_table(results))
+    at4 = _line(text, "- parameter sharing − vanilla, IoU at 4 views:")
+    assert "→ **reproduced**" in at4  # at the paper's 0.3: sharing costs 0.1, as in the paper
+    assert "τ: **fragile** (τ=0.2: reproduced, τ=0.3: reproduced, τ=0.4: contradicted, τ=0.5: reproduced" in at4
+    assert "τ chosen on val: contradicted" in at4  # sharing at its tau 0.4 (0.7) against vanilla at its 0.3 (0.6)
+    assert "τ: **robust**" in _line(text, "- parameter sharing − vanilla, IoU at 1 view:")
+    assert "1 change with τ (**fragile**)" in text
+
+
+def test_the_val_tau_follows_the_val_split_not_the_test_split(tmp_path):
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, _val("0.3"))
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.7, "0.5": 0.5}, _val("0.2"))  # val prefers 0.2
+    at4 = _line(discussion.markdown(_table(results)), "- parameter sharing − vanilla, IoU at 4 views:")
+    assert "τ chosen on val: reproduced" in at4
+
+
+def test_half_width_superiority_and_the_adjusted_verdict_stand_beside_the_verdict(tmp_path):
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.5, "0.5": 0.5}, None)
+    table = _table(results)
+    comps = discussion.adjusted(discussion.comparisons(table))
+    c = next(c for c in comps if c.metric == "iou" and c.views == 4)
+    at4 = _line(discussion.markdown(table), "- parameter sharing − vanilla, IoU at 4 views:")
+    assert f"half-width ±{(c.interval.high - c.interval.low) / 2:.3f}" in at4
+    assert "Holm–Bonferroni: **reproduced**" in at4 and "P(parameter sharing > vanilla) = 0.00" in at4
+    assert "τ chosen on val" not in at4  # no val_iou_at in the runs: no chosen tau
+    family = discussion.family_of([table, table])  # the same claims twice: a family twice as large
+    assert family.size == 2 * sum(x.adjusted_p is not None for x in comps)
+    doubled = family.comparisons["weight_sharing"]
+    assert all(b.adjusted_p >= a.adjusted_p for a, b in zip(comps, doubled) if a.adjusted_p is not None)
+    assert f"over the family of all {family.size} comparisons" in discussion.markdown(table, family)
+
+
+def test_fscore_is_also_given_over_its_ceiling(tmp_path):
+    """Both settings score 30% of each object's ceiling at 4 views, the shared one 20%: F over the ceiling
+    differs by -0.1 on every object, whatever the object's size."""
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None, fscore_4=0.3)
+        _run(results, True, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None, fscore_4=0.2)
+    text = discussion.markdown(_table(results))
+    at4 = _line(text, "- parameter sharing − vanilla, F-score at 4 views:")
+    assert "F over its ceiling: -0.100 [-0.100, -0.100]" in at4
+    assert "mean 0.780 over 20 objects, from 0.600 (airplane) to 0.900 (chair)" in text
