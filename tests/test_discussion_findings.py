@@ -101,3 +101,24 @@ def test_fscore_is_also_given_over_its_ceiling(tmp_path):
     at4 = _line(text, "- parameter sharing − vanilla, F-score at 4 views:")
     assert "F over its ceiling: -0.100 [-0.100, -0.100]" in at4
     assert "mean 0.780 over 20 objects, from 0.600 (airplane) to 0.900 (chair)" in text
+
+
+def test_profiles_and_their_figure_come_from_the_per_object_files(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from lego.experiments import distributions, figures
+
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.5, "0.5": 0.5}, None)
+    prof = discussion.profiles(_table(results), 4)
+    assert set(prof) == {"vanilla", "parameter sharing"} and prof["vanilla"].shape == (2 * len(OBJECTS),)
+    assert 0.57 < prof["vanilla"].mean() < 0.63
+    fig = figures.profile_figure(prof, title="t")
+    lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+    assert list(lines["vanilla"].get_ydata()) == list(distributions.performance_profile(prof["vanilla"]))
+    assert lines["vanilla"].get_ydata()[55] == 1.0 and lines["parameter sharing"].get_ydata()[55] == 0.0  # t = 0.55
+    figures.save_png(fig, tmp_path / "profile.png")
+    assert (tmp_path / "profile.png").stat().st_size > 1000

@@ -151,6 +151,21 @@ def per_object_by_seed(table, group) -> dict[int, "pd.DataFrame"] | None:  # noq
     return frames
 
 
+def profiles(table, views: int, metric: str = "iou") -> dict[str, "np.ndarray"]:
+    """{setting label: its per-object `metric` at `views` over all its seeds, (seeds * objects,)} of every setting
+    with per-object files: the input of `lego.experiments.figures.profile_figure`."""
+    abl = ABLATIONS[table.ablation]
+    groups = {abl.setting(v): g for v, g in table.groups.items()}
+    out = {}
+    for s in (x for x in table.series if x.kind == "ours"):
+        group = groups.get(s.setting)
+        frames = per_object_by_seed(table, group) if group is not None and group.runs else None
+        if frames:
+            out[s.label] = np.concatenate([f.loc[f["views"] == views, metric].to_numpy(dtype=float)
+                                           for f in frames.values()])
+    return out
+
+
 def _cell(series, metric: str, views: int):
     cell = series.cells.get(metric, {}).get(views)
     return cell if cell is not None and cell.mean is not None else None

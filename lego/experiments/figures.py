@@ -216,3 +216,26 @@ def run_figure(ablation: str, value: Any, results: dict[str, Any], baselines: di
     fig.suptitle(f"{abl.title}: {ABLATIONS[ablation].label(value)}", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def profile_figure(profiles: dict[str, Any], *, title: str, metric: str = "IoU", thresholds=None):
+    """Performance profiles (`lego.experiments.distributions.performance_profile`): for each setting, the share of
+    its (seed, object) scores above each threshold. profiles: {label: scores (seeds, objects)}. A curve above
+    another everywhere beats it on every quantile of the objects, not only on average."""
+    import matplotlib.pyplot as plt
+
+    from lego.experiments.distributions import PROFILE_THRESHOLDS, performance_profile
+
+    t = PROFILE_THRESHOLDS if thresholds is None else thresholds
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for label, scores in profiles.items():
+        ax.plot(t, performance_profile(scores, t), label=label)
+    ax.set_xlabel(f"{metric} threshold t")
+    ax.set_ylabel(f"share of test objects with {metric} > t")
+    ax.set_xlim(t[0], t[-1])
+    ax.set_ylim(0, 1.01)
+    ax.grid(alpha=0.3)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
