@@ -38,6 +38,8 @@ from lego.experiments.intervals import PAPER_TIE, WORDS, Interval  # noqa: F401 
 LABELS = {"iou": "IoU", "fscore": "F-score", "block_coverage": "block coverage"}
 
 
+EVALUATED_ON = ("the development split (the test split of the dataset the models were trained on, read while the "
+                "recipe was chosen)")  # what the run folders' per-object files score; the confirmation set is another
 CHOSEN = "val"  # the key of the verdict at each model's own tau, chosen on the val split (robustness)
 RELATIVE = "fscore_relative"  # per-object F over its ceiling, added to the frames (robustness.relative_fscore)
 
@@ -342,7 +344,8 @@ def markdown(table, family: Family | None = None) -> str:
     seeds = sorted({len(g.runs) for g in table.groups.values() if g.runs})
     lines.append(f"Seeds per setting: {', '.join(map(str, seeds)) or 'none finished yet'}. "
                  "Each difference is against the paper's choice, "
-                 f"{ABLATIONS[table.ablation].label(abl.reference)}, on the same test objects and seeds, with its 95% "
+                 f"{ABLATIONS[table.ablation].label(abl.reference)}, on the same objects of {EVALUATED_ON} and the same "
+                 "seeds, with its 95% "
                  "stratified-bootstrap interval (objects resampled within their category, and seeds): "
                  "**reproduced** when the interval excludes zero with the paper's sign, **contradicted** when it "
                  "excludes zero with the other sign (or the paper shows no difference), **undecided** when it "
