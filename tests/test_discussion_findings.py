@@ -122,3 +122,17 @@ def test_profiles_and_their_figure_come_from_the_per_object_files(tmp_path):
     assert lines["vanilla"].get_ydata()[55] == 1.0 and lines["parameter sharing"].get_ydata()[55] == 0.0  # t = 0.55
     figures.save_png(fig, tmp_path / "profile.png")
     assert (tmp_path / "profile.png").stat().st_size > 1000
+
+
+def test_collect_draws_each_tables_profile_and_links_it(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.5, "0.5": 0.5}, None)
+    written = collect.collect(results, preset="tiny", only=["weight_sharing"])["weight_sharing"]
+    assert written["png_profile"] == results / "figures" / "weight_sharing_profile.png" and written["png_profile"].is_file()
+    assert "![performance profile](figures/weight_sharing_profile.png)" in written["md"].read_text()
+    assert "Holm–Bonferroni over the family of all" in written["md"].read_text()

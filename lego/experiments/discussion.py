@@ -162,9 +162,10 @@ def profiles(table, views: int, metric: str = "iou") -> dict[str, "np.ndarray"]:
     for s in (x for x in table.series if x.kind == "ours"):
         group = groups.get(s.setting)
         frames = per_object_by_seed(table, group) if group is not None and group.runs else None
-        if frames:
-            out[s.label] = np.concatenate([f.loc[f["views"] == views, metric].to_numpy(dtype=float)
-                                           for f in frames.values()])
+        scores = np.concatenate([f.loc[f["views"] == views, metric].to_numpy(dtype=float)
+                                 for f in frames.values()]) if frames else np.zeros(0)
+        if scores.size:
+            out[s.label] = scores
     return out
 
 

@@ -98,6 +98,8 @@ def to_markdown(t, family=None) -> str:
     lines += [f"![{t.title}](figures/{t.ablation}.png)", ""]
     if t.ablation == "main_results":
         lines += ["![per category](figures/main_results_categories.png)", ""]
+    if discussion.profiles(t, max(ABLATIONS[t.ablation].compare_views)):  # collect draws it from the same files
+        lines += [f"![performance profile](figures/{t.ablation}_profile.png)", ""]
     return "\n".join(lines)
 
 
