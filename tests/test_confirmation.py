@@ -73,3 +73,53 @@ def test_confirmation_refuses_its_own_settings_from_the_command_line(tmp_path, c
     assert code == 2
     assert_one_line(err, "--confirmation", "--seed")
     assert not (tmp_path / "x").exists()
+
+
+def test_confirm_scores_every_runs_own_model_and_discusses_the_confirmation_set(confirmation, tmp_path, capsys):
+    """Two weight-sharing settings x 2 seeds, each run with its own (untrained, different) tiny model in the models
+    cache: `confirm` scores each on the confirmation set beside its run folder, once, and writes the discussion."""
+    from lego.base import atomic
+    from lego.experiments import confirmation as confirm
+    from lego.experiments import plan
+
+    results, models = tmp_path / "results", tmp_path / "models"
+    cfg = resolve("tiny")
+    for seed in (0, 1):
+        for shared in (False, True):
+            ident = plan.run_identity("weight_sharing", PRESET="tiny", DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,4",
+                                      MAX_STEPS=-1, SHARE_LAYERS=shared)
+            key = f"m-test-{seed}-{int(shared)}"
+            torch.manual_seed(10 * seed + shared)
+            save_model(models / key / "model.pt", build_model(cfg).eval(), cfg, preset="tiny", commit="abc")
+            overall = {k: {"iou": 0.5, "fscore": 0.3, "n": 13} for k in ("1", "4")}
+            atomic.write_json(results / "weight_sharing" / ident["run_id"] / "metrics.json",
+                              {**ident, "preset": "tiny", "seed": seed, "views": [1, 4], "overall": overall,
+                               "per_category": {}, "baselines": {}, "extra": {}, "threshold": 0.3,
+                               "model": {"key": key}, "finished": "2026-01-01"})
+    argv = ("confirm", "--data", confirmation, "--results", results, "--models", models, "--preset", "tiny")
+    code, err, out = run(capsys, *argv)
+    assert code == 0, err
+    assert out.count(": scored on 13 objects") == 4
+    folders = confirm.run_folders(results)
+    for folder in folders:
+        done = json.loads((folder / confirm.FOLDER / confirm.DONE_FILE).read_text())
+        assert done["data_fingerprint"] == data_fingerprint(confirmation) and done["views"] == [1, 4]
+        frame = pd.read_csv(folder / confirm.FOLDER / "per_object.csv.gz")
+        assert len(frame) == 13 * 2 and frame["fscore_ceiling"].between(0, 1).all()
+    text = (results / "confirmation.md").read_text()
+    assert "the confirmation test set (the same generator drawn with another dataset seed" in text
+    assert "(95% interval, 2 seeds × 13 paired objects)" in text and "Holm–Bonferroni" in text
+    assert "category prior" not in text  # the prior's baselines are of the development data
+    code, _, out = run(capsys, *argv)  # done is its output: nothing is scored twice
+    assert code == 0 and out.count("already scored") == 4
+
+
+def test_confirm_names_a_run_whose_model_is_missing(confirmation, tmp_path, capsys):
+    from lego.base import atomic
+
+    atomic.write_json(tmp_path / "results" / "weight_sharing" / "r" / "metrics.json",
+                      {"ablation": "weight_sharing", "views": [1], "model": {"key": "m-gone"}, "overall": {}})
+    code, err, _ = run(capsys, "confirm", "--data", confirmation, "--results", tmp_path / "results",
+                       "--models", tmp_path / "models")
+    assert code == 1
+    assert_one_line(err, "m-gone", "model.pt", "--models")

@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "lego.commands.stem",
     "lego.commands.job",
     "lego.commands.patches",
+    "lego.commands.confirm",
 )
 
 

@@ -38,8 +38,12 @@ from lego.experiments.intervals import PAPER_TIE, WORDS, Interval  # noqa: F401 
 LABELS = {"iou": "IoU", "fscore": "F-score", "block_coverage": "block coverage"}
 
 
-EVALUATED_ON = ("the development split (the test split of the dataset the models were trained on, read while the "
-                "recipe was chosen)")  # what the run folders' per-object files score; the confirmation set is another
+EVALUATED_ON = {  # what the per-object files of an evaluation score (None: the run folder's own)
+    None: "the development split (the test split of the dataset the models were trained on, read while the recipe "
+          "was chosen)",
+    "confirmation": "the confirmation test set (the same generator drawn with another dataset seed: objects no "
+                    "choice has seen)",
+}
 CHOSEN = "val"  # the key of the verdict at each model's own tau, chosen on the val split (robustness)
 RELATIVE = "fscore_relative"  # per-object F over its ceiling, added to the frames (robustness.relative_fscore)
 
@@ -120,9 +124,9 @@ def adjusted(comps: list[Comparison], method: str = "holm") -> list[Comparison]:
     return out
 
 
-def family_of(tables, method: str = "holm") -> Family:
+def family_of(tables, method: str = "holm", evaluation: str | None = None) -> Family:
     """Every comparison of `tables` (one per ablation), adjusted as one family: the paper's claims tested here."""
-    comps = [(t.ablation, comparisons(t)) for t in tables]
+    comps = [(t.ablation, comparisons(t, evaluation)) for t in tables]
     flat = adjusted([c for _, cs in comps for c in cs], method)
     out, start = {}, 0
     for name, cs in comps:
@@ -138,13 +142,16 @@ def _per_object(run_dir: str, mtime_ns: int):
     return read_per_object(run_dir)
 
 
-def per_object_by_seed(table, group) -> dict[int, "pd.DataFrame"] | None:  # noqa: F821
-    """{seed: per-object frame} of a group's runs, or None when the table has no folder or a run kept none."""
+def per_object_by_seed(table, group, evaluation: str | None = None) -> dict[int, "pd.DataFrame"] | None:  # noqa: F821
+    """{seed: per-object frame} of a group's runs, or None when the table has no folder or a run kept none; with
+    `evaluation` the frames of that subfolder of each run folder (e.g. "confirmation",
+    `lego.experiments.confirmation`), else the run's own (the development split)."""
     if table.results_dir is None:
         return None
     frames = {}
     for run in group.runs:
         folder = Path(table.results_dir) / table.ablation / run["run_id"]
+        folder = folder / evaluation if evaluation else folder
         path = folder / "per_object.csv.gz"
         frame = _per_object(str(folder), path.stat().st_mtime_ns) if path.is_file() else None
         if frame is None:
@@ -153,7 +160,7 @@ def per_object_by_seed(table, group) -> dict[int, "pd.DataFrame"] | None:  # noq
     return frames
 
 
-def profiles(table, views: int, metric: str = "iou") -> dict[str, "np.ndarray"]:
+def profiles(table, views: int, metric: str = "iou", evaluation: str | None = None) -> dict[str, "np.ndarray"]:
     """{setting label: its per-object `metric` at `views` over all its seeds, (seeds * objects,)} of every setting
     with per-object files: the input of `lego.experiments.figures.profile_figure`."""
     abl = ABLATIONS[table.ablation]
@@ -161,7 +168,7 @@ def profiles(table, views: int, metric: str = "iou") -> dict[str, "np.ndarray"]:
     out = {}
     for s in (x for x in table.series if x.kind == "ours"):
         group = groups.get(s.setting)
-        frames = per_object_by_seed(table, group) if group is not None and group.runs else None
+        frames = per_object_by_seed(table, group, evaluation) if group is not None and group.runs else None
         scores = np.concatenate([f.loc[f["views"] == views, metric].to_numpy(dtype=float)
                                  for f in frames.values()]) if frames else np.zeros(0)
         if scores.size:
@@ -223,7 +230,7 @@ def _measured(frames, ref_frames, metric: str, views: int, paper: float | None) 
     return out
 
 
-def comparisons(table) -> list[Comparison]:
+def comparisons(table, evaluation: str | None = None) -> list[Comparison]:
     """Every setting against the reference setting, at each comparison view count, for IoU and F-score."""
     abl = ABLATIONS[table.ablation]
     ours = {s.setting: s for s in table.series if s.kind == "ours"}
@@ -232,14 +239,14 @@ def comparisons(table) -> list[Comparison]:
     out = []
     if ref is None:
         return out
-    ref_frames = per_object_by_seed(table, groups[ref.setting])
+    ref_frames = per_object_by_seed(table, groups[ref.setting], evaluation)
     if ref_frames is not None:
         ref_frames = _with_derived_columns(ref_frames, groups[ref.setting].runs)
     for value in abl.values:
         s = ours.get(abl.setting(value))
         if s is None or s is ref:
             continue
-        frames = per_object_by_seed(table, groups[s.setting])
+        frames = per_object_by_seed(table, groups[s.setting], evaluation)
         if frames is not None:
             frames = _with_derived_columns(frames, groups[s.setting].runs)
         for metric in ("iou", "fscore"):
@@ -310,12 +317,12 @@ def missing_settings(table) -> list[str]:
             and not any(c.mean is not None for row in s.cells.values() for c in row.values())]
 
 
-def ceiling_line(table) -> str | None:
+def ceiling_line(table, evaluation: str | None = None) -> str | None:
     """The F-score ceiling of the table's test objects (F of each ground truth against itself), by category, from
     the reference setting's per-object file (the ceiling does not depend on the model); None without one."""
     abl = ABLATIONS[table.ablation]
     group = table.groups.get(abl.reference)
-    frames = per_object_by_seed(table, group) if group is not None and group.runs else None
+    frames = per_object_by_seed(table, group, evaluation) if group is not None and group.runs else None
     if not frames:
         return None
     f = next(iter(frames.values()))
@@ -330,22 +337,25 @@ def ceiling_line(table) -> str | None:
             "this ceiling, so each F-score comparison also gives the difference of F over it.")
 
 
-def markdown(table, family: Family | None = None) -> str:
+def markdown(table, family: Family | None = None, evaluation: str | None = None) -> str:
     """The discussion of one table (`lego.experiments.collect.build_table`) as markdown; its comparisons adjusted
-    within `family` (`family_of` over all the tables collected together), or within this table alone."""
+    within `family` (`family_of` over all the tables collected together, of the same `evaluation`), or within this
+    table alone. `evaluation`: whose per-object files (`per_object_by_seed`); the category prior is compared on
+    the run folders' own evaluation only (its baselines are of that dataset)."""
     abl = ABLATIONS[table.ablation]
     if family is not None and table.ablation in family.comparisons:
         comps, m = family.comparisons[table.ablation], family.size
         scope = f"over the family of all {m} comparisons of the tables collected together"
     else:
-        comps = adjusted(comparisons(table))
+        comps = adjusted(comparisons(table, evaluation))
         m = sum(c.adjusted_p is not None for c in comps)
         scope = f"over this table's {m} comparisons"
     lines = [f"### What this sweep shows: {abl.title.lower()}", ""]
     seeds = sorted({len(g.runs) for g in table.groups.values() if g.runs})
     lines.append(f"Seeds per setting: {', '.join(map(str, seeds)) or 'none finished yet'}. "
                  "Each difference is against the paper's choice, "
-                 f"{ABLATIONS[table.ablation].label(abl.reference)}, on the same objects of {EVALUATED_ON} and the same "
+                 f"{ABLATIONS[table.ablation].label(abl.reference)}, on the same objects of "
+                 f"{EVALUATED_ON.get(evaluation, f'the {evaluation} evaluation')} and the same "
                  "seeds, with its 95% "
                  "stratified-bootstrap interval (objects resampled within their category, and seeds): "
                  "**reproduced** when the interval excludes zero with the paper's sign, **contradicted** when it "
@@ -378,12 +388,12 @@ def markdown(table, family: Family | None = None) -> str:
                           "(**fragile**).")
         lines.append("")
         lines += [f"- {c.sentence()}" for c in comps]
-        ceiling = ceiling_line(table)
+        ceiling = ceiling_line(table, evaluation)
         if ceiling:
             lines += ["", ceiling]
     else:
         lines.append("Not enough finished settings to compare yet (the reference setting and one other are needed).")
-    prior = prior_lines(table)
+    prior = prior_lines(table) if evaluation is None else []
     if prior:
         lines += ["", "Against the per-category mean grid (the category prior, IoU; the paired difference and its 95% "
                       "interval: above or below when the interval excludes zero):", *prior]
