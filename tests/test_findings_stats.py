@@ -149,3 +149,18 @@ def test_chosen_threshold_is_the_best_on_val_with_ties_near_the_papers():
 def test_relative_fscore():
     assert robustness.relative_fscore(0.3, 0.6) == pytest.approx(0.5)
     assert np.isnan(robustness.relative_fscore(0.3, 0.0)) and np.isnan(robustness.relative_fscore(0.3, None))
+
+
+def test_spread_sources_names_where_the_spread_comes_from():
+    rng = np.random.default_rng(5)
+    strata = np.array(["a"] * 100)
+    seeds_differ = np.array([[0.05], [-0.05], [0.0]]) + rng.normal(0, 0.001, size=(3, 100))  # objects agree
+    s = intervals.spread_sources(seeds_differ, strata, n=2000)
+    assert s["seeds"] > 100 * s["objects"] and s["total"] == pytest.approx(s["seeds"] + s["objects"], rel=0.15)
+    objects_differ = np.tile(rng.normal(0, 0.1, size=100), (3, 1))  # every seed the same per-object differences
+    s = intervals.spread_sources(objects_differ, strata, n=2000)
+    assert s["seeds"] == pytest.approx(0.0, abs=1e-15) and s["objects"] > 0
+    # the default replicates are unchanged by the option: the same draws as before it existed
+    d = rng.normal(0, 0.1, size=(3, 100))
+    assert np.array_equal(intervals.bootstrap_replicates(d, strata, n=50),
+                          intervals.bootstrap_replicates(d, strata, n=50, resample=intervals.SOURCES))

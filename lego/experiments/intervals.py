@@ -88,21 +88,39 @@ def paired_differences(setting: Mapping[int, "pd.DataFrame"], reference: Mapping
     return d.to_numpy().T, category.to_numpy()
 
 
+SOURCES = ("seeds", "objects")  # what a replicate resamples
+
+
 def bootstrap_replicates(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP,
-                         seed: int = BOOTSTRAP_SEED) -> np.ndarray:
+                         seed: int = BOOTSTRAP_SEED, resample: tuple[str, ...] = SOURCES) -> np.ndarray:
     """d (seeds, objects), strata (objects,) -> the mean of d in each of n replicates (n,), each drawing the
-    seeds with replacement and, within each stratum, the objects (module docstring). d must not be empty."""
+    seeds with replacement and, within each stratum, the objects (module docstring); a source left out of
+    `resample` is kept as it is (`spread_sources`). d must not be empty."""
     n_seeds, n_objects = d.shape
     rng = np.random.default_rng(seed)
-    weights = np.zeros((n, n_objects))  # (replicates, objects): how often each object is drawn
+    weights = np.zeros((n, n_objects)) if "objects" in resample else np.ones((n, n_objects))  # (replicates, objects)
     rows = np.arange(n)[:, None]
-    for value in np.unique(strata):
+    for value in np.unique(strata) if "objects" in resample else ():
         members = np.flatnonzero(strata == value)
         draws = members[rng.integers(0, len(members), size=(n, len(members)))]  # (replicates, members)
         np.add.at(weights, (rows, draws), 1.0)
     per_seed = weights @ d.T / n_objects  # (replicates, seeds): each seed's object mean in each replicate
-    seed_draws = rng.integers(0, n_seeds, size=(n, n_seeds))  # (replicates, seeds)
+    seed_draws = (rng.integers(0, n_seeds, size=(n, n_seeds)) if "seeds" in resample
+                  else np.broadcast_to(np.arange(n_seeds), (n, n_seeds)))  # (replicates, seeds)
     return np.take_along_axis(per_seed, seed_draws, axis=1).mean(axis=1)  # (replicates,)
+
+
+def spread_sources(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP, seed: int = BOOTSTRAP_SEED
+                   ) -> dict[str, float]:
+    """How much of the interval's spread each source contributes: the variance of the replicates when only the
+    seeds are resampled, when only the objects are, and when both are ("total"). {"seeds", "objects", "total"}.
+    The total exceeds the sum of the two: a replicate that draws a seed twice averages each object over fewer
+    distinct seeds. The source with the larger share is the one more of would narrow the interval. A second draw
+    of the dataset would be a third source, resampled the same way."""
+    out = {source: float(np.var(bootstrap_replicates(d, strata, n=n, seed=seed, resample=(source,))))
+           for source in SOURCES}
+    out["total"] = float(np.var(bootstrap_replicates(d, strata, n=n, seed=seed)))
+    return out
 
 
 def bootstrap_p_value(replicates: np.ndarray) -> float:
