@@ -123,3 +123,10 @@ def test_confirm_names_a_run_whose_model_is_missing(confirmation, tmp_path, caps
                        "--models", tmp_path / "models")
     assert code == 1
     assert_one_line(err, "m-gone", "model.pt", "--models")
+
+
+def test_confirm_refuses_a_results_folder_without_runs(confirmation, tmp_path, capsys):
+    code, err, _ = run(capsys, "confirm", "--data", confirmation, "--results", tmp_path)
+    assert code == 2
+    assert_one_line(err, "--results", "no finished run folders")
+    assert not (tmp_path / "confirmation.md").exists()

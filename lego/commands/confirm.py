@@ -21,6 +21,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from lego.base.atomic import write_text
+    from lego.base.errors import UsageError
     from lego.base.paths import project_path
     from lego.commands.preflight import check_device
     from lego.data.layout import check_data_root, check_split_lists
@@ -31,6 +32,9 @@ def run(args) -> int:
     check_split_lists(args.data)
     only = None if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
     folders = confirmation.run_folders(args.results, only)
+    if not folders:
+        raise UsageError(f"--results {args.results}: no finished run folders (<ablation>/<run>/metrics.json)"
+                         f"{' of ' + ', '.join(only) if only else ''}; expected the results of a sweep")
     for i, folder in enumerate(folders, 1):
         done = confirmation.evaluate_run(folder, args.data, args.models, device=args.device)
         print(f"[{i}/{len(folders)}] {folder.parent.name}/{folder.name}: "
