@@ -148,10 +148,10 @@ def test_random_bytes_checkpoint_is_not_a_lego_checkpoint(capsys, data, tmp_path
     junk.write_bytes(np.random.default_rng(0).bytes(4096))
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(Path(ckpt).read_bytes()[:2000])
-    for path in (junk, truncated):
+    for path, what in ((junk, "not a lego checkpoint"), (truncated, "truncated or corrupt")):
         code, err, _ = run(capsys, "eval", "--ckpt", path, "--data", data, "--out", tmp_path / "r.json")
         assert code == 1
-        assert_one_line(err, str(path), "not a lego checkpoint")
+        assert_one_line(err, str(path), what)
         assert "weights_only" not in err[0]
 
 

@@ -89,6 +89,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"python -m lego {args.command}: interrupted", file=sys.stderr)
         return 130
+    except (ImportError, MemoryError) as err:  # e.g. torch's libraries under `ulimit -v`: one line, not 17
+        print(f"python -m lego {args.command}: error: {startup_failure(err)}", file=sys.stderr)
+        return 1
+
+
+def startup_failure(err: ImportError | MemoryError) -> str:
+    """One line for a library that could not be loaded or memory that could not be had."""
+    text = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+    if isinstance(err, MemoryError) or "map segment" in text or "cannot allocate memory" in text.lower():
+        return (f"out of memory while loading ({text}); expected more memory or address space for this process "
+                "(torch alone maps a few GB: check `ulimit -v` and the job's memory limit)")
+    return f"cannot import {err.name or 'a module'} ({text}); expected the project's environment (`make test` installs it)"
 
 
 if __name__ == "__main__":

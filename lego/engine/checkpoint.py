@@ -52,25 +52,53 @@ def save_model(path: str | os.PathLike, model: torch.nn.Module, cfg: LegoConfig,
     return torch_save(payload, path)
 
 
+class CheckpointError(DataError):
+    """A checkpoint file that cannot be used: `path`, and `why` (what is wrong with it, without the path). Its
+    message is "PATH: WHY; EXPECTED"; a caller that knows how to remake the file (`lego.jobs.model_cache`) says so
+    instead of EXPECTED."""
+
+    def __init__(self, path: Path, why: str, expected: str):
+        super().__init__(f"{path}: {why}; {expected}")
+        self.path, self.why = path, why
+
+
+_EXPECTED = "expected a model.pt or .ckpt written by `python -m lego train`"
+
+
+def load_quietly(path: Path, **kwargs) -> Any:
+    """`torch.load(path, map_location="cpu", **kwargs)` without torch's warning about a plain pickle's protocol
+    (which comes before the error such a file raises); a file this process may not read is a CheckpointError
+    that says so, not a "corrupt" file."""
+    try:
+        handle = open(path, "rb")  # noqa: SIM115 - closed below; torch.load reads from it
+    except OSError as err:
+        raise CheckpointError(path, f"cannot be read ({err.strerror or type(err).__name__})",
+                              "expected a file this user may read (check its permissions and owner)") from None
+    with handle, warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Detected pickle protocol")
+        return torch.load(handle, map_location="cpu", **kwargs)
+
+
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """-> {"config": dict, "state_dict": {...}, "preset": str, "git_commit": str, ...}, from our format or a
-    Lightning checkpoint of LitLegoFormer. Always `weights_only=True`; a bad file is a one-line DataError."""
+    Lightning checkpoint of LitLegoFormer. Always `weights_only=True`; a bad file is a one-line DataError
+    (a CheckpointError: one that cannot be read, or that is truncated, corrupt or not a PyTorch file)."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: checkpoint not found (expected a model.pt or a Lightning .ckpt file)")
     try:
-        with warnings.catch_warnings():  # a plain pickle warns about its protocol before failing: one line only
-            warnings.filterwarnings("ignore", message="Detected pickle protocol")
-            raw = torch.load(path, map_location="cpu", weights_only=True)
+        raw = load_quietly(path, weights_only=True)
+    except CheckpointError:
+        raise
     except Exception as err:  # unpickling errors come in many types
         # torch's own text may advise weights_only=False, i.e. running the file's code: never pass that on
         first = str(err).strip().split(". ")[0].splitlines()[0][:160] if str(err).strip() else ""
         if isinstance(err, pickle.UnpicklingError) or "weights" in first.lower() or not first:
-            why = "not a PyTorch file of tensors and plain data; lego never unpickles anything else"
+            why = ("not a lego checkpoint (not a PyTorch file of tensors and plain data; lego never unpickles "
+                   "anything else)")
         else:
-            why = f"{first}; truncated or corrupt?"
-        raise DataError(f"{path}: not a lego checkpoint ({why}); expected a model.pt or .ckpt written by "
-                        "`python -m lego train`") from None
+            why = f"truncated or corrupt ({first})"
+        raise CheckpointError(path, why, _EXPECTED) from None
     if not isinstance(raw, dict):
         raise DataError(f"{path}: checkpoint holds a {type(raw).__name__}, expected a dict with config and state_dict")
     if "hyper_parameters" in raw and "config" in raw.get("hyper_parameters", {}):  # Lightning checkpoint

@@ -43,6 +43,7 @@ import torch.nn.functional as F
 
 from lego.base.config import LegoConfig, get_preset
 from lego.base.errors import DataError, UsageError
+from lego.engine.checkpoint import CheckpointError, load_quietly
 
 VARIANTS = ("m", "s")
 CHECKPOINT_NAMES = {"m": "legoformer_m.ckpt", "s": "legoformer_s.ckpt"}
@@ -164,14 +165,16 @@ def safe_load(path: str | os.PathLike) -> Any:
         raise DataError(f"{path}: checkpoint not found (expected the public {CHECKPOINT_NAMES['m']} or "
                         f"{CHECKPOINT_NAMES['s']}, see {PUBLIC_REPO} 'Pre-trained models')")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return load_quietly(path, weights_only=True)  # a plain pickle's protocol warning would come first
+    except CheckpointError:  # cannot be read (its permissions): no second try
+        raise
     except pickle.UnpicklingError:
         pass  # a class weights_only refuses (e.g. a Lightning callback): read it restricted instead
     except Exception as err:  # noqa: BLE001 - a damaged file fails in many ways (zip, EOF, unpickling)
         raise DataError(f"{path}: cannot read the checkpoint ({_first_line(err)}); the file is truncated or "
                         "not a PyTorch checkpoint") from None
     try:
-        return torch.load(path, map_location="cpu", pickle_module=_RestrictedPickleModule, weights_only=False)
+        return load_quietly(path, pickle_module=_RestrictedPickleModule, weights_only=False)
     except Exception as err:  # noqa: BLE001 - as above
         raise DataError(f"{path}: cannot read the checkpoint ({_first_line(err)}); the file is truncated or "
                         "not a PyTorch checkpoint") from None

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -174,7 +175,6 @@ def check_dataset(cfg: LegoConfig, root: Path, list_kwargs: dict[str, Any]) -> N
 
     from lego.base.config import device_count
     from lego.data import taxonomy as tx
-    from lego.data.binvox import read_binvox_header
     from lego.data.layout import check_data_root, check_split_lists
     from lego.data.shapenet import check_train_batches, list_objects
 
@@ -196,14 +196,31 @@ def check_dataset(cfg: LegoConfig, root: Path, list_kwargs: dict[str, Any]) -> N
             if getattr(cfg, name) > n:
                 raise UsageError(f"config field {name}={getattr(cfg, name)}: more than the {n} renderings per object "
                                  f"of {root}; expected at most {n}")
-    first = list_objects(root, "train", **list_kwargs)[0]  # check_train_batches: there is one
+    check_voxel_grids(cfg, root, list_objects(root, "train", **list_kwargs))
+
+
+def check_voxel_grids(cfg: LegoConfig, root: Path, objects) -> None:
+    """n_vox equals the voxel grid of the train split (from the headers of its voxel files): a config that differs
+    from every file is a UsageError (expected n_vox = their side); one odd file among files of side n_vox is a
+    DataError naming that file."""
+    from lego.data.binvox import read_binvox_header
+
+    want = (cfg.n_vox,) * 3
+    first = objects[0]  # check_train_batches: there is one
     dims = read_binvox_header(first.voxel).dims
-    if dims != (cfg.n_vox,) * 3:
-        raise UsageError(f"config field n_vox={cfg.n_vox}: the voxel files of {root} hold "
-                         f"{'x'.join(map(str, dims))} grids (e.g. {first.voxel}); expected n_vox={dims[0]}"
-                         if len(set(dims)) == 1 else
-                         f"config field n_vox={cfg.n_vox}: {first.voxel} holds a {'x'.join(map(str, dims))} grid; "
-                         "expected cubic voxel grids of side n_vox")
+    if dims == want:
+        return  # every file's header is checked against n_vox later (check_data), naming the first odd one
+    if len(set(dims)) != 1:
+        raise DataError(f"{first.voxel}: holds a {'x'.join(map(str, dims))} grid; expected cubic voxel grids of "
+                        f"side n_vox={cfg.n_vox}")
+    sides = Counter(read_binvox_header(o.voxel).dims for o in objects)
+    if sides[want]:  # the others agree with the config: the first file is the odd one
+        raise DataError(f"{first.voxel}: holds a {'x'.join(map(str, dims))} grid, unlike the {sides[want]} other "
+                        f"train voxel file(s) of {root} at {cfg.n_vox}^3; expected {'x'.join(map(str, want))} "
+                        f"(config field n_vox={cfg.n_vox})")
+    common = sides.most_common(1)[0][0]
+    raise UsageError(f"config field n_vox={cfg.n_vox}: the voxel files of {root} hold "
+                     f"{'x'.join(map(str, common))} grids (e.g. {first.voxel}); expected n_vox={common[0]}")
 
 
 def check_data(datamodule: Any) -> None:

@@ -20,7 +20,7 @@ from typing import Any, Sequence
 
 from lego.base import atomic
 from lego.base.atomic import file_lock, read_json
-from lego.base.errors import UsageError
+from lego.base.errors import DataError, UsageError
 from lego.compute.fingerprint import BASELINE_CODE, EVAL_CODE, code_fingerprint, data_fingerprint, model_key, short_hash
 from lego.base.paths import project_path
 
@@ -51,7 +51,7 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
     Concurrent callers with the same key wait on the key's file lock while one trains. A training
     interrupted midway (checkpoints/last.ckpt without cache.json) is resumed.
     """
-    from lego.engine.checkpoint import load_model
+    from lego.engine.checkpoint import CheckpointError, checkpoint_info, load_model
     from lego.engine.stem import fit_with_stem
 
     cache = project_path(cache_dir)
@@ -74,10 +74,11 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
                       "train_seconds": round(time.perf_counter() - start, 2),
                       "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
             atomic.write_json(folder / "cache.json", record)
-    model, _ = load_model(folder / "model.pt", cfg)
-    from lego.engine.checkpoint import checkpoint_info
-
-    step = checkpoint_info(folder / "model.pt").get("global_step")
+    try:
+        model, _ = load_model(folder / "model.pt", cfg)
+        step = checkpoint_info(folder / "model.pt").get("global_step")
+    except CheckpointError as err:  # a damaged cached model: say which folder to remove to make it again
+        raise DataError(f"{err.path}: {err.why}; remove {folder} to retrain it") from None
     return model, {"key": key, "path": str(folder / "model.pt"), "reused": reused,
                    "train_seconds": record.get("train_seconds"), "global_step": step}
 
