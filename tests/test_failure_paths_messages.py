@@ -151,3 +151,14 @@ def test_documented_data_check_commands_parse():
         except SystemExit:
             pytest.fail(f"{page.name}: `python -m lego {command}` is refused by the parser")
         assert args.root and not args.root.startswith("-")
+
+
+def test_a_snakemake_option_it_refuses_is_one_line(capsys, data, tmp_path):
+    code, err, _ = run(capsys, "sweep", "--preset", "tiny", "--data", data, "--results", tmp_path / "results",
+                       "--models", tmp_path / "models", "--only", "main_results", "--cores", "1", "--", "--bogus-flag")
+    assert code == 2
+    assert_one_line(err, "--bogus-flag", "Snakemake refused it", "unrecognized arguments")
+    assert not (tmp_path / "results").exists() and not (tmp_path / "models").exists()
+    from lego.commands import snakemake_args
+
+    snakemake_args.check(["--cores", "1", "--forcerun", "model", "--dry-run"], ["--forcerun", "model"])  # accepted

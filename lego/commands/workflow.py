@@ -22,6 +22,7 @@ from typing import Sequence
 
 from lego.base.errors import UsageError
 from lego.base.paths import project_root
+from lego.commands import snakemake_args
 from lego.experiments.plan import Settings
 
 SNAKEFILE = Path("workflow") / "Snakefile"
@@ -77,6 +78,7 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
 
     cmd = snakemake_command(s, cores=cores, executor=executor, dry_run=dry_run, extra=extra,
                             slurm_partition=slurm_partition, slurm_account=slurm_account)
+    snakemake_args.check(cmd[3:], extra)  # after `python -m snakemake`: one line for an option it refuses
     t0 = time.time()
     rc, stopped_by = _run_engine(cmd, env)
     if dry_run or INFORMATIONAL.intersection(extra):  # nothing ran: no run record
