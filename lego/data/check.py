@@ -3,7 +3,8 @@
 One line per problem, each starting with the path it concerns, then a summary line. Checked:
 the taxonomy file (readable, well-formed, no model listed twice), for every listed object its
 rendering folder and voxel folder (taxonomy entries without files), the 24 PNGs (missing,
-unreadable, size 137x137, mode RGBA: the rule training and evaluation apply), rendering_metadata.txt (24 lines of 5 numbers),
+unreadable, size 137x137, mode RGBA, a transparent background: the rules training and evaluation
+apply too, `lego.data.layout.read_rendering`), rendering_metadata.txt (24 lines of 5 numbers),
 renderings.txt (24 lines) and model.binvox (readable, not truncated, 32^3); an empty taxonomy or
 one without any train model is a problem too.
 Exit status 1 if anything is wrong, 0 if clean; a root that is not a dataset is a one-line error.
@@ -22,26 +23,23 @@ SPLITS = ("train", "val", "test")
 
 
 def _check_png(path: Path, size: int) -> list[str]:
-
-    from lego.data.layout import open_image, rendering_mode_problem, rendering_size_problem
+    """The checks `train` and `eval` make of a rendering (`lego.data.layout.read_rendering`), each reported: the
+    mode and size from the header (an image of another size is not decoded), then in full (truncated files, the
+    alpha of the background)."""
+    from lego.data.layout import open_image, rendering_alpha_problem, rendering_mode_problem, rendering_size_problem
 
     if not path.is_file():
         return [f"{path}: rendering missing"]
     try:
         with open_image(str(path)) as im:
-            mode_problem, (w, h) = rendering_mode_problem(path, im), im.size
-            too_large = rendering_size_problem(path, im)
-            if too_large:  # the readers' cap, checked before decoding
-                return [too_large]
+            mode_problem, size_problem = rendering_mode_problem(path, im), rendering_size_problem(path, im, size)
+            if size_problem:  # checked before decoding
+                return [size_problem, *filter(None, [mode_problem])]
             im.load()  # decodes everything: catches truncated files
+            alpha_problem = rendering_alpha_problem(path, im.getextrema()[3][0]) if im.mode == "RGBA" else None
     except Exception as err:  # PIL raises many kinds for corrupt files
         return [f"{path}: unreadable PNG ({type(err).__name__}: {err})"]
-    out = []
-    if (w, h) != (size, size):
-        out.append(f"{path}: image is {w}x{h}, expected {size}x{size}")
-    if mode_problem:  # the same rule as training and evaluation (lego.data.layout.read_rendering)
-        out.append(mode_problem)
-    return out
+    return [p for p in (mode_problem, alpha_problem) if p]
 
 
 def _lines(path: Path) -> list[str] | str:

@@ -36,13 +36,25 @@ def rendering_mode_problem(path: str | os.PathLike, im: Image.Image) -> str | No
             "save them as RGBA PNGs)")
 
 
-def rendering_size_problem(path: str | os.PathLike, im: Image.Image) -> str | None:
-    """Renderings over `lego.data.transforms.MAX_PIXELS` pixels are refused before they are decoded (the cap
-    `predict` applies to its images too)."""
+def rendering_size_problem(path: str | os.PathLike, im: Image.Image, size: int | None = tx.RENDERING_SIZE) -> str | None:
+    """Renderings are `size` x `size` pixels (137, the 3D-R2N2 renderings'; None: any size), never over
+    `lego.data.transforms.MAX_PIXELS` pixels (the cap `predict` applies to its images too); read from the header,
+    before anything is decoded (an 8000x8000 file would take gigabytes)."""
     w, h = im.size
-    if w * h <= T.MAX_PIXELS:
+    if w * h > T.MAX_PIXELS:
+        return f"{path}: image is {w}x{h} pixels, expected at most {T.MAX_SIDE_TEXT} ({T.MAX_PIXELS} pixels)"
+    if size is not None and (w, h) != (size, size):
+        return f"{path}: image is {w}x{h}, expected {size}x{size} (the renderings of the 3D-R2N2 layout)"
+    return None
+
+
+def rendering_alpha_problem(path: str | os.PathLike, alpha_min: int) -> str | None:
+    """A rendering whose every pixel is opaque has no background to replace (alpha 0 marks it): refused, since it
+    would train and test on its own backdrop. `alpha_min`: the smallest alpha value of the decoded image."""
+    if alpha_min < 255:
         return None
-    return f"{path}: image is {w}x{h} pixels, expected at most {T.MAX_SIDE_TEXT} ({T.MAX_PIXELS} pixels)"
+    return (f"{path}: every pixel is opaque (alpha 255), expected a transparent background (alpha 0 marks it; "
+            "save the renderings with their alpha channel)")
 
 
 @contextlib.contextmanager
@@ -56,36 +68,42 @@ def open_image(path: str):
             yield im
 
 
-def rendering_header_problem(path: str | os.PathLike) -> str | None:
-    """What is wrong with a rendering that its header shows (missing, unreadable, not RGBA, too many pixels),
-    or None; reads the header only (`read_rendering` decodes)."""
+def rendering_header_problem(path: str | os.PathLike, size: int | None = tx.RENDERING_SIZE) -> str | None:
+    """What is wrong with a rendering that its header shows (missing, unreadable, not RGBA, not `size` x `size`
+    pixels, too many pixels), or None; reads the header only (`read_rendering` decodes, and checks the alpha)."""
     path = str(path)
     try:
         with open_image(path) as im:
-            return rendering_mode_problem(path, im) or rendering_size_problem(path, im)
+            return rendering_mode_problem(path, im) or rendering_size_problem(path, im, size)
     except FileNotFoundError:
         return f"{path}: rendering missing"
     except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
         return f"{path}: unreadable PNG ({err})"
 
 
-def read_rendering(path: str | os.PathLike) -> torch.Tensor:
-    """A rendering as uint8 (4, H, W) RGBA; any other mode is refused (`rendering_mode_problem`), as is one over
-    MAX_PIXELS pixels. DataError names the file."""
+def read_rendering(path: str | os.PathLike, size: int | None = tx.RENDERING_SIZE) -> torch.Tensor:
+    """A rendering as uint8 (4, H, W) RGBA: the checks of `data check` (`rendering_mode_problem`,
+    `rendering_size_problem` from the header, before decoding; then `rendering_alpha_problem`) each refuse it
+    with a DataError naming the file."""
     path = str(path)
     try:
         with open_image(path) as im:
-            problem = rendering_mode_problem(path, im) or rendering_size_problem(path, im)
+            problem = rendering_mode_problem(path, im) or rendering_size_problem(path, im, size)
             if problem:
                 raise DataError(problem)
             im.load()
-            arr = np.asarray(im)
+            arr = np.asarray(im)  # (H, W, 4)
     except DataError:
         raise
     except FileNotFoundError:
         raise DataError(f"{path}: rendering missing") from None
     except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
         raise DataError(f"{path}: unreadable PNG ({err})") from None
+    alpha = arr[..., 3]  # (H, W)
+    top = int(alpha[0].min())  # the top row is background in a rendering: a microsecond, where the whole takes 40
+    problem = rendering_alpha_problem(path, top if top < 255 else int(alpha.min()))
+    if problem:
+        raise DataError(problem)
     return torch.from_numpy(arr.copy()).permute(2, 0, 1)  # (4, H, W)
 
 
