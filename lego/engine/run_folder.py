@@ -21,13 +21,16 @@ through here first. The checks, none of which writes in the run folder:
 Then `RunFolder.locked()` takes RUN_DIR/.lock (fcntl.flock, exclusive, never waiting: a second `train` of the
 same folder is refused, `Busy`, exit status 1) and checks that the folder still holds what was checked; it is
 held until fit ends. Only inside it does fit remove an old run (--overwrite) and write config.json. The
-kernel releases the lock when its holder dies, so a killed run never leaves a stale lock.
+kernel releases the lock when its holder dies, so a killed run never leaves a stale lock. A write that finds no
+room (`lego.base.errors.WriteError`: a full disk, a quota) removes the files of a new run, so the same command
+works once there is room; a resumed run keeps its last.ckpt, whole (each write is atomic), to resume again.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +38,7 @@ from typing import Any
 
 from lego.base import atomic
 from lego.base.config import LegoConfig, resumable_fields
-from lego.base.errors import Busy, DataError, UsageError
+from lego.base.errors import Busy, DataError, UsageError, WriteError
 
 RUN_FILES = ("model.pt", "config.json", "metrics.csv", "checkpoints")  # what makes a folder hold a run
 LOCK_FILE = ".lock"
@@ -71,9 +74,24 @@ class RunFolder:
             if _held(self.path) != self.held or _stat(self.last) != self._last_stat:
                 raise UsageError(f"{self.path}: changed while `train` checked it (another process writing it?); "
                                  "expected it to hold what it held a moment ago: run the command again")
-            yield self
+            try:
+                yield self
+            except WriteError:  # no room (a full disk, a quota): the same command must work once there is room
+                if self.resume_step is None:  # a new run: leave nothing of it (a resumed one keeps its whole last.ckpt)
+                    self.remove_run()
+                raise
         finally:
             handle.close()
+
+    def remove_run(self) -> None:
+        """Remove the run's files (`RUN_FILES`) from the folder, e.g. those a new run wrote before it failed; the
+        user's other files and the lock stay."""
+        for name in _held(self.path):
+            target = self.path / name
+            if target.is_dir():
+                shutil.rmtree(target, ignore_errors=True)
+            else:
+                target.unlink(missing_ok=True)
 
 
 def _busy(path: Path) -> Busy:
