@@ -1,6 +1,7 @@
 """The main job on a real SLURM cluster: a one-node SLURM on loopback (scripts/slurm-local.sh, Debian's
 slurmctld, slurmd, slurmdbd, MariaDB, munge), the tiny weight-sharing sweep submitted through Snakemake's
-SLURM executor, a training job cancelled with `scancel` in the middle of its training.
+SLURM executor, a training job cancelled with `scancel` in the middle of its training; and that its daemons listen
+on loopback only (`ss -ltnp`).
 
 Checks: the cancelled training leaves nothing that counts as done (no cache.json, no finished model.pt) and
 the sweep exits non-zero; the next invocation re-runs exactly that job (resuming it) and the sweep then
@@ -41,6 +42,26 @@ def cluster():
     finally:
         stopped = subprocess.run(["bash", str(SCRIPT), "stop"], capture_output=True, text=True, env=env, timeout=300)
         assert stopped.returncode == 0, stopped.stderr
+
+
+def listening(names=("slurmctld", "slurmd", "slurmdbd")) -> dict[str, list[str]]:
+    """{daemon: the local addresses it listens on (TCP)}, from `ss -ltnp`."""
+    out = subprocess.run(["ss", "-Hltnp"], capture_output=True, text=True, timeout=30, check=True).stdout
+    found: dict[str, list[str]] = {name: [] for name in names}
+    for line in out.splitlines():
+        fields = line.split()
+        for name in names:
+            if f'(("{name}",' in line:
+                found[name].append(fields[3])  # State Recv-Q Send-Q Local-Address:Port Peer ... users:(("name",...
+    return found
+
+
+def test_the_daemons_listen_on_loopback_only(cluster):
+    """Issue 34, item 9: slurmctld, slurmd and slurmdbd on 127.0.0.1 (as MariaDB), never on 0.0.0.0 or [::]."""
+    found = listening()
+    assert all(found.values()), found  # each daemon listens somewhere
+    for name, addresses in found.items():
+        assert all(a.startswith(("127.0.0.1:", "[::1]:")) for a in addresses), (name, addresses)
 
 
 def sweep_argv(data: Path, out: Path, *extra: str) -> list[str]:

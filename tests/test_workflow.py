@@ -10,6 +10,7 @@ recorded while the other runs finish.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -150,3 +151,62 @@ def test_a_failing_report_is_recorded_and_the_others_finish(setup):
     out, _ = again.communicate(timeout=300)
     assert again.returncode == 0, out
     assert len(executions(setup["models"])) == 3
+
+
+def _named(family: list[psutil.Process], *words: str, kernel_under: bool = False) -> psutil.Process:
+    """The process whose arguments hold `words` in a row (with a kernel among its descendants)."""
+    for p in family:
+        with contextlib.suppress(psutil.Error):
+            argv = p.cmdline()
+            if any(argv[i:i + len(words)] == list(words) for i in range(len(argv))):
+                if not kernel_under or any("ipykernel" in " ".join(c.cmdline()) for c in p.children(recursive=True)):
+                    return p
+    raise AssertionError(f"no process with {words} in {[p.cmdline() for p in family]}")
+
+
+@pytest.mark.parametrize("target", ["front", "snakemake", "job"])
+def test_a_sigkill_of_any_process_of_the_sweep_ends_what_it_started(setup, target):
+    """Issue 34, item 6: SIGKILL runs no handler, yet nothing outlives the process that started it: Snakemake dies
+    with the front, the jobs with Snakemake (or the front), papermill with its job and the kernel with papermill,
+    within seconds, and nothing counts as done. (A job's own death is a failed job: the sweep goes on.)"""
+    proc = setup["start"]()
+    worker_pid = setup["models"] / "worker.pid"
+    wait_for(worker_pid.is_file, 180, "a report's notebook to start its worker process")
+    family = [psutil.Process(proc.pid), *psutil.Process(proc.pid).children(recursive=True)]
+    victim = {"front": psutil.Process(proc.pid), "snakemake": _named(family, "-m", "snakemake"),
+              "job": _named(family, "-m", "lego", "job", "report", kernel_under=True)}[target]
+    under = victim.children(recursive=True)
+    assert any("ipykernel" in " ".join(p.cmdline()) for p in under), [p.cmdline() for p in under]
+    victim.kill()
+    if target == "front":
+        proc.wait(timeout=10)
+    watched = under if target == "job" else [p for p in family if p.pid != proc.pid]  # the front: the test's child
+    try:
+        wait_for(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in watched), 30,
+                 f"every process under the {target} to end after its SIGKILL")
+    except AssertionError:
+        alive = [p.cmdline() for p in watched if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+        raise AssertionError(f"alive after a SIGKILL of the {target}: {alive}") from None
+    stopped = Path(executions(setup["models"])[0])
+    assert not (stopped / "metrics.json").exists()
+    if target == "snakemake":  # its locks stay behind; no sweep of the folder is alive, so the next one goes on
+        again = setup["start"](seconds=1)
+        out, _ = again.communicate(timeout=300)
+        assert again.returncode == 0, out
+        assert "removed" in out and "a lock that a stopped sweep of this folder left" in out, out
+
+
+def test_a_second_sweep_of_the_folder_is_one_line_naming_the_running_one(setup):
+    """Issue 34, item 7: not Snakemake's LockException advising --unlock; the running sweep's record is untouched."""
+    proc = setup["start"]()
+    wait_for((setup["models"] / "worker.pid").is_file, 180, "a report's notebook to start")
+    record = setup["results"] / "RUN_RECORD.md"
+    record.write_text("the running sweep's record\n")
+    second = setup["start"](seconds=1)
+    out, _ = second.communicate(timeout=120)
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert second.returncode == 1, out
+    assert len(lines) == 1 and f"pid {proc.pid}, running" in lines[0] and f"kill -INT {proc.pid}" in lines[0], out
+    assert "LockException" not in out and "--unlock" not in out
+    assert record.read_text() == "the running sweep's record\n"
+    assert proc.poll() is None  # the first one goes on

@@ -22,15 +22,15 @@ import sys
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def die_with_parent(parent_pid: int | None) -> None:
-    """SIGKILL this process when its parent dies (Linux; elsewhere nothing), and exit now if it already has.
-    `parent_pid`: the parent's pid as the parent saw it (os.getpid() there), None to skip the check."""
+def die_with_parent(parent_pid: int | None, signum: int = signal.SIGKILL) -> None:
+    """`signum` (default SIGKILL) to this process when its parent dies (Linux; elsewhere nothing), and exit now if
+    it already has. `parent_pid`: the parent's pid as the parent saw it (os.getpid() there), None to skip the check."""
     if sys.platform.startswith("linux"):
         try:
             import ctypes
 
             libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+            libc.prctl(PR_SET_PDEATHSIG, int(signum), 0, 0, 0)
         except (OSError, AttributeError):  # no libc prctl (a static or unusual build): best effort
             pass
     if parent_pid is not None and os.getppid() != parent_pid:  # the parent died before prctl took effect

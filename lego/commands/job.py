@@ -12,6 +12,8 @@ PLAN-ARGS are the sweep's own (--preset, --data, --results, --models, --stems, -
 
 from __future__ import annotations
 
+from lego.base import processes
+
 
 def add_plan_args(p) -> None:
     from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS
@@ -59,6 +61,7 @@ def run(args) -> int:
     from lego.experiments import tasks as jobs
     from lego.experiments.plan import Plan
 
+    processes.stop_with_sweep()  # a job of a local sweep ends with it, even when the sweep is killed
     if args.kind == "tutorial":
         print(jobs.tutorial(args.target, args.out))
         return 0

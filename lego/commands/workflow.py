@@ -13,6 +13,7 @@ incomplete outputs after a crash, a log per job, submitting to SLURM) is Snakema
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import subprocess
 import sys
@@ -20,9 +21,10 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from lego.base import processes
 from lego.base.errors import UsageError
 from lego.base.paths import project_root
-from lego.commands import snakemake_args
+from lego.commands import snakemake_args, sweep_lock
 from lego.experiments.plan import Settings
 
 SNAKEFILE = Path("workflow") / "Snakefile"
@@ -73,15 +75,22 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
         slurm_partition: str | None = None, slurm_account: str | None = None) -> int:
     """Run the sweep's workflow; afterwards (not after a dry run) write results/RUN_RECORD.{json,md}.
     -> Snakemake's exit status."""
-    from lego.experiments.plan import Plan
-    from lego.experiments.run_record import run_record, write_run_record
-
     cmd = snakemake_command(s, cores=cores, executor=executor, dry_run=dry_run, extra=extra,
                             slurm_partition=slurm_partition, slurm_account=slurm_account)
     snakemake_args.check(cmd[3:], extra)  # after `python -m snakemake`: one line for an option it refuses
+    informational = dry_run or bool(INFORMATIONAL.intersection(extra))
+    with contextlib.nullcontext() if informational else sweep_lock.take(s.results):  # one sweep per results folder
+        return _run_and_record(s, cmd, env, executor=executor, cores=cores, since=since, informational=informational)
+
+
+def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: int | None, since: float | None,
+                    informational: bool) -> int:
+    from lego.experiments.plan import Plan
+    from lego.experiments.run_record import run_record, write_run_record
+
     t0 = time.time()
     rc, stopped_by = _run_engine(cmd, env)
-    if dry_run or INFORMATIONAL.intersection(extra):  # nothing ran: no run record
+    if informational:  # nothing ran: no run record
         return rc
     from lego.base.paths import project_path
 
@@ -96,12 +105,6 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
     return rc
 
 
-def _default_sigint() -> None:
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | None]:
     """Run Snakemake in a process group of its own; a SIGINT or SIGTERM to us is passed on as SIGINT to that
     whole group, as a terminal's Ctrl-C would be: Snakemake stops scheduling and marks the running jobs'
@@ -112,8 +115,9 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | 
     # a session of its own: a terminal's Ctrl-C reaches Snakemake and its jobs once, from us, not twice
     # and SIGINT restored: a sweep started in the background by a script (`cmd &`, nohup) inherits SIGINT ignored,
     # and Snakemake and its jobs would ignore the stop we pass on
-    proc = subprocess.Popen(cmd, cwd=project_root(), env={**os.environ, **(env or {})}, start_new_session=True,
-                            preexec_fn=_default_sigint)
+    # and the engine and its jobs die with us, even by SIGKILL (lego.base.processes)
+    proc = subprocess.Popen(cmd, cwd=project_root(), env={**os.environ, **(env or {}), **processes.front_env()},
+                            start_new_session=True, preexec_fn=functools.partial(processes.engine_preexec, os.getpid()))
     received: list[int] = []
 
     def forward(signum, frame):

@@ -26,6 +26,7 @@ from typing import Any
 
 from lego.base import atomic
 from lego.base.errors import LegoError
+from lego.base.processes import guarded
 from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, tutorial_notebooks
 from lego.base.paths import project_path
 
@@ -192,8 +193,9 @@ def run_child(cmd: list[str], log_path: Path, env: dict[str, str], timeout: floa
     process under it (the kernel, in a session of its own, and the kernel's workers) are stopped first,
     then the job exits with 128 + the signal."""
     with open(log_path, "w") as log_file:
-        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                start_new_session=True)
+        # under a guard (lego.base.processes): papermill, its kernel and their children end when this job dies
+        proc = subprocess.Popen(guarded(cmd), stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=env, start_new_session=True)
 
     def stop(signum, frame):
         terminate_tree(proc)
