@@ -131,6 +131,8 @@ AuthInfo=socket=$MUNGE_SOCK
 CredType=cred/munge
 SlurmctldPort=$CTLD_PORT
 SlurmdPort=$SLURMD_PORT
+# loopback only: each daemon binds its own address (127.0.0.1 above and at NodeName), not every interface
+CommunicationParameters=NoInAddrAny,NoCtldInAddrAny
 StateSaveLocation=$DIR/spool/ctld
 SlurmdSpoolDir=$DIR/spool/d
 SlurmctldPidFile=${PIDFILE[slurmctld]}
@@ -170,6 +172,8 @@ AuthInfo=socket=$MUNGE_SOCK
 DbdHost=localhost
 DbdAddr=127.0.0.1
 DbdPort=$DBD_PORT
+# not every interface: the address this host's name resolves to (127.0.0.1 where /etc/hosts says so)
+CommunicationParameters=NoInAddrAny
 SlurmUser=root
 LogFile=${LOGFILE[slurmdbd]}
 PidFile=${PIDFILE[slurmdbd]}
@@ -296,6 +300,18 @@ wait_ready() {
 
 all_running() { local d; for d in $DAEMONS; do [ -n "$(pid_of "$d")" ] || return 1; done; }
 
+# every TCP socket our slurmctld, slurmd and slurmdbd listen on is on loopback (`ss -ltnp`), else one line and exit 1
+check_loopback() {
+  command -v ss >/dev/null 2>&1 || { say "ss not found: loopback-only listening not checked"; return 0; }
+  local d p wide=""
+  for d in slurmdbd slurmctld slurmd; do
+    p=$(pid_of "$d"); [ -n "$p" ] || continue
+    wide+=$(ss -Hltnp 2>/dev/null | grep -F "pid=$p," | awk -v d="$d" '$4 !~ /^(127\.0\.0\.1|\[::1\]):/ {printf " %s on %s", d, $4}')
+  done
+  [ -z "$wide" ] || fail "listening beyond loopback:$wide (expected 127.0.0.1 only: \`hostname -s\` must resolve to 127.0.0.1 for slurmdbd, see /etc/hosts)"
+  say "listening on loopback only (slurmctld :$CTLD_PORT, slurmd :$SLURMD_PORT, slurmdbd :$DBD_PORT)"
+}
+
 do_start() {
   [ "$(id -u)" = 0 ] || fail "must run as root (SlurmUser=root, daemons, apt-get)"
   mkdir -p "$DIR" && chmod 755 "$DIR" || fail "cannot create $DIR"
@@ -318,6 +334,7 @@ do_start() {
   start_slurmctld
   start_slurmd
   wait_ready
+  check_loopback
   STARTING=0
   say "started in $((SECONDS - t0)) s; use: export SLURM_CONF=$CONF"
   echo "export SLURM_CONF=$CONF"
