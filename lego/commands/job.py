@@ -17,6 +17,7 @@ import argparse
 import os
 from typing import Any
 
+from lego.base import processes
 from lego.base.paths import project_path
 from lego.experiments import experiment_file
 from lego.experiments import tasks as jobs
@@ -83,6 +84,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    processes.stop_with_sweep()  # a job of a local sweep ends with it, even when the sweep is killed
     if args.kind == "tutorial":
         print(jobs.tutorial(args.target, args.out))
         return 0

@@ -21,20 +21,24 @@ through here first. The checks, none of which writes in the run folder:
 Then `RunFolder.locked()` takes RUN_DIR/.lock (fcntl.flock, exclusive, never waiting: a second `train` of the
 same folder is refused, `Busy`, exit status 1) and checks that the folder still holds what was checked; it is
 held until fit ends. Only inside it does fit remove an old run (--overwrite) and write config.json. The
-kernel releases the lock when its holder dies, so a killed run never leaves a stale lock.
+kernel releases the lock when its holder dies, so a killed run never leaves a stale lock. A write that finds no
+room (`lego.base.errors.WriteError`: a full disk, a quota) removes the files of a new run, so the same command
+works once there is room; a resumed run keeps its last.ckpt, whole (each write is atomic), to resume again.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import shutil
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from lego.base import atomic
 from lego.base.config import LegoConfig, resumable_fields
-from lego.base.errors import Busy, DataError, UsageError
+from lego.base.errors import Busy, DataError, UsageError, WriteError
 
 RUN_FILES = ("model.pt", "config.json", "metrics.csv", "checkpoints")  # what makes a folder hold a run
 LOCK_FILE = ".lock"
@@ -70,9 +74,24 @@ class RunFolder:
             if _held(self.path) != self.held or _stat(self.last) != self._last_stat:
                 raise UsageError(f"{self.path}: changed while `train` checked it (another process writing it?); "
                                  "expected it to hold what it held a moment ago: run the command again")
-            yield self
+            try:
+                yield self
+            except WriteError:  # no room (a full disk, a quota): the same command must work once there is room
+                if self.resume_step is None:  # a new run: leave nothing of it (a resumed one keeps its whole last.ckpt)
+                    self.remove_run()
+                raise
         finally:
             handle.close()
+
+    def remove_run(self) -> None:
+        """Remove the run's files (`RUN_FILES`) from the folder, e.g. those a new run wrote before it failed; the
+        user's other files and the lock stay."""
+        for name in _held(self.path):
+            target = self.path / name
+            if target.is_dir():
+                shutil.rmtree(target, ignore_errors=True)
+            else:
+                target.unlink(missing_ok=True)
 
 
 def _busy(path: Path) -> Busy:
@@ -174,7 +193,6 @@ def check_dataset(cfg: LegoConfig, root: Path, list_kwargs: dict[str, Any]) -> N
 
     from lego.base.config import device_count
     from lego.data import taxonomy as tx
-    from lego.data.binvox import read_binvox_header
     from lego.data.layout import check_data_root, check_split_lists
     from lego.data.shapenet import check_train_batches, list_objects
 
@@ -196,14 +214,31 @@ def check_dataset(cfg: LegoConfig, root: Path, list_kwargs: dict[str, Any]) -> N
             if getattr(cfg, name) > n:
                 raise UsageError(f"config field {name}={getattr(cfg, name)}: more than the {n} renderings per object "
                                  f"of {root}; expected at most {n}")
-    first = list_objects(root, "train", **list_kwargs)[0]  # check_train_batches: there is one
+    check_voxel_grids(cfg, root, list_objects(root, "train", **list_kwargs))
+
+
+def check_voxel_grids(cfg: LegoConfig, root: Path, objects) -> None:
+    """n_vox equals the voxel grid of the train split (from the headers of its voxel files): a config that differs
+    from every file is a UsageError (expected n_vox = their side); one odd file among files of side n_vox is a
+    DataError naming that file."""
+    from lego.data.binvox import read_binvox_header
+
+    want = (cfg.n_vox,) * 3
+    first = objects[0]  # check_train_batches: there is one
     dims = read_binvox_header(first.voxel).dims
-    if dims != (cfg.n_vox,) * 3:
-        raise UsageError(f"config field n_vox={cfg.n_vox}: the voxel files of {root} hold "
-                         f"{'x'.join(map(str, dims))} grids (e.g. {first.voxel}); expected n_vox={dims[0]}"
-                         if len(set(dims)) == 1 else
-                         f"config field n_vox={cfg.n_vox}: {first.voxel} holds a {'x'.join(map(str, dims))} grid; "
-                         "expected cubic voxel grids of side n_vox")
+    if dims == want:
+        return  # every file's header is checked against n_vox later (check_data), naming the first odd one
+    if len(set(dims)) != 1:
+        raise DataError(f"{first.voxel}: holds a {'x'.join(map(str, dims))} grid; expected cubic voxel grids of "
+                        f"side n_vox={cfg.n_vox}")
+    sides = Counter(read_binvox_header(o.voxel).dims for o in objects)
+    if sides[want]:  # the others agree with the config: the first file is the odd one
+        raise DataError(f"{first.voxel}: holds a {'x'.join(map(str, dims))} grid, unlike the {sides[want]} other "
+                        f"train voxel file(s) of {root} at {cfg.n_vox}^3; expected {'x'.join(map(str, want))} "
+                        f"(config field n_vox={cfg.n_vox})")
+    common = sides.most_common(1)[0][0]
+    raise UsageError(f"config field n_vox={cfg.n_vox}: the voxel files of {root} hold "
+                     f"{'x'.join(map(str, common))} grids (e.g. {first.voxel}); expected n_vox={common[0]}")
 
 
 def check_data(datamodule: Any) -> None:

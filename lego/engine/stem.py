@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from lego.base.atomic import file_lock
-from lego.base.config import ABLATION_BASE, LegoConfig, model_identity
+from lego.base.config import LegoConfig
 from lego.base.errors import DataError
 from lego.compute.fingerprint import (PRETRAIN_SETUP, data_fingerprint, pretraining_config,  # noqa: F401
                                       short_hash, stem_key)  # (re-exported: the stem's identity, torch-free)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Mapping
 
-from lego.compute.scoring import ROBUSTNESS_THRESHOLDS as THRESHOLDS  # the tau every verdict is checked at
+from lego.compute.scoring import ROBUSTNESS_THRESHOLDS as THRESHOLDS  # noqa: F401 (the tau every verdict is checked at; re-exported)
 
 ROBUST, FRAGILE = "robust", "fragile"
 CEILING_COLUMN = "fscore_ceiling"  # per_object.csv.gz: F-score@1% of the ground truth against itself
