@@ -94,3 +94,21 @@ ablations:
     compare_views: [1]
     row_header: model
     extras: [per_category]
+
+  # The supplementary table at the paper's 4³ patches (512 per object; ours elsewhere use 8³): opt-in, because a 4³
+  # training step costs 7-8x an 8³ one (docs/results.md), about 40 minutes per arm and seed on one core of `small`.
+  # `lego sweep --only decoding_patches` (or `snakemake --config only=decoding_patches`) runs it; its table sits beside
+  # the decoding schemes' in results/decoding_patches.md.
+  decoding_patches:
+    title: "Decoding schemes at the paper's 4³ patches"
+    notebook: notebooks/ablations/decoding_schemes.ipynb
+    enabled: false
+    param: SCHEME
+    field: scheme
+    overrides: {vox_patch: 4}
+    arms:
+      - {value: naive, setting: naive-p4, label: Naive (4³ patches)}
+      - {value: naive_nar, setting: naive_nar-p4, label: Naive-nAR (4³ patches)}
+    paper: {table: comparison_decoding_schemes, model: LegoFormer-M, setting: "scheme={value}"}
+    layout: views_as_rows
+    extras: [inference_cost]

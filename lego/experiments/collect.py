@@ -189,7 +189,7 @@ def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = 
     if not paper:
         raise UsageError(f"{paper_dir}: no paper tables (*.csv); expected the transcribed tables of lego/experiments/paper_tables/")
     written: dict[str, dict[str, Path]] = {}
-    in_tables = [n for n in ABLATIONS if n in names or (results / n).is_dir()]
+    in_tables = [n for n in ABLATIONS if n in names or any((results / n).glob("*/metrics.json"))]
     mds = []
     tables = {name: build_table(name, results, paper, preset) for name in in_tables}
     family = discussion.family_of(tables.values())  # every comparison, adjusted as one family of claims
