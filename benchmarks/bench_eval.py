@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.engine.evaluate import score, volumes_for_views
 from lego.model import build_model
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.engine.datamodules import LegoDataModule
 from lego.data.taxonomy import CATEGORIES
 from lego.model import build_model

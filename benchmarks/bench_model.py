@@ -18,7 +18,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.model import build_model, count_parameters
 
 

@@ -32,7 +32,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_train_speed import interleaved_ms, make_step  # noqa: E402
 
-from lego.base.config import resolve  # noqa: E402
+from lego.base.presets import resolve  # noqa: E402
 from lego.data.datamodule import ViewCountBatchSampler  # noqa: E402
 from lego.engine.datamodules import LegoDataModule  # noqa: E402
 from lego.engine.lit import LitLegoFormer

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.data.datamodule import ViewCountBatchSampler
 from lego.engine.datamodules import LegoDataModule
 from lego.engine.lit import LitLegoFormer

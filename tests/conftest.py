@@ -32,7 +32,7 @@ def data(request, tmp_path_factory):
 def ckpt(tmp_path_factory):
     """An untrained `tiny` model.pt."""
     from lego.engine.checkpoint import save_model
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
     from lego.model import build_model
 
     cfg = resolve("tiny")

@@ -14,7 +14,8 @@ from typing import Any
 
 import torch
 
-from lego.base.config import LegoConfig, resolve
+from lego.base.config import LegoConfig
+from lego.base.presets import resolve
 from lego.compute.fingerprint import model_key
 from lego.engine.evaluate import evaluate
 from lego.engine.stem import ensure_stem, fit_with_stem, stem_key

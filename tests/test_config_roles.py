@@ -11,6 +11,7 @@ import torch
 from PIL import Image
 
 from lego.base import config as C
+from lego.base.presets import resolve
 from lego.engine.checkpoint import load_model, save_model
 from lego.commands.cli import main
 from lego.base.errors import UsageError
@@ -45,7 +46,7 @@ def non_model_fields() -> list[str]:
 
 
 def test_every_field_has_a_role_and_an_override_here():
-    tiny = C.resolve("tiny")
+    tiny = resolve("tiny")
     for f in dataclasses.fields(C.LegoConfig):
         assert f.metadata.get("role") in C.ROLES, f"config field {f.name} declares no role (use _f(default, ROLE))"
     for name in non_model_fields():
@@ -60,19 +61,19 @@ def test_derived_lists():
     assert {"lr", "seed", "n_queries", "precision"} <= set(C.same_model_fields())
     assert {"max_steps", "devices", "num_workers", "val_every_steps"} <= set(C.resumable_fields())
     assert "lr" not in C.resumable_fields()
-    a, b = C.resolve("tiny"), C.resolve("tiny", {"threshold": 0.4, "log_every_steps": 1})
-    assert C.model_identity(a) == C.model_identity(b) != C.model_identity(C.resolve("tiny", {"lr": 0.5}))
+    a, b = resolve("tiny"), resolve("tiny", {"threshold": 0.4, "log_every_steps": 1})
+    assert C.model_identity(a) == C.model_identity(b) != C.model_identity(resolve("tiny", {"lr": 0.5}))
 
 
 def _checkpoint(tmp_path, overrides: dict) -> tuple:
-    cfg = C.resolve("tiny", overrides)
+    cfg = resolve("tiny", overrides)
     torch.manual_seed(0)
     return save_model(tmp_path / "model.pt", build_model(cfg).eval(), cfg, preset="tiny", commit="x"), cfg
 
 
 @pytest.mark.parametrize("name", non_model_fields())
 def test_a_training_only_override_is_accepted_with_and_without_it(name, tmp_path):
-    value = other_value(C.resolve("tiny"), name)
+    value = other_value(resolve("tiny"), name)
     path, cfg = _checkpoint(tmp_path, {name: value})
     _, loaded = load_model(path, "tiny", overrides=[f"{name}={value}"])
     assert getattr(loaded, name) == getattr(cfg, name)

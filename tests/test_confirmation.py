@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 import torch
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.compute.fingerprint import data_fingerprint
 from lego.data import synth, taxonomy
 from lego.engine.checkpoint import save_model

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from data_fixtures import make_r2n2_dataset
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.data.datamodule import ViewCountBatchSampler, make_loader
 from lego.engine.datamodules import LegoDataModule
 from lego.data.shapenet import ShapeNetDataset

@@ -11,7 +11,7 @@ import torch
 from PIL import Image
 
 from lego.engine.checkpoint import load_model, save_model
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.engine.evaluate import evaluate, volumes_for_views, write_results
 from lego.base.views import parse_views
 from lego.model import build_model

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import torch
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.compute.metrics import fscore_one
 from lego.compute.scoring import ROBUSTNESS_THRESHOLDS
 from lego.data import eval_dataset

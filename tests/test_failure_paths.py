@@ -28,7 +28,7 @@ from PIL import Image
 
 from lego.engine.checkpoint import save_model
 from lego.commands.cli import main
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.model import build_model
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]

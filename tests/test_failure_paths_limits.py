@@ -13,7 +13,7 @@ import pytest
 import torch
 from cli_helpers import assert_one_line, run
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
 VGG = ["--set", "backbone=vgg16", "--set", "image_size=64", "--set", "pretrained_backbone=true"]

@@ -20,7 +20,7 @@ from cli_helpers import assert_one_line, run
 from PIL import Image
 
 from lego.base import atomic
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.engine.train import fit
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]

@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from lego.base.config import PRESETS, SCHEMES, LegoConfig, resolve
+from lego.base.config import SCHEMES, LegoConfig
+from lego.base.presets import PRESETS, resolve
 from lego.base.errors import ConfigError
 from lego.model import build_model, compose_volume, count_parameters, part_volumes
 from lego.model.schemes import causal_mask, no_self_mask, patches_to_volume, volume_to_patches
@@ -291,7 +292,7 @@ def test_a_preset_is_not_shared_state():
 
 
 def test_overrides_parse_by_field_type_and_reject_bad_values():
-    from lego.base.config import apply_overrides, get_preset
+    from lego.base.presets import apply_overrides, get_preset
     from lego.base.errors import UsageError
 
     cfg = apply_overrides(get_preset("tiny"), ["n_queries=6", "lr=1", "share_layers=true", "scheme=naive_nar"])

@@ -212,7 +212,7 @@ def _paper_row(setting: str) -> dict:
 
 def test_04_compares_with_the_papers_model_trained_on_as_many_views():
     """04 trains on cfg.train_views views; the paper numbers it quotes must be that row of the training-view table."""
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
 
     train_views = resolve("small").train_views
     row = _paper_row(f"train_views={train_views}")
@@ -229,7 +229,7 @@ def test_04_compares_with_the_papers_model_trained_on_as_many_views():
 
 
 def test_readme_step_counts_are_the_notebooks():
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
 
     rows = {name: line for line in (ROOT / "README.md").read_text().splitlines()
             for name in TUTORIALS if line.startswith(f"| [{name}.ipynb]")}
@@ -251,7 +251,7 @@ def test_tutorials_name_all_four_authors():
 
 
 def test_03_says_where_each_augmentation_comes_from():
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
 
     text = _markdown("03_data")
     assert "Pix2Vox" in text and "public" in text
@@ -260,7 +260,7 @@ def test_03_says_where_each_augmentation_comes_from():
 
 
 def test_step_counts_in_04_and_05_are_the_presets():
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
 
     small, small_s = resolve("small").max_steps, resolve("small-s").max_steps
     assert f"{small:,} steps" in _markdown("04_legoformer_m")
@@ -278,7 +278,7 @@ def test_04_inline_legoformer_is_the_package_beyond_tiny(overrides):
     import torch.nn.functional as F
     from einops import rearrange
 
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
     from lego.compute.losses import mse_loss
     from lego.model import build_model
 

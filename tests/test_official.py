@@ -34,7 +34,7 @@ from torch import nn
 
 from lego.engine.checkpoint import load_model
 from lego.commands.cli import main
-from lego.base.config import get_preset
+from lego.base.presets import get_preset
 from lego.base.errors import ConfigError
 from lego.model.positional import patch_encoding, patch_tokens
 from lego.engine.official import (
@@ -472,7 +472,7 @@ def test_public_views_are_eval_py_random_samples():
 def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     from data_fixtures import make_r2n2_dataset
 
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
     from lego.model import build_model
     from lego.engine.official import evaluate_public
 

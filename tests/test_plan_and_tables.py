@@ -179,7 +179,7 @@ def test_train_or_load_trains_once_and_resumes(fake_data, tmp_path, monkeypatch)
 
 def test_a_tutorial_reuses_the_model_the_sweep_trained(fake_data, tmp_path, monkeypatch):
     """notebook 04's `resolve("small")` is the ablations' shared model: one training serves both."""
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
     from lego.experiments.tutorial import ensure_checkpoint
 
     calls = fake_training(monkeypatch)

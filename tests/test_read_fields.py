@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from data_fixtures import make_r2n2_dataset
-from lego.base.config import LegoConfig, model_identity, read_fields, resolve
+from lego.base.config import LegoConfig, model_identity, read_fields
+from lego.base.presets import resolve
 from lego.engine.train import fit
 
 BASE = {"max_steps": 2, "batch_size": 4, "val_every_steps": 1000, "log_every_steps": 1, "num_workers": 0,

@@ -9,7 +9,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.experiments import recipe
 
 

@@ -12,7 +12,7 @@ from torch.testing import assert_close
 
 from data_fixtures import make_r2n2_dataset
 from lego.engine.checkpoint import load_model
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.data import transforms as T
 from lego.data.shapenet import ShapeNetDataset
 from lego.base.errors import ConfigError, DataError

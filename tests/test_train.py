@@ -9,7 +9,7 @@ import pytest
 import pytorch_lightning as pl
 import torch
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.base.errors import ConfigError
 from lego.engine.lit import LitLegoFormer, lr_factor
 from lego.compute.losses import NonFiniteLossError

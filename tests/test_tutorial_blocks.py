@@ -21,7 +21,7 @@ def _cells(kind: str) -> list[str]:
 
 
 def test_tau_is_lego_configs():
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
 
     tau = resolve("paper-m").threshold
     stated = {float(v) for v in re.findall(r"(?:\\tau|τ)\s*=\s*(0\.\d+)", "\n".join(_cells("markdown")))}

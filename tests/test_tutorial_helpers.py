@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.base.errors import DataError, UsageError
 from lego.data.taxonomy import STAMP_FILE
 from lego.experiments import tutorial

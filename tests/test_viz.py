@@ -381,7 +381,7 @@ def test_voxel_figure_draws_only_the_faces_the_camera_sees():
 
 
 def test_model_outputs_feed_the_figures():
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
     from lego.model import build_model
 
     cfg = resolve("tiny-s", {})

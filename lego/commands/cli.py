@@ -32,7 +32,7 @@ COMMAND_MODULES = (
 
 def add_config_args(parser: argparse.ArgumentParser, *, preset_required: bool = True) -> None:
     """--preset NAME and repeatable --set key=value: the override mechanism every command shares."""
-    from lego.base.config import PRESETS
+    from lego.base.presets import PRESETS
 
     parser.add_argument("--preset", required=preset_required, metavar="NAME",
                         help=f"configuration preset: {', '.join(PRESETS)}")
@@ -58,7 +58,7 @@ def expected_config_from_args(args: argparse.Namespace) -> tuple[str | None, lis
 
 
 def config_from_args(args: argparse.Namespace):
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
 
     return resolve(args.preset, args.overrides)
 

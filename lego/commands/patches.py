@@ -23,7 +23,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from lego.base.errors import UsageError
-    from lego.base.config import PRESETS
+    from lego.base.presets import PRESETS
     from lego.base.views import parse_views
     from lego.experiments import patches
 

@@ -25,7 +25,8 @@ from typing import Any
 import torch
 
 from lego.base.atomic import torch_save
-from lego.base.config import LegoConfig, model_fields, resolve
+from lego.base.config import LegoConfig, model_fields
+from lego.base.presets import resolve
 from lego.base.errors import DataError, UsageError
 
 FORMAT = "lego-model-1"

@@ -41,7 +41,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from lego.base.config import LegoConfig, get_preset
+from lego.base.config import LegoConfig
+from lego.base.presets import get_preset
 from lego.base.errors import DataError, UsageError
 from lego.engine.checkpoint import CheckpointError, load_quietly
 

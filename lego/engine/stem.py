@@ -65,7 +65,8 @@ def state_hash(state: dict[str, torch.Tensor]) -> str:
 def make_command(cfg: LegoConfig, data_root: str | os.PathLike, preset: str) -> str:
     """The command that makes this stem by hand: `python -m lego stem` with `preset` (or "small" when it
     is not a preset's name) and a --set for every field of the pretraining config that differs from it."""
-    from lego.base.config import PRESETS, get_preset, same_model_fields
+    from lego.base.config import same_model_fields
+    from lego.base.presets import PRESETS, get_preset
 
     base_name = preset if preset in PRESETS else "small"
     base = pretraining_config(dataclasses.replace(get_preset(base_name), stem="pretrained", stem_steps=cfg.stem_steps))

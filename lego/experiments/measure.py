@@ -30,7 +30,7 @@ def parameter_counts(cfg) -> dict[str, Any]:
     meta device: no memory, no weights). {"run": {"total", "trainable"}, "paper_m": {...}}."""
     import torch
 
-    from lego.base.config import resolve
+    from lego.base.presets import resolve
     from lego.model import build_model, count_parameters
 
     out = {}

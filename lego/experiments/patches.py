@@ -34,7 +34,7 @@ from typing import Any
 
 from lego.base import atomic
 from lego.base.paths import project_path
-from lego.base.config import apply_overrides
+from lego.base.presets import apply_overrides
 from lego.experiments import intervals
 from lego.experiments.plan import ablation_config, eval_views_for
 

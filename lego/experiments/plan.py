@@ -28,7 +28,8 @@ from lego.data.taxonomy import N_RENDERINGS
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
 from lego.base.atomic import read_json
-from lego.base.config import PRESETS, LegoConfig, resolve
+from lego.base.config import LegoConfig
+from lego.base.presets import PRESETS, resolve
 from lego.base.errors import UsageError
 from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
 from lego.base.paths import project_path

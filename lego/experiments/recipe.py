@@ -12,7 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from lego.base.config import LegoConfig, resolve
+from lego.base.config import LegoConfig
+from lego.base.presets import resolve
 
 # The public code's recipe (github.com/faridyagubbayli/LegoFormer, commit c2173cd), read from:
 #   legoformer/config/base_config.yaml   lr 1e-2, warmup_steps 10000, batch_size 128, 8 + 8 layers, d_model 768,

@@ -3,7 +3,7 @@ traced from the configs (`lego.experiments.recipe.architecture_stages`), so the 
 
 from __future__ import annotations
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.experiments.recipe import architecture_stages
 
 
