@@ -75,6 +75,44 @@ def ema_update(decay: float):
     return update
 
 
+class EmaUpdate:
+    """`averaged.update_parameters(model)` of an `AveragedModel` made with `ema_update(decay)` and use_buffers=True,
+    bit for bit, at less cost per step: the tensor pairs are listed once (AveragedModel lists, detaches and groups
+    them at every call), the float ones updated by one foreach lerp, the integer buffers copied. Parameters that do
+    not train (a frozen stem) are copied at the first update and left alone after it: a lerp between equal values
+    returns them unchanged, so skipping it changes nothing."""
+
+    def __init__(self, averaged: AveragedModel, decay: float):
+        self.averaged, self.decay = averaged, decay
+        self.pairs = None  # (averaged, current) tensor lists, made at the first update (after the model has moved)
+
+    def _pairs(self, model: torch.nn.Module):
+        avg_params, params = list(self.averaged.module.parameters()), list(model.parameters())
+        avg_buffers, buffers = list(self.averaged.module.buffers()), list(model.buffers())
+        if len(avg_params) != len(params) or len(avg_buffers) != len(buffers):
+            raise ValueError("EmaUpdate: the model and its average differ in parameters or buffers")
+        lerp = [(a, p) for a, p in zip(avg_params, params) if p.requires_grad]
+        lerp += [(a, b) for a, b in zip(avg_buffers, buffers) if b.is_floating_point()]
+        copy = [(a, b) for a, b in zip(avg_buffers, buffers) if not b.is_floating_point()]
+        everything = list(zip(avg_params, params)) + list(zip(avg_buffers, buffers))
+        return ([a for a, _ in lerp], [p for _, p in lerp]), ([a for a, _ in copy], [b for _, b in copy]), everything
+
+    @torch.no_grad()
+    def __call__(self, model: torch.nn.Module) -> None:
+        if self.pairs is None:
+            self.pairs = self._pairs(model)
+        (avg_lerp, cur_lerp), (avg_copy, cur_copy), everything = self.pairs
+        n = int(self.averaged.n_averaged)
+        if n == 0:  # the first update copies everything, as AveragedModel does
+            for averaged, current in everything:
+                averaged.copy_(current)
+        else:
+            torch._foreach_lerp_(avg_lerp, cur_lerp, 1.0 - ema_decay_at(self.decay, n))
+            if avg_copy:
+                torch._foreach_copy_(avg_copy, cur_copy)
+        self.averaged.n_averaged += 1
+
+
 class LitLegoFormer(pl.LightningModule):
     """Training wrapper. `config` is a LegoConfig or its `to_dict()`; it is saved as a hyperparameter,
     so a Lightning checkpoint is self-describing (`LitLegoFormer.load_from_checkpoint(path)`)."""
@@ -93,6 +131,7 @@ class LitLegoFormer(pl.LightningModule):
         if self.cfg.ema_decay > 0:
             self.ema = AveragedModel(self.model, multi_avg_fn=ema_update(self.cfg.ema_decay), use_buffers=True)
             self.ema.requires_grad_(False)
+            self.update_ema = EmaUpdate(self.ema, self.cfg.ema_decay)  # what ema.update_parameters(model) computes
         self.val_loss = MeanMetric()  # per-sample means, reduced across ranks at epoch end
         self.val_iou = MeanMetric()
 
@@ -105,7 +144,7 @@ class LitLegoFormer(pl.LightningModule):
     def optimizer_step(self, *args: Any, **kwargs: Any) -> None:
         super().optimizer_step(*args, **kwargs)
         if self.ema is not None:  # here, not in on_train_batch_end: ModelCheckpoint saves before that hook runs
-            self.ema.update_parameters(self.model)
+            self.update_ema(self.model)
 
     def forward(self, images: torch.Tensor, target: torch.Tensor | None = None) -> dict:
         """images (b, v, 3, S, S) -> the model's output dict (see LegoFormer)."""
@@ -122,14 +161,16 @@ class LitLegoFormer(pl.LightningModule):
         target = volume if teacher else None
         model = self.model if mode == "train" else self.delivered_model()
         if "features" in batch:  # stem="pretrained": cached stem features (b, v, c, h, w), the frozen stem's output
-            out = model.decode(model.embedding.from_features(batch["features"]), target=target)
+            tokens = model.embedding.from_features(batch["features"])
         else:
-            out = model(batch["images"], target=target)  # images (b, v, 3, S, S)
-        pred = out["volume"]  # (b, n, n, n), already clipped to [0, 1]
+            tokens = model.embed_views(batch["images"])  # images (b, v, 3, S, S)
+        out = model.decode(tokens, target=target, for_loss=mode == "train")
         # scheme "lego": the same loss from the unclipped sum, in fewer passes over the grid
-        loss = clipped_mse_loss(out["volume_sum"], volume) if "volume_sum" in out else mse_loss(pred, volume)
+        loss = clipped_mse_loss(out["volume_sum"], volume) if "volume_sum" in out else mse_loss(out["volume"], volume)
         if mode == "train" and not self._logging_step():  # the IoU is only needed where it is logged
             return loss, None, None
+        # (b, n, n, n) in [0, 1]; a training step's output leaves the clip to here (for_loss)
+        pred = out["volume"] if "volume" in out else out["volume_sum"].clamp_max(1.0)
         # (b,), for validation; training logs the batch loss only (a volume-sized op less per step)
         per_sample_mse = ((pred.detach() - volume) ** 2).flatten(1).mean(1) if mode != "train" else None
         per_sample_iou = iou(pred.detach() >= self.cfg.threshold, volume > 0.5).to(pred.dtype)  # (b,)

@@ -45,10 +45,14 @@ class LegoFormer(nn.Module):
             raise ValueError(f"images: expected shape (b, v, 3, H, W), got {tuple(images.shape)}")
         return self.embedding(images)
 
-    def decode(self, tokens: torch.Tensor, target: torch.Tensor | None = None, return_attention: bool = False) -> dict:
-        """tokens (b, v, t, d) from `embed_views` (or a subset of its views) -> the output dict."""
+    def decode(self, tokens: torch.Tensor, target: torch.Tensor | None = None, return_attention: bool = False,
+               for_loss: bool = False) -> dict:
+        """tokens (b, v, t, d) from `embed_views` (or a subset of its views) -> the output dict.
+
+        for_loss=True (a training step): scheme "lego" with clip_output leaves out "volume", the clipped grid the
+        loss does not read ("volume_sum" is its input), a pass over the grid less; every other output is the same."""
         memory, w_enc = self.encoder(tokens.flatten(1, 2), need_weights=return_attention)  # (b, v t, d)
-        out, w_self, w_cross = self.scheme.run(self.decoder, memory, target, return_attention)
+        out, w_self, w_cross = self.scheme.run(self.decoder, memory, target, return_attention, for_loss=for_loss)
         if return_attention:
             out["attention"] = {"encoder": w_enc, "decoder_self": w_self, "decoder_cross": w_cross}
         return out

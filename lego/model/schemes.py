@@ -7,8 +7,9 @@
   naive       the (n/p)^3 patches predicted one after another (causal mask, teacher forcing in training,
               a key/value cache at inference)
 
-Every scheme exposes `run(decoder, memory, target=None, need_weights=False)` and returns
-(outputs, decoder self-attention weights, decoder-to-encoder weights). The decoder's output tokens
+Every scheme exposes `run(decoder, memory, target=None, need_weights=False, for_loss=False)` and returns
+(outputs, decoder self-attention weights, decoder-to-encoder weights); for_loss=True may leave out outputs
+the training loss does not read (scheme "lego": the clipped "volume"). The decoder's output tokens
 are `h` (b, q, d); the paper's letters z, y, x are kept for the three factors.
 """
 
@@ -70,11 +71,12 @@ class ParallelScheme(nn.Module):
     def decoder_inputs(self, batch: int) -> torch.Tensor:
         return (self.queries + self.query_pos).expand(batch, -1, -1)  # (b, q, d)
 
-    def run(self, decoder: Decoder, memory: torch.Tensor, target=None, need_weights: bool = False):
+    def run(self, decoder: Decoder, memory: torch.Tensor, target=None, need_weights: bool = False,
+            for_loss: bool = False):
         h, w_self, w_cross = decoder(self.decoder_inputs(memory.shape[0]), memory, self.allowed, need_weights)
-        return self.output(h), w_self, w_cross
+        return self.output(h, for_loss=for_loss), w_self, w_cross
 
-    def output(self, h: torch.Tensor) -> dict:
+    def output(self, h: torch.Tensor, for_loss: bool = False) -> dict:
         """Decoder output tokens h (b, q, d) -> the output dict."""
         raise NotImplementedError
 
@@ -93,11 +95,13 @@ class LegoScheme(ParallelScheme):
             if cfg.factor_bias_init:  # start with small parts, so that fewer voxels begin clipped (no gradient)
                 nn.init.constant_(lin.bias, cfg.factor_bias_init)
 
-    def output(self, h: torch.Tensor) -> dict:
+    def output(self, h: torch.Tensor, for_loss: bool = False) -> dict:
         z, y, x = self.to_z(h).sigmoid(), self.to_y(h).sigmoid(), self.to_x(h).sigmoid()  # (b, q, n) each, §3.1
         volume_sum = compose_volume(z, y, x, clip=False)  # (b, n, n, n)
-        out = {"volume": volume_sum.clamp_max(1.0) if self.cfg.clip_output else volume_sum,
-               "factors": {"z": z, "y": y, "x": x}}
+        out = {}
+        if not (for_loss and self.cfg.clip_output):  # the loss reads volume_sum: a training step skips the clip's pass
+            out["volume"] = volume_sum.clamp_max(1.0) if self.cfg.clip_output else volume_sum
+        out["factors"] = {"z": z, "y": y, "x": x}
         if self.cfg.clip_output:  # the loss's input (lego.compute.losses.clipped_mse_loss)
             out["volume_sum"] = volume_sum
         return out
@@ -110,7 +114,7 @@ class NaiveNARScheme(ParallelScheme):
         super().__init__(cfg, cfg.n_patches_3d, masked=cfg.decoder_mask == "no_self")
         self.to_patch = nn.Linear(cfg.d_model, cfg.vox_patch**3)
 
-    def output(self, h: torch.Tensor) -> dict:
+    def output(self, h: torch.Tensor, for_loss: bool = False) -> dict:
         patches = self.to_patch(h).sigmoid()  # (b, (n/p)^3, p^3)
         return {"volume": patches_to_volume(patches, self.cfg.n_vox, self.cfg.vox_patch), "patches": patches}
 
@@ -122,7 +126,7 @@ class NaiveFullScheme(ParallelScheme):
         super().__init__(cfg, 1, masked=False)
         self.to_grid = nn.Linear(cfg.d_model, cfg.n_vox**3)
 
-    def output(self, h: torch.Tensor) -> dict:
+    def output(self, h: torch.Tensor, for_loss: bool = False) -> dict:
         n = self.cfg.n_vox
         return {"volume": self.to_grid(h[:, 0]).sigmoid().view(-1, n, n, n)}  # (b, n, n, n)
 
@@ -149,7 +153,8 @@ class NaiveARScheme(nn.Module):
     def _output(self, patches: torch.Tensor) -> dict:
         return {"volume": patches_to_volume(patches, self.cfg.n_vox, self.cfg.vox_patch), "patches": patches}
 
-    def run(self, decoder: Decoder, memory: torch.Tensor, target=None, need_weights: bool = False):
+    def run(self, decoder: Decoder, memory: torch.Tensor, target=None, need_weights: bool = False,
+            for_loss: bool = False):
         if target is not None:  # teacher forcing: all steps in one causal pass
             truth = volume_to_patches(target.to(memory.dtype), self.cfg.vox_patch)  # (b, n, p^3)
             h, w_self, w_cross = decoder(self._inputs(truth[:, :-1]), memory, self.allowed, need_weights)
