@@ -166,6 +166,38 @@ def test_resume_equals_uninterrupted(data, tmp_path, extra):
     assert rows(tmp_path / "killed" / "metrics.csv") == rows(tmp_path / "full" / "metrics.csv")
 
 
+def test_periodic_checkpoint_resumes_a_run_that_never_validates(data, tmp_path):
+    """val_every_steps beyond the run (as `small`'s 100,000): the periodic checkpoint (here after every batch) still
+    lets a run killed before step 5 resume there, with the weights, average and metrics of an uninterrupted run."""
+    cfg = resolve("tiny", BASE[:1] + ["val_every_steps=100000"] + BASE[2:] + ["ema_decay=0.5", "max_steps=8"])
+    full = Recorder()
+    fit(cfg, data, tmp_path / "full", callbacks=[full], **KW)
+    with pytest.raises(Crash):
+        fit(cfg, data, tmp_path / "killed", callbacks=[CrashAt(5)], checkpoint_every_s=0, **KW)
+    from lego.engine.train import last_checkpoint_step
+
+    assert last_checkpoint_step(tmp_path / "killed" / "checkpoints" / "last.ckpt") == 5
+    resumed = Recorder()
+    fit(cfg, data, tmp_path / "killed", resume=True, callbacks=[resumed], **KW)
+    assert resumed.seen == full.seen[5:]
+    ours, theirs = weights(tmp_path / "full" / "model.pt"), weights(tmp_path / "killed" / "model.pt")
+    assert ours.keys() == theirs.keys() and all(torch.equal(ours[k], theirs[k]) for k in ours)
+    assert rows(tmp_path / "killed" / "metrics.csv") == rows(tmp_path / "full" / "metrics.csv")
+
+
+def test_periodic_checkpoint_waits_its_interval(data, tmp_path):
+    """With the default interval a run of seconds saves last.ckpt only at its end (no save per step)."""
+    saves = []
+
+    class CountSaves(pl.Callback):
+        def on_save_checkpoint(self, trainer, pl_module, checkpoint):
+            saves.append(int(trainer.global_step))
+
+    fit(resolve("tiny", BASE[:1] + ["val_every_steps=100000", "max_steps=6"]), data, tmp_path / "r",
+        callbacks=[CountSaves()], **KW)
+    assert saves and set(saves) == {6}  # the end's saves (Lightning's and fit's), none before
+
+
 class RawWeights(pl.Callback):
     """The model's own weights after every optimizer step."""
 

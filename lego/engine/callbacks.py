@@ -2,7 +2,8 @@
 
 `CSVLogger` appends one row per logged step to RUN_DIR/metrics.csv and survives `--resume` (Lightning's
 own CSV logger deletes an existing metrics.csv); `ExportModel` writes model.pt at each checkpoint;
-`AtomicCheckpointIO` writes Lightning's checkpoints atomically; `SignalStop` tells `lego.engine.stops`
+`AtomicCheckpointIO` writes Lightning's checkpoints atomically; `PeriodicCheckpoint` saves one every few minutes of
+training; `SignalStop` tells `lego.engine.stops`
 when the loop runs; `ProgressLines` prints progress a log file can hold.
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -120,6 +122,38 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         from lego.base.atomic import torch_save
 
         torch_save(checkpoint, path)
+
+
+class PeriodicCheckpoint(pl.Callback):
+    """Saves checkpoints/last.ckpt (and, through `ExportModel`, model.pt) after the first training batch that ends
+    `every_s` seconds of wall time or more after the last save (or the start), so a stopped training loses about
+    that much, whatever val_every_steps is (the `small` preset validates only at its end). Saving stays below
+    1 / SAVE_SHARE of the training's time: after a save of d seconds the next waits max(every_s, SAVE_SHARE * d);
+    every_s=0 saves after every batch.
+    Resuming from it is exact: it is saved where Lightning's own step checkpoints are, at the end of a batch.
+    Rank zero decides, every rank saves (`trainer.save_checkpoint` is collective)."""
+
+    SAVE_SHARE = 50
+
+    def __init__(self, path: str | os.PathLike, every_s: float):
+        self.path, self.every_s = Path(path), float(every_s)
+        self.interval = self.every_s
+        self.last_save: float | None = None
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.last_save = time.monotonic()
+
+    def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
+        due = self.last_save is None or time.monotonic() - self.last_save >= self.interval
+        if trainer.world_size > 1:
+            due = bool(trainer.strategy.broadcast(due))
+        if due:
+            start = time.monotonic()
+            trainer.save_checkpoint(self.path, weights_only=False)
+            self.last_save = time.monotonic()
+            if self.every_s > 0:  # 0: after every batch (tests)
+                self.interval = max(self.every_s, self.SAVE_SHARE * (self.last_save - start))
 
 
 class SignalStop(pl.Callback):

@@ -5,7 +5,8 @@ RUN_DIR after `fit(cfg, data_root, RUN_DIR)`:
     metrics.csv             one row per logged step: step, epoch, train_loss, train_iou, lr, val_loss, val_iou
     checkpoints/last.ckpt   the Lightning checkpoint (weights, optimizer, loop and data-loader state) that
                             `resume=True` (`--resume`) continues from; saved every cfg.val_every_steps
-                            training steps and at the end
+                            training steps, every couple of minutes of training (`checkpoint_every_s`,
+                            lego.engine.trainer.CHECKPOINT_EVERY_S) and at the end
     model.pt                the trained model as a plain dict (`lego.engine.checkpoint.load_model`), written at each
                             checkpoint and at the end; only the one written at the end has "finished": True
 
@@ -37,12 +38,13 @@ from lego.base import atomic
 from lego.base.config import LegoConfig
 from lego.base.errors import UsageError
 from lego.data.layout import check_data_root  # noqa: F401  (callers import it from here)
-from lego.engine.trainer import build_trainer, quiet_lightning  # noqa: F401  (build_trainer: exposed for notebooks)
+from lego.engine.trainer import CHECKPOINT_EVERY_S, build_trainer, quiet_lightning  # noqa: F401  (build_trainer: for notebooks)
 
 
 def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
         preset: str = "custom", datamodule=None, callbacks: Iterable = (), progress: bool = True,
-        model_summary: bool = True, stem=None, overwrite: bool = False) -> Path:
+        model_summary: bool = True, stem=None, overwrite: bool = False,
+        checkpoint_every_s: float = CHECKPOINT_EVERY_S) -> Path:
     """Train LegoFormer on the dataset at `data_root`, writing the run folder `out_dir` (see the module
     docstring). Returns the path of the plain model checkpoint (out_dir/model.pt).
 
@@ -59,6 +61,10 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
     model and frozen; training runs on its cached features (`lego.engine.datamodules.FeatureDataModule`); model.pt holds the
     stem, so it evaluates on images.
 
+    checkpoint_every_s: checkpoints/last.ckpt (and model.pt) are also saved after the first batch that ends this many
+    seconds of wall time after the last save (`lego.engine.callbacks.PeriodicCheckpoint`), so a stopped run resumes
+    from minutes ago, whatever val_every_steps is; 0 saves after every batch (tests).
+
     SIGINT (Ctrl-C) or SIGTERM (kill, SLURM) stops training after the current batch (`lego.engine.stops`) and raises
     `lego.base.errors.Interrupted` (exit status 130 / 143) naming the step and the last checkpoint: fit never
     returns from a stopped run, and the final model.pt (the one with "finished": True) is not written.
@@ -69,7 +75,7 @@ def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLik
         try:
             return _fit(cfg, data_root, out_dir, resume, preset=preset, datamodule=datamodule, callbacks=callbacks,
                         progress=progress, model_summary=model_summary, stem=stem, overwrite=overwrite,
-                        stops=stops)
+                        stops=stops, checkpoint_every_s=checkpoint_every_s)
         except BaseException as err:
             from pytorch_lightning.utilities.exceptions import SIGTERMException
 
@@ -103,7 +109,8 @@ def interrupted(stops, run_dir: Path, cfg: LegoConfig):
     last = run_dir / "checkpoints" / "last.ckpt"
     if not last.is_file():
         return Interrupted(f"interrupted by {name}{where}, before the first checkpoint (written every "
-                           f"val_every_steps={cfg.val_every_steps} steps): nothing to resume", signum=signum,
+                           f"val_every_steps={cfg.val_every_steps} steps and every {CHECKPOINT_EVERY_S:.0f} s of "
+                           "training): nothing to resume", signum=signum,
                            step=stops.step)
     step = last_checkpoint_step(last)
     return Interrupted(f"interrupted by {name}{where}; the last checkpoint is {last}"
@@ -112,7 +119,7 @@ def interrupted(stops, run_dir: Path, cfg: LegoConfig):
 
 
 def _fit(cfg: LegoConfig, data_root, out_dir, resume: bool, *, preset: str, datamodule, callbacks, progress: bool,
-         model_summary: bool, stem, overwrite: bool, stops) -> Path:
+         model_summary: bool, stem, overwrite: bool, stops, checkpoint_every_s: float) -> Path:
     """`fit` inside its signal handling (`stops`)."""
     import pytorch_lightning as pl
     from pytorch_lightning.utilities import rank_zero_only
@@ -156,7 +163,8 @@ def _fit(cfg: LegoConfig, data_root, out_dir, resume: bool, *, preset: str, data
             pl.seed_everything(cfg.seed, workers=True)
             export = ExportModel(run_dir / "model.pt", cfg, preset, commit)
             trainer, logger = build_trainer(cfg, run_dir, callbacks=[export, SignalStop(stops), *callbacks],
-                                            progress=progress, model_summary=model_summary)
+                                            progress=progress, model_summary=model_summary,
+                                            checkpoint_every_s=checkpoint_every_s)
             lit = LitLegoFormer(cfg, preset=preset)
             if stem is not None:
                 lit.model.embedding.load_stem(stem.state_dict())  # frozen (requires_grad False, eval mode)

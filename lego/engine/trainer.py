@@ -62,19 +62,25 @@ def devices_arg(value: str):
     return int(value) if value.lstrip("-").isdigit() else value
 
 
+# A training saves checkpoints/last.ckpt every this many seconds of wall time (`lego.engine.callbacks.PeriodicCheckpoint`),
+# besides every val_every_steps steps: a stop (preemption, a time limit) loses minutes, not the run. A `small` save
+# takes a fraction of a second, and saving never takes more than a fiftieth of the training's time.
+CHECKPOINT_EVERY_S = 120.0
+
+
 def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), progress: bool = True,
-                  model_summary: bool = True):
+                  model_summary: bool = True, checkpoint_every_s: float = CHECKPOINT_EVERY_S):
     """The Trainer `fit` uses (and its CSV logger), exposed for notebooks that want to drive it themselves.
     progress: Lightning's bar on a terminal; elsewhere (a log file, a pipe) a line every few percent
-    (`lego.engine.callbacks.ProgressLines`)."""
+    (`lego.engine.callbacks.ProgressLines`). checkpoint_every_s: the periodic checkpoint's interval."""
     import pytorch_lightning as pl
     from pytorch_lightning.callbacks import ModelCheckpoint
 
-    from lego.engine.callbacks import AtomicCheckpointIO, CSVLogger
+    from lego.engine.callbacks import AtomicCheckpointIO, CSVLogger, PeriodicCheckpoint
 
     from lego.base.progress import is_terminal
 
-    callbacks = list(callbacks)
+    callbacks = [*callbacks, PeriodicCheckpoint(run_dir / "checkpoints" / "last.ckpt", checkpoint_every_s)]
     if progress and not is_terminal():  # a log file or a pipe: a line every few percent, not a redrawn bar
         from lego.engine.callbacks import ProgressLines
 
