@@ -247,11 +247,11 @@ def test_nan_loss_stops_with_step(data, tmp_path, monkeypatch, capsys):
     from lego.commands.cli import main
     from lego.model.legoformer import LegoFormer
 
-    forward = LegoFormer.forward
+    decode = LegoFormer.decode  # what every training step calls, on images or on cached features
     calls = {"n": 0}
 
-    def poisoned(self, images, target=None, return_attention=False):
-        out = forward(self, images, target, return_attention)
+    def poisoned(self, tokens, target=None, return_attention=False, for_loss=False):
+        out = decode(self, tokens, target, return_attention, for_loss)
         if self.training:
             calls["n"] += 1
             if calls["n"] == 3:  # the third training step
@@ -260,7 +260,7 @@ def test_nan_loss_stops_with_step(data, tmp_path, monkeypatch, capsys):
                         out[key] = out[key] * math.nan
         return out
 
-    monkeypatch.setattr(LegoFormer, "forward", poisoned)
+    monkeypatch.setattr(LegoFormer, "decode", poisoned)
     with pytest.raises(NonFiniteLossError, match=r"NaN|nan") as err:
         fit(resolve("tiny", ["batch_size=4", "max_steps=5", "val_every_steps=100"]), data, tmp_path / "r", **KW)
     assert "global step 2" in str(err.value)
