@@ -38,7 +38,7 @@ from lego.base import atomic
 from lego.base.config import LegoConfig
 from lego.base.errors import UsageError
 from lego.data.layout import check_data_root  # noqa: F401  (callers import it from here)
-from lego.engine.trainer import CHECKPOINT_EVERY_S, build_trainer, quiet_lightning  # noqa: F401  (build_trainer: for notebooks)
+from lego.engine.trainer import CHECKPOINT_EVERY_S, build_trainer, keep_freed_memory, quiet_lightning  # noqa: F401  (build_trainer: for notebooks)
 
 
 def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
@@ -130,6 +130,7 @@ def _fit(cfg: LegoConfig, data_root, out_dir, resume: bool, *, preset: str, data
     from lego.engine.datamodules import ResumableDataModule
     from lego.engine.run_folder import check_data, prepare_run
 
+    keep_freed_memory()  # a step's grids are reused from the heap, not mapped anew (lego.engine.trainer; same values)
     run = prepare_run(cfg, data_root, out_dir, resume=resume, overwrite=overwrite, datamodule=datamodule)
     run_dir, last = run.path, run.last
     if cfg.stem == "pretrained" and stem is None:

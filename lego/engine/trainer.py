@@ -1,11 +1,14 @@
 """The Lightning Trainer that `lego.engine.train.fit` drives: its settings from a config, a filter for Lightning's noise,
-and the check that this machine can run those settings (made before any file of a run is written).
+the check that this machine can run those settings (made before any file of a run is written), and the C heap
+setting of a training process (`keep_freed_memory`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
+import sys
 import warnings
 from pathlib import Path
 from typing import Iterable
@@ -30,6 +33,31 @@ NOISE = (
 QUIET_LOGGERS = ("pytorch_lightning.utilities.rank_zero", "lightning_fabric.utilities.seed",
                  "pytorch_lightning.accelerators.cuda", "lightning_fabric.utilities.distributed",
                  "pytorch_lightning.trainer.connectors.signal_connector")  # "Received SIGTERM": lego says it in one line
+
+
+# How the C heap of a training process treats freed memory (glibc's malloc; the values computed do not change).
+# A training step allocates and frees the same few-MiB tensors every step (the 32³ grids of a batch, their gradients).
+# glibc serves each block above its mmap threshold with a fresh mmap and unmaps it at free, so every step the kernel
+# zero-fills those pages again at their first touch: 5-20% of a `small` step on one CPU core (measured A/B in
+# separate processes, docs/benchmarks.md). `keep_freed_memory` raises the thresholds so freed blocks stay in the heap.
+M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
+M_MMAP_THRESHOLD = -3
+MMAP_BYTES = 32 << 20  # blocks up to this size come from the heap (glibc's largest mmap threshold on 64-bit)
+TRIM_BYTES = 256 << 20  # free heap kept before glibc returns it to the system
+
+
+def keep_freed_memory() -> bool:
+    """Keep freed blocks in the heap for reuse (glibc on Linux; elsewhere nothing). True if the setting took."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    took_mmap = mallopt(M_MMAP_THRESHOLD, MMAP_BYTES) == 1
+    took_trim = mallopt(M_TRIM_THRESHOLD, TRIM_BYTES) == 1
+    return took_mmap and took_trim
 
 
 @contextlib.contextmanager
