@@ -5,7 +5,8 @@
         [--profile-steps 10]
 
 For every setting (default: `small`, `small-s` and `small` with each naive scheme) one process on one torch thread
-builds two copies of the same model (same seed) and times them interleaved on the same batches:
+builds two copies of the same model (same seed) and times them interleaved on the same batches (the order
+alternates between repeats: old then new, new then old):
   old  the step as it was at 45980ff: the full output dict (the clipped grid included), AveragedModel's
        update_parameters for the weights' moving average;
   new  `LitLegoFormer._shared_step(batch, "train")` as training runs it today (no clipped grid in a training step)
@@ -178,10 +179,11 @@ def main() -> None:
             times = {kind: [] for kind in steps}
             loads = {kind: [] for kind in steps}
             rates, rate_loads = [], []
-            for _ in range(args.repeats):  # sgemm, old, new, sgemm, old, new, ...: the machine's drift is shared
+            for r in range(args.repeats):  # sgemm, old, new, sgemm, new, old, ...: drift and order are shared
                 rates.append(sgemm_gflops())
                 rate_loads.append(load())
-                for kind, step in steps.items():
+                for kind in (("old", "new") if r % 2 == 0 else ("new", "old")):
+                    step = steps[kind]
                     times[kind].append(cpu_ms(step, args.steps))
                     loads[kind].append(load())
             parts = {kind: part_ms(step, args.profile_steps, statistics.median(times[kind]))
