@@ -46,8 +46,8 @@ from lego.compute.losses import clipped_mse_loss, mse_loss
 from lego.data.datamodule import ViewCountBatchSampler
 from lego.engine.datamodules import LegoDataModule
 from lego.engine.lit import LitLegoFormer
-from lego.engine.trainer import keep_freed_memory
 from lego.engine.stem import FeatureDataset, extract_features, state_hash
+from lego.engine.trainer import keep_freed_memory
 
 DEFAULT_SETTINGS = ["small", "small-s", "small:scheme=naive", "small:scheme=naive_nar", "small:scheme=naive_full"]
 PARTS = ("batch", "forward", "backward", "optimizer", "average")

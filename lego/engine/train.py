@@ -38,7 +38,12 @@ from lego.base import atomic
 from lego.base.config import LegoConfig
 from lego.base.errors import UsageError
 from lego.data.layout import check_data_root  # noqa: F401  (callers import it from here)
-from lego.engine.trainer import CHECKPOINT_EVERY_S, build_trainer, keep_freed_memory, quiet_lightning  # noqa: F401  (build_trainer: for notebooks)
+from lego.engine.trainer import (  # noqa: F401  (build_trainer: for notebooks)
+    CHECKPOINT_EVERY_S,
+    build_trainer,
+    keep_freed_memory,
+    quiet_lightning,
+)
 
 
 def fit(cfg: LegoConfig, data_root: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False, *,
