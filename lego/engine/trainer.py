@@ -38,8 +38,8 @@ QUIET_LOGGERS = ("pytorch_lightning.utilities.rank_zero", "lightning_fabric.util
 # How the C heap of a training process treats freed memory (glibc's malloc; the values computed do not change).
 # A training step allocates and frees the same few-MiB tensors every step (the 32³ grids of a batch, their gradients).
 # glibc serves each block above its mmap threshold with a fresh mmap and unmaps it at free, so every step the kernel
-# zero-fills those pages again at their first touch: 5-20% of a `small` step on one CPU core (measured A/B in
-# separate processes, docs/benchmarks.md). `keep_freed_memory` raises the thresholds so freed blocks stay in the heap.
+# zero-fills those pages again at their first touch: 0-5% of a `small` step on one CPU core at load ~5, 5-20% at
+# load ~8 (measured A/B in separate processes, docs/benchmarks.md). `keep_freed_memory` raises the thresholds so freed blocks stay in the heap.
 M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
 M_MMAP_THRESHOLD = -3
 MMAP_BYTES = 32 << 20  # blocks up to this size come from the heap (glibc's largest mmap threshold on 64-bit)
