@@ -41,7 +41,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile, record_function
 from torch.utils.flop_counter import FlopCounterMode
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.compute.losses import clipped_mse_loss, mse_loss
 from lego.data.datamodule import ViewCountBatchSampler
 from lego.engine.datamodules import LegoDataModule

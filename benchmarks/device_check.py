@@ -30,7 +30,7 @@ from pathlib import Path
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.compute.losses import clipped_mse_loss, mse_loss
 from lego.engine.lit import LitLegoFormer
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch.optim.swa_utils import AveragedModel
 
-from lego.base.config import resolve
+from lego.base.presets import resolve
 from lego.compute.losses import clipped_mse_loss, mse_loss
 from lego.engine.lit import EmaUpdate, LitLegoFormer, ema_update
 
