@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# `snakemake --lint` of the workflow (scripts/lint_workflow.py: only the findings the Snakefile gives a reason for),
+# ruff (pyflakes and import order), `snakemake --lint` of the workflow (scripts/lint_workflow.py: only the findings the Snakefile gives a reason for),
 # unit tests (incl. papermill runs of the ablation notebooks and the browser test), then every
 # notebook top to bottom under nbval on the tiny configuration (LEGO_TINY=1), then a check that no
 # meshcat server or notebook kernel was left running.
@@ -26,6 +26,7 @@ venv: $(STAMP)
 test: $(STAMP)
 	bash scripts/ensure-chromium.sh || true
 	$(PY) scripts/leftovers.py snapshot .test-processes
+	$(PY) -m ruff check lego tests benchmarks scripts
 	$(PY) scripts/lint_workflow.py
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile $(if $(PYTEST_MARKS),-m '$(PYTEST_MARKS)')
 	LEGO_TINY=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile -p no:cacheprovider --nbval-lax notebooks

@@ -23,8 +23,8 @@ import torch
 import torch.nn.functional as F
 
 from lego.base.presets import resolve
-from lego.engine.datamodules import LegoDataModule
 from lego.data.taxonomy import CATEGORIES
+from lego.engine.datamodules import LegoDataModule
 from lego.model import build_model
 
 REPO = Path(__file__).resolve().parents[1]

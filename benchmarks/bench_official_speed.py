@@ -35,8 +35,8 @@ import torch.nn.functional as F
 import torchvision
 from torch import nn
 
-from lego.model import build_model
 from lego.engine.official import official_config, public_key
+from lego.model import build_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from public_reference import public_s_tokens, sincos_1d_ref

@@ -33,10 +33,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_train_speed import interleaved_ms, make_step  # noqa: E402
 
 from lego.base.presets import resolve  # noqa: E402
+from lego.compute.losses import clipped_mse_loss, mse_loss  # noqa: E402
 from lego.data.datamodule import ViewCountBatchSampler  # noqa: E402
 from lego.engine.datamodules import LegoDataModule  # noqa: E402
 from lego.engine.lit import LitLegoFormer
-from lego.compute.losses import clipped_mse_loss, mse_loss  # noqa: E402
 from lego.engine.stem import FeatureDataset, extract_features, state_hash  # noqa: E402
 
 DEFAULT_VARIANTS = ["", "batch_size=24", "batch_size=32", "batch_size=48", "d_ff=128", "m_channels=32",

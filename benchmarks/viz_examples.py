@@ -18,9 +18,9 @@ matplotlib.use("Agg")
 
 import torch  # noqa: E402
 
+from lego import viz  # noqa: E402
 from lego.base.presets import resolve  # noqa: E402
 from lego.model import build_model  # noqa: E402
-from lego import viz  # noqa: E402
 
 
 def timed(name: str, fn):

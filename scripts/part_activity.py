@@ -17,8 +17,8 @@ import sys
 import numpy as np
 import torch
 
-from lego.engine.checkpoint import load_model
 from lego.base.errors import LegoError, UsageError
+from lego.engine.checkpoint import load_model
 from lego.engine.evaluate import batch_outputs, coverage, eval_loader
 from lego.viz.figures import part_summary
 

@@ -10,7 +10,6 @@ development data; the results' meta names the evaluated dataset's fingerprint. `
 
 from __future__ import annotations
 
-
 from lego.commands.cli import add_expected_config_args, expected_config_from_args
 
 
@@ -40,11 +39,10 @@ def run(args) -> int:
     import json
     import math
     import sys
-
     from pathlib import Path
 
-    from lego.commands.preflight import check_device, dataset_inputs, not_an_input, writable_file
     from lego.base.errors import UsageError
+    from lego.commands.preflight import check_device, dataset_inputs, not_an_input, writable_file
 
     # before any work: an hour of evaluation must not end in "cannot write --out"
     writable_file(args.out, suffix=".json", what="the .csv and .md go next to it")
@@ -65,12 +63,12 @@ def run(args) -> int:
     if not args.ckpt:
         raise UsageError("--ckpt: required (a model.pt or .ckpt from `train`), unless --baseline is given")
     from lego.base import atomic
-    from lego.compute.fingerprint import data_fingerprint
-    from lego.engine.checkpoint import checkpoint_info, load_model
-    from lego.experiments.measure import per_object_csv
-    from lego.engine.evaluate import evaluate, undefined_warning, write_results
     from lego.base.views import DEFAULT_VIEWS, parse_views
+    from lego.compute.fingerprint import data_fingerprint
     from lego.data.layout import check_data_root
+    from lego.engine.checkpoint import checkpoint_info, load_model
+    from lego.engine.evaluate import evaluate, undefined_warning, write_results
+    from lego.experiments.measure import per_object_csv
 
     preset, overrides = expected_config_from_args(args)
     model, cfg = load_model(args.ckpt, preset, overrides=overrides)
@@ -105,12 +103,11 @@ def _run_baselines(args) -> int:
     import sys
     from pathlib import Path
 
-    from lego.jobs.baselines import baselines_markdown, evaluate_baselines
-    from lego.data.layout import check_split_lists
-    from lego.engine.evaluate import json_safe, undefined_warning
-    from lego.base.errors import UsageError
     from lego.base.atomic import write_text
-    from lego.data.layout import check_data_root
+    from lego.base.errors import UsageError
+    from lego.data.layout import check_data_root, check_split_lists
+    from lego.engine.evaluate import json_safe, undefined_warning
+    from lego.jobs.baselines import baselines_markdown, evaluate_baselines
 
     out = Path(args.out)
     if out.suffix.lower() != ".json":

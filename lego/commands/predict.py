@@ -25,7 +25,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-
 from lego.commands.cli import add_expected_config_args, expected_config_from_args
 
 
@@ -85,8 +84,8 @@ def read_image(path: str | os.PathLike, background: tuple[int, int, int] | None 
     import torch
     from PIL import Image, UnidentifiedImageError
 
-    from lego.data.transforms import MAX_PIXELS  # the cap every image reader shares
     from lego.base.errors import DataError
+    from lego.data.transforms import MAX_PIXELS  # the cap every image reader shares
 
     path = str(path)
     try:
@@ -135,8 +134,8 @@ def write_prediction(out: dict, cfg, out_dir: str | os.PathLike, threshold: floa
     import numpy as np
 
     from lego.base.atomic import atomic_path
-    from lego.data.binvox import write_binvox
     from lego.compute.mesh import export_mesh, voxels_to_mesh
+    from lego.data.binvox import write_binvox
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -173,11 +172,10 @@ def run(args) -> int:
 
     import torch
 
-    from lego.engine.checkpoint import load_model
-    from lego.base.errors import UsageError
     from lego.base.atomic import write_json
-
+    from lego.base.errors import UsageError
     from lego.commands.preflight import check_device, not_an_input, writable_folder
+    from lego.engine.checkpoint import load_model
 
     background = parse_background(args.background)
     if args.threshold is not None and not 0 < args.threshold < 1:

@@ -63,8 +63,8 @@ def register(sub) -> None:
 
 
 def run_tutorials(args) -> int:
-    from lego.experiments import tasks as jobs
     from lego.base.errors import LegoError
+    from lego.experiments import tasks as jobs
     from lego.experiments.plan import tutorial_notebooks
 
     failed = []

@@ -60,10 +60,10 @@ def interrupted_message(args, cfg, stop) -> str:
 def run(args) -> int:
     import json
 
-    from lego.commands.cli import config_from_args
-    from lego.commands.preflight import writable_folder
     from lego.base.errors import Interrupted
     from lego.base.progress import is_terminal
+    from lego.commands.cli import config_from_args
+    from lego.commands.preflight import writable_folder
 
     cfg = config_from_args(args)
     writable_folder(args.out)

@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Sequence
 
 from lego.base import processes
-from lego.base.errors import UsageError
 from lego.base.atomic import read_json
+from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
 from lego.commands import snakemake_args, sweep_lock
 from lego.compute.fingerprint import describe_key_mismatch

@@ -46,10 +46,9 @@ is the fraction of ground-truth points near the prediction); F is symmetric, so 
 
 from __future__ import annotations
 
-import os
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
-
 from functools import lru_cache
 from typing import Any
 

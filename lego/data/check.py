@@ -16,8 +16,8 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from lego.data import taxonomy as tx
 from lego.base.errors import DataError
+from lego.data import taxonomy as tx
 
 SPLITS = ("train", "val", "test")
 

@@ -22,8 +22,9 @@ from typing import Iterator
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from lego.data.shapenet import ShapeNetDataset, seeded_generator
 from lego.base.errors import DataError
+from lego.data.shapenet import ShapeNetDataset, seeded_generator
+
 
 @dataclass(frozen=True)
 class BatchSpec:

@@ -15,9 +15,9 @@ import numpy as np
 import torch
 from PIL import Image
 
+from lego.base.errors import DataError
 from lego.data import taxonomy as tx
 from lego.data import transforms as T
-from lego.base.errors import DataError
 
 SPLITS = ("train", "val", "test")
 

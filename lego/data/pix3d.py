@@ -25,10 +25,10 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
+from lego.base.errors import DataError, UsageError
 from lego.data import transforms as T
 from lego.data.layout import read_json_list
 from lego.data.taxonomy import NAME_TO_ID
-from lego.base.errors import DataError, UsageError
 
 
 def _read_image(path: Path, mode: str) -> np.ndarray:

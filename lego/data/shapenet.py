@@ -27,12 +27,18 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
+from lego.base.errors import DataError, UsageError
 from lego.data import taxonomy as tx
 from lego.data import transforms as T
 from lego.data.binvox import read_binvox
-from lego.data.layout import SPLITS, category_name, read_rendering, read_taxonomy, rendering_header_problem, taxonomy_path
-from lego.base.errors import DataError, UsageError
-
+from lego.data.layout import (
+    SPLITS,
+    category_name,
+    read_rendering,
+    read_taxonomy,
+    rendering_header_problem,
+    taxonomy_path,
+)
 
 
 def seeded_generator(*keys: int) -> torch.Generator:

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from lego.base.errors import DataError
 from lego.data import camera, taxonomy
 from lego.data.binvox import read_binvox_with_header
-from lego.base.errors import DataError
 
 
 def view_ious(grid: np.ndarray, scale: float, views: list[camera.View], alphas: list[np.ndarray]) -> list[float]:

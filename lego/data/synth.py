@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from lego.base import atomic
+from lego.base.errors import UsageError
 from lego.data import camera, render, taxonomy
 from lego.data.binvox import encode_binvox
-from lego.base.errors import UsageError
 from lego.data.shapes import GENERATORS, Palette
 from lego.data.taxonomy import STAMP_FILE  # the generation parameters, written beside ShapeNet.json
 

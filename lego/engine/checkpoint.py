@@ -26,8 +26,8 @@ import torch
 
 from lego.base.atomic import torch_save
 from lego.base.config import LegoConfig, model_fields
-from lego.base.presets import resolve
 from lego.base.errors import DataError, UsageError
+from lego.base.presets import resolve
 
 FORMAT = "lego-model-1"
 

@@ -14,7 +14,6 @@ import torch
 from lego.data.datamodule import LegoLoader, make_loader
 from lego.data.shapenet import ShapeNetDataset
 
-
 DEFAULT_CACHE_LIMIT = 2 * 1024**3  # bytes; "auto" caches a split when its cache fits in this
 
 

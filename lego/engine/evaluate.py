@@ -43,10 +43,17 @@ import torch
 from lego.base import atomic
 from lego.base.config import LegoConfig
 from lego.base.errors import DataError, UsageError
-from lego.compute.scoring import (FSCORE_THRESHOLD, ROBUSTNESS_THRESHOLDS, ceiling, coverage, iou_at,  # noqa: F401
-                                  results_dict, score, summarize)  # (FSCORE_THRESHOLD, summarize: re-exported)
 from lego.base.views import DEFAULT_VIEWS, parse_views
-
+from lego.compute.scoring import (  # noqa: F401
+    FSCORE_THRESHOLD,
+    ROBUSTNESS_THRESHOLDS,
+    ceiling,
+    coverage,
+    iou_at,
+    results_dict,  # (FSCORE_THRESHOLD, summarize: re-exported)
+    score,
+    summarize,
+)
 
 
 # ------------------------------------------------------------------------------------ predictions

@@ -30,7 +30,6 @@ from lego.model import build_model
 from lego.model.legoformer import LegoFormer
 
 
-
 def lr_factor(step: int, warmup_steps: int, schedule: str = "constant", max_steps: int = -1) -> float:
     """Multiplier of cfg.lr at optimizer step `step` (0-based): linear warm-up, then 1 (the reference code,
     schedule "constant"), or a cosine from 1 at the end of warm-up to 0 at `max_steps` (schedule "cosine")."""

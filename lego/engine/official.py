@@ -42,8 +42,8 @@ import torch
 import torch.nn.functional as F
 
 from lego.base.config import LegoConfig
-from lego.base.presets import get_preset
 from lego.base.errors import DataError, UsageError
+from lego.base.presets import get_preset
 from lego.engine.checkpoint import CheckpointError, load_quietly
 
 VARIANTS = ("m", "s")
@@ -372,11 +372,10 @@ def evaluate_public(model, cfg: LegoConfig, data_root: str | os.PathLike, views:
     import time
 
     from lego.base.progress import progress as progress_bar
-
-    from lego.data.shapenet import list_objects
-    from lego.data.layout import read_rendering
-    from lego.compute.scoring import FSCORE_THRESHOLD, results_dict, score
     from lego.base.views import parse_views
+    from lego.compute.scoring import FSCORE_THRESHOLD, results_dict, score
+    from lego.data.layout import read_rendering
+    from lego.data.shapenet import list_objects
 
     views = parse_views(views)
     tau = cfg.threshold if threshold is None else threshold

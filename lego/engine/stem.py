@@ -42,10 +42,15 @@ import torch
 from lego.base.atomic import file_lock
 from lego.base.config import LegoConfig
 from lego.base.errors import DataError
-from lego.compute.fingerprint import (PRETRAIN_SETUP, data_fingerprint, pretraining_config,  # noqa: F401
-                                      short_hash, stem_key)  # (re-exported: the stem's identity, torch-free)
-from lego.compute.versions import STEM_VERSION, TRAINING_VERSION
 from lego.base.paths import runs_dir
+from lego.compute.fingerprint import (  # noqa: F401
+    PRETRAIN_SETUP,
+    data_fingerprint,
+    pretraining_config,
+    short_hash,  # (re-exported: the stem's identity, torch-free)
+    stem_key,
+)
+from lego.compute.versions import STEM_VERSION, TRAINING_VERSION
 
 FORMAT = "lego-stem-1"
 FEATURE_SPLITS = ("train", "val")  # training and validation; the sweep adds "test" (lego.jobs.model_cache.evaluate_model)
@@ -173,9 +178,8 @@ def extract_features(stem: torch.nn.Module, dataset, out_dir: str | os.PathLike,
                      data_fingerprint: str, image_size: int, progress: bool = False) -> Path:
     """Write features-<split>.npy / volumes-<split>.npy / features-<split>.json of `dataset`
     (a ShapeNetDataset, cached or not) under `out_dir`: the stem in eval mode on all its views."""
-    from lego.base.progress import progress as progress_bar
-
     from lego.base.atomic import atomic_path
+    from lego.base.progress import progress as progress_bar
     from lego.data import transforms as T
 
     out_dir = Path(out_dir)
@@ -227,8 +231,8 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
     cache_dir: default runs/stems under the project (LEGO_RUNS_DIR/stems when set).
     """
     from lego.base.atomic import write_json
-    from lego.engine.datamodules import LegoDataModule
     from lego.data.layout import check_data_root
+    from lego.engine.datamodules import LegoDataModule
     from lego.engine.train import fit
 
 

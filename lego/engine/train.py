@@ -129,10 +129,10 @@ def _fit(cfg: LegoConfig, data_root, out_dir, resume: bool, *, preset: str, data
     import pytorch_lightning as pl
     from pytorch_lightning.utilities import rank_zero_only
 
-    from lego.engine.checkpoint import git_commit, save_model
     from lego.engine.callbacks import ExportModel, SignalStop
-    from lego.engine.lit import LitLegoFormer
+    from lego.engine.checkpoint import git_commit, save_model
     from lego.engine.datamodules import ResumableDataModule
+    from lego.engine.lit import LitLegoFormer
     from lego.engine.run_folder import check_data, prepare_run
 
     keep_freed_memory()  # a step's grids are reused from the heap, not mapped anew (lego.engine.trainer; same values)

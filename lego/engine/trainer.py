@@ -104,9 +104,8 @@ def build_trainer(cfg: LegoConfig, run_dir: Path, *, callbacks: Iterable = (), p
     import pytorch_lightning as pl
     from pytorch_lightning.callbacks import ModelCheckpoint
 
-    from lego.engine.callbacks import AtomicCheckpointIO, CSVLogger, PeriodicCheckpoint
-
     from lego.base.progress import is_terminal
+    from lego.engine.callbacks import AtomicCheckpointIO, CSVLogger, PeriodicCheckpoint
 
     callbacks = [*callbacks, PeriodicCheckpoint(run_dir / "checkpoints" / "last.ckpt", checkpoint_every_s)]
     if progress and not is_terminal():  # a log file or a pipe: a line every few percent, not a redrawn bar

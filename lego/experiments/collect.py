@@ -27,12 +27,17 @@ from lego.compute.fingerprint import short_hash
 from lego.experiments import discussion, extras, plan
 from lego.experiments.ablations import ABLATIONS, parse_names
 from lego.experiments.figures import profile_figure, save_png, table_figure
-from lego.experiments.paper import (BASELINE_LABELS, BASELINE_RULE, CATEGORY_ORDER, METRICS, PAPER_DIR,  # noqa: F401
-                                   load_paper, paper_values)  # (re-exported: notebooks and tests read them here)
+from lego.experiments.paper import (  # noqa: F401
+    BASELINE_LABELS,
+    BASELINE_RULE,
+    CATEGORY_ORDER,
+    METRICS,
+    PAPER_DIR,
+    load_paper,  # (re-exported: notebooks and tests read them here)
+    paper_values,
+)
 from lego.experiments.table_formats import to_csv, to_markdown, to_tex
-from lego.experiments.table_model import (Cell, Group, Series, Table, baseline_series,  # noqa: F401 (re-exported)
-                                          difference_series, mean_std)
-
+from lego.experiments.table_model import Cell, Group, Series, Table, baseline_series, difference_series, mean_std  # noqa: F401 (re-exported)
 
 RUN_FOLDER = "_folder"  # the key under which a scanned metrics.json keeps the folder it was read from
 

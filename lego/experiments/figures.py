@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lego.base import atomic
-from lego.experiments.paper import BASELINE_LABELS, BASELINE_RULE, METRICS, PAPER_DIR, load_paper, paper_values
 from lego.experiments import extras
 from lego.experiments.ablations import ABLATIONS
+from lego.experiments.paper import BASELINE_LABELS, BASELINE_RULE, METRICS, PAPER_DIR, load_paper, paper_values
 
 
 def save_png(fig, path: str | os.PathLike, dpi: int = 120, close: bool = True) -> Path:

@@ -22,8 +22,16 @@ from lego.data.synth import FORMAT_VERSION
 from lego.data.taxonomy import STAMP_FILE, TAXONOMY_FILE
 from lego.experiments import experiment_file, outputs
 from lego.experiments.ablations import ABLATIONS, notebook_path
-from lego.experiments.plan import (FIRST, STEM_THREADS, TRAIN_THREADS, Plan, Settings,  # noqa: F401 (rules read them)
-                                   default_results, synthetic_size, tutorial_notebooks)
+from lego.experiments.plan import (  # noqa: F401 (rules read them)
+    FIRST,
+    STEM_THREADS,
+    TRAIN_THREADS,
+    Plan,
+    Settings,
+    default_results,
+    synthetic_size,
+    tutorial_notebooks,
+)
 
 WEIGHTS_DIR = Path("weights")  # what the tutorials load besides their notebook and the data
 DEFAULT_RESOURCES = {"threads": TRAIN_THREADS, "gpu": 0, "mem_mb": 3_000, "runtime": 120, "priority": 0}

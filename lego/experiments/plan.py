@@ -24,16 +24,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+from lego.base.atomic import read_json
+from lego.base.config import LegoConfig
+from lego.base.errors import UsageError
+from lego.base.paths import project_path
+from lego.base.presets import PRESETS, resolve
+from lego.base.views import parse_views
+from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
 from lego.data.taxonomy import N_RENDERINGS
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
-from lego.base.atomic import read_json
-from lego.base.config import LegoConfig
-from lego.base.presets import PRESETS, resolve
-from lego.base.errors import UsageError
-from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
-from lego.base.paths import project_path
-from lego.base.views import parse_views
 
 TINY_VIEWS = 4  # LEGO_TINY=1: evaluate at most this many views
 TINY_MAX_STEPS = 5  # LEGO_TINY=1: train at most this many steps
@@ -369,8 +369,7 @@ class Plan:
     def data_marker(self) -> Path:
         """The file whose presence says the dataset is there: the synth stamp of a synthetic dataset, else
         the split file."""
-        from lego.data.taxonomy import STAMP_FILE
-        from lego.data.taxonomy import TAXONOMY_FILE
+        from lego.data.taxonomy import STAMP_FILE, TAXONOMY_FILE
 
         root = project_path(self.settings.data)
         return root / (STAMP_FILE if self.synthetic_size else TAXONOMY_FILE)

@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from lego.base import atomic
-from lego.experiments.ablations import ABLATIONS
 from lego.base.atomic import read_json
 from lego.base.paths import project_path
+from lego.experiments.ablations import ABLATIONS
 from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, Settings
 
 

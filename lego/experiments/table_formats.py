@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 from lego.experiments import discussion
-from lego.experiments.paper import METRICS
 from lego.experiments.ablations import ABLATIONS
+from lego.experiments.paper import METRICS
 
 
 def fmt(x: float | None, digits: int = 3) -> str:

@@ -26,12 +26,12 @@ from typing import Any
 
 from lego.base import atomic
 from lego.base.errors import LegoError
+from lego.base.paths import project_path
 from lego.base.processes import guarded
 from lego.experiments import outputs
 from lego.experiments.graph import tutorial_digest
 from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, tutorial_notebooks
 from lego.experiments.tutorial import export_html
-from lego.base.paths import project_path
 
 LOG_FILE = "papermill.log"  # in a run folder while its notebook runs; kept after a failure
 # A kernel that dies or stays silent while starting has run no cell: its notebook is started again, up to this

@@ -38,8 +38,8 @@ def is_tiny() -> bool:
 def ensure_dataset(preset: str, seed: int = 0) -> Path:
     """The synthetic dataset `preset` ("tiny" or "small") under data_dir()/synthetic-<preset>, generated
     on first use (`python -m lego data synth`; later calls find it and return at once)."""
-    from lego.data.synth import PRESETS, generate
     from lego.base.errors import UsageError
+    from lego.data.synth import PRESETS, generate
 
     if preset not in PRESETS:
         raise UsageError(f"dataset preset {preset!r}: expected one of {', '.join(PRESETS)}")

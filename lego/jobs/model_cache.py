@@ -21,9 +21,9 @@ from typing import Any, Sequence
 from lego.base import atomic
 from lego.base.atomic import file_lock, read_json
 from lego.base.errors import DataError, UsageError
+from lego.base.paths import project_path
 from lego.compute.fingerprint import baseline_identity, data_fingerprint, eval_identity, model_key, short_hash
 from lego.compute.versions import TRAINING_VERSION
-from lego.base.paths import project_path
 
 
 def default_data_dir(preset: str) -> str:
@@ -102,7 +102,7 @@ def cached_features(model, cfg, data_dir: str | os.PathLike, stem_cache: str | o
     if getattr(cfg, "stem", None) != "pretrained":
         return None
     from lego.base.paths import runs_dir
-    from lego.engine.stem import ensure_stem, stem_key, state_hash
+    from lego.engine.stem import ensure_stem, state_hash, stem_key
 
     cache = Path(stem_cache) if stem_cache is not None else runs_dir() / "stems"
     folder = cache / stem_key(cfg, project_path(data_dir))

@@ -10,14 +10,46 @@
 """
 
 from lego.viz.architecture import plot_architecture
-from lego.viz.figures import (denormalize, part_summary, plot_aggregation, plot_gallery, plot_parts,
-                              plot_patch_attention, plot_query_attention, plot_reconstruction, plot_training,
-                              plot_view_attention, plot_views, plot_voxels, save_figure, world_bounds)
-from lego.viz.meshes import GRID_AXES, GT_COLOR, PALETTE, PRED_COLOR, QuadMesh, part_color, smooth_mesh, to_world, voxel_faces
-from lego.viz.parts import (aggregate, chair_boxes, factors_from_boxes, n_parts, part_grids, part_labels,
-                            part_values)
-from lego.viz.scene import (RecordingWindow, aggregation_scene, draw_voxels, frame_camera, offline_scene,
-                            reconstruction_scene, save_aggregation_html, save_scene_html, scene_html, voxel_scene)
+from lego.viz.figures import (
+                              denormalize,
+                              part_summary,
+                              plot_aggregation,
+                              plot_gallery,
+                              plot_parts,
+                              plot_patch_attention,
+                              plot_query_attention,
+                              plot_reconstruction,
+                              plot_training,
+                              plot_view_attention,
+                              plot_views,
+                              plot_voxels,
+                              save_figure,
+                              world_bounds,
+)
+from lego.viz.meshes import (
+                              GRID_AXES,
+                              GT_COLOR,
+                              PALETTE,
+                              PRED_COLOR,
+                              QuadMesh,
+                              part_color,
+                              smooth_mesh,
+                              to_world,
+                              voxel_faces,
+)
+from lego.viz.parts import aggregate, chair_boxes, factors_from_boxes, n_parts, part_grids, part_labels, part_values
+from lego.viz.scene import (
+                              RecordingWindow,
+                              aggregation_scene,
+                              draw_voxels,
+                              frame_camera,
+                              offline_scene,
+                              reconstruction_scene,
+                              save_aggregation_html,
+                              save_scene_html,
+                              scene_html,
+                              voxel_scene,
+)
 from lego.viz.server import get_visualizer, server_process, shutdown_visualizer
 from lego.viz.widgets import aggregation_slider, show
 

@@ -18,7 +18,17 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from lego.base.atomic import atomic_path
-from lego.viz.meshes import GRID_AXES, GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, to_world, voxel_faces
+from lego.viz.meshes import (
+    GRID_AXES,
+    GT_COLOR,
+    PRED_COLOR,
+    UP_AXIS,
+    hex_to_rgb,
+    occupancy,
+    part_color,
+    to_world,
+    voxel_faces,
+)
 from lego.viz.parts import aggregate, n_parts, part_labels, part_values
 
 # Flat shading: a light from above, front-left in the display frame (Z up), plus ambient.

@@ -12,9 +12,8 @@ from __future__ import annotations
 import base64
 import html as html_lib
 import json
-from pathlib import Path
-
 import warnings
+from pathlib import Path
 
 import numpy as np
 import umsgpack
@@ -27,8 +26,17 @@ with warnings.catch_warnings():  # meshcat's server module imports pyzmq's depre
     from meshcat.servers.tree import SceneTree, find_node, walk
 
 from lego.base.atomic import write_text
-from lego.viz.meshes import (GT_COLOR, PRED_COLOR, UP_AXIS, hex_to_rgb, occupancy, part_color, smooth_mesh,
-                             to_world, voxel_faces)
+from lego.viz.meshes import (
+    GT_COLOR,
+    PRED_COLOR,
+    UP_AXIS,
+    hex_to_rgb,
+    occupancy,
+    part_color,
+    smooth_mesh,
+    to_world,
+    voxel_faces,
+)
 from lego.viz.parts import n_parts, part_labels
 
 VIEWER_JS = Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js"

@@ -7,8 +7,16 @@ writes them. Changing a generator changes the data: bump `lego.data.synth.FORMAT
 
 from lego.data.shapes.common import Palette
 from lego.data.shapes.furniture import gen_bench, gen_cabinet, gen_chair, gen_sofa, gen_table
-from lego.data.shapes.objects import (gen_airplane, gen_car, gen_display, gen_lamp, gen_rifle, gen_speaker,
-                                      gen_telephone, gen_watercraft)
+from lego.data.shapes.objects import (
+                                      gen_airplane,
+                                      gen_car,
+                                      gen_display,
+                                      gen_lamp,
+                                      gen_rifle,
+                                      gen_speaker,
+                                      gen_telephone,
+                                      gen_watercraft,
+)
 
 __all__ = ["GENERATORS", "Palette"]
 

@@ -6,6 +6,7 @@ import colorsys
 
 import numpy as np
 
+
 class Palette:
     """A few related colours per object: main, second (same hue family) and accent."""
 

@@ -5,11 +5,11 @@ Frame while building: x front, y up, z across; any units (`lego.data.render.norm
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from lego.data.render import Part, box, cylinder, rotation
 from lego.data.shapes.common import Palette, U, chance, draw_size
+
 
 def legs_four(rng, x_half, z_half, top_y, thick, col, round_=False, splay=0.0) -> list[Part]:
     parts = []

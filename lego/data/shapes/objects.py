@@ -13,6 +13,7 @@ from lego.data.render import Part, box, cylinder, hull, rotation
 from lego.data.shapes.common import Palette, U, chance, draw_size
 from lego.data.shapes.furniture import legs_four
 
+
 def gen_car(rng, pal: Palette) -> list[Part]:
     kind = rng.choice(["sedan", "hatch", "suv", "pickup", "van"])
     L, W = U(rng, 3.6, 5.2), U(rng, 1.6, 2.0)
