@@ -60,11 +60,15 @@ def test_run_id_and_hash():
     p = dict(PRESET="tiny", DATA_DIR="data/x", SEED=0, EVAL_VIEWS="1,2", MAX_STEPS=-1, N_QUERIES=6)
     a = plan.run_identity("query_count", **p)
     assert a == plan.run_identity("query_count", **p, RUN_DIR="/else", MODEL_CACHE="/where")  # not in the hash
-    assert a["run_id"] == f"q6-seed0-{a['params_hash']}" and len(a["params_hash"]) == 8
+    assert a["run_id"] == "q6-seed0" == plan.run_id("query_count", 6, 0) and len(a["params_hash"]) == 8
     assert plan.run_identity("query_count", **{**p, "DATA_DIR": "data/x/"})["params_hash"] == a["params_hash"]
     for change in ({"SEED": 1}, {"PRESET": "small"}, {"N_QUERIES": 8}, {"EVAL_VIEWS": "1"}, {"MAX_STEPS": 5}):
         assert plan.run_identity("query_count", **{**p, **change})["params_hash"] != a["params_hash"], change
-    assert plan.run_identity("train_views", **{**p, "TRAIN_VIEWS": 0})["run_id"].startswith("tv1-10-seed0-")
+    # the folder names the arm and the seed only: what else changes the result is in the hash (and the results folder)
+    for change, run_id in (({"SEED": 1}, "q6-seed1"), ({"N_QUERIES": 8}, "q8-seed0"), ({"PRESET": "small"}, "q6-seed0"),
+                           ({"EVAL_VIEWS": "1"}, "q6-seed0"), ({"MAX_STEPS": 5}, "q6-seed0")):
+        assert plan.run_identity("query_count", **{**p, **change})["run_id"] == run_id, change
+    assert plan.run_identity("train_views", **{**p, "TRAIN_VIEWS": 0})["run_id"] == "tv1-10-seed0"
     with pytest.raises(UsageError, match="N_QUERIES"):
         plan.run_identity("query_count", PRESET="tiny")
     with pytest.raises(UsageError, match="unknown ablation"):
@@ -116,14 +120,17 @@ def test_plan_trains_each_unique_model_once(fake_data, tmp_path):
     from lego.commands.cli import build_parser
     from lego.commands.job import settings_from_args
 
-    args = build_parser().parse_args(["job", "model", base.key, *p.settings.args()])
+    s = p.settings
+    argv = ["--preset", s.preset, "--data", s.data, "--results", s.results, "--models", s.models, "--stems", s.stems,
+            "--seeds", str(s.seeds), "--eval-views", s.eval_views, "--max-steps", str(s.max_steps)]
+    args = build_parser().parse_args(["job", "model", base.key, *argv])
     again = Plan.build(settings_from_args(args))
     assert [(r.run_id, r.model_key) for r in again.runs] == [(r.run_id, r.model_key) for r in runs]
     two = Plan.build(Settings("tiny", str(fake_data), tmp_path / "results", only=("weight_sharing",), seeds=2)).runs
     assert [(r.params["SHARE_LAYERS"], r.params["SEED"]) for r in two] == [(False, 0), (False, 1), (True, 0), (True, 1)]
     with pytest.raises(UsageError):
         Settings("tiny", str(fake_data), tmp_path, only=("bogus",))
-    with pytest.raises(UsageError, match="--seeds 0"):
+    with pytest.raises(UsageError, match="seeds 0"):
         Settings("tiny", str(fake_data), tmp_path, seeds=0)
     with pytest.raises(UsageError, match="not in this plan"):
         p.model("m-lego-q12-nope")
@@ -477,7 +484,7 @@ def test_cli(fake_data, tmp_path, capsys):
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--results", str(tmp_path / "r"),
                  "--models", str(tmp_path / "m"), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "19 runs, 16 distinct models (16 to train)" in out and "pending" in out
+    assert "19 runs (0 finished but made again), 16 distinct models (16 to train)" in out and "pending" in out
     assert main(["sweep", "--preset", "tiny", "--data", str(tmp_path / "nope")]) == 1
     assert "ShapeNet.json is missing" in capsys.readouterr().err
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--only", "bogus", "--dry-run"]) == 2
@@ -489,7 +496,8 @@ def test_cli(fake_data, tmp_path, capsys):
         capsys.readouterr()
         assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--dry-run", *bad]) == 2, bad
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and bad[0] in err[0], err  # one line naming the option, before any job
+        key = bad[0][2:].replace("-", "_")  # the option, or the setting it sets (a check across settings)
+        assert len(err) == 1 and key in err[0].replace("-", "_") and bad[1] in err[0], err  # one line, before any job
     results = tmp_path / "r2"
     _write(results, _metrics("train_views", 4, 0, 0.5))
     assert main(["collect", "--results", str(results), "--only", "train_views"]) == 0

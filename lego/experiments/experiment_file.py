@@ -75,15 +75,24 @@ def _fill_defaults(validator_class):
     return jsonschema.validators.extend(validator_class, {"properties": set_defaults})
 
 
-def validate(config: dict[str, Any], source: str = str(CONFIG_FILE)) -> dict[str, Any]:
-    """`config` checked against the schema, with its defaults filled in; one line naming the key otherwise."""
+def validate(config: dict[str, Any], source: str = str(CONFIG_FILE), options: frozenset[str] = frozenset()) -> dict[str, Any]:
+    """`config` checked against the schema, with its defaults filled in; one line naming the key otherwise (the
+    option, `--max-steps 0`, for a setting in `options`: one given on the command line), and what it expects."""
     config = json.loads(json.dumps(config))  # a copy of plain JSON types
-    validator = _fill_defaults(jsonschema.Draft202012Validator)(schema())
-    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    full = schema()
+    validator = _fill_defaults(jsonschema.Draft202012Validator)(full)
+    errors = sorted(validator.iter_errors(config), key=lambda e: [str(p) for p in e.absolute_path])
     if errors:
         e = errors[0]
-        where = ".".join(str(p) for p in e.absolute_path) or "(top level)"
-        raise UsageError(f"{source}: {where}: {e.message}")
+        path = [str(p) for p in e.absolute_path]
+        where = ".".join(path) or "(top level)"
+        message = f"{e.instance!r} is not allowed" if e.validator == "not" else e.message
+        described = full["properties"].get(path[0], {}).get("description") if len(path) == 1 else None
+        if described and e.validator not in ("required", "additionalProperties"):
+            message += f" (expected {described})"
+        if path and path[0] in options:
+            raise UsageError(f"--{path[0].replace('_', '-')} {config[path[0]]}: {message}")
+        raise UsageError(f"{source}: {where}: {message}")
     return config
 
 
@@ -95,8 +104,9 @@ def load(path: str | os.PathLike | None = None, **overrides: Any) -> dict[str, A
     source = str(default_path())
     if path is not None:
         config, source = merge(config, read(path)), str(path)
-    config.update({k: v for k, v in overrides.items() if v is not None})
-    return validate(config, source)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    config.update(given)
+    return validate(config, source, frozenset(given))
 
 
 def setting_properties() -> dict[str, dict[str, Any]]:
