@@ -1,0 +1,177 @@
+"""The experiment layer's own behaviour: the experiment file's validation (one line naming the key), the default
+results folder of a preset and dataset, which Snakemake command lines run no job (`informational_run`: only a real
+run moves incomplete outputs aside), and, end to end on a tiny sweep, a path with a space and a `$(...)` in it
+reaching the jobs quoted, and a truncated metrics.json listed by a dry run and remade by a real run."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from data_fixtures import make_r2n2_dataset
+from lego.base.errors import UsageError
+from lego.commands.cli import main
+from lego.experiments import experiment_file
+from lego.experiments.graph import informational_run
+from lego.experiments.plan import Settings, default_results
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------------ the experiment file
+def _sweep_error(tmp_path, capsys, text: str) -> str:
+    """`lego sweep --dry-run --experiment FILE` with FILE = text: exit 2 and one line; -> that line."""
+    path = tmp_path / "experiment.yaml"
+    path.write_text(textwrap.dedent(text))
+    capsys.readouterr()
+    assert main(["sweep", "--experiment", str(path), "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert str(path) in err[0], err  # the file it is in
+    return err[0]
+
+
+def test_seeds_0_in_the_experiment_file_is_one_line_naming_the_key(tmp_path, capsys):
+    line = _sweep_error(tmp_path, capsys, "seeds: 0\n")
+    assert "seeds: 0 is less than the minimum of 1" in line and "expected seeds 0..N-1" in line, line
+
+
+def test_an_unknown_key_is_one_line_naming_it(tmp_path, capsys):
+    line = _sweep_error(tmp_path, capsys, "seedz: 3\n")
+    assert "'seedz'" in line and "not allowed" in line, line
+
+
+def test_an_ablation_entry_without_param_is_one_line_naming_the_entry(tmp_path, capsys):
+    line = _sweep_error(tmp_path, capsys, """
+        ablations:
+          decoder_depth:
+            title: Decoder depth
+            notebook: notebooks/ablations/ablation.ipynb
+            field: n_dec_layers
+            values: [1, 2]
+    """)
+    assert "ablations.decoder_depth" in line and "'param' is a required property" in line, line
+
+
+def test_a_bad_option_names_the_option_not_the_file(capsys):
+    with pytest.raises(UsageError, match=r"^--seeds 0: 0 is less than the minimum of 1"):
+        experiment_file.load(seeds=0)
+    with pytest.raises(UsageError, match=r"^--max-steps 0: 0 is not allowed \(expected bound every training"):
+        experiment_file.load(max_steps=0)
+
+
+def test_the_committed_experiment_file_is_valid_and_fills_defaults():
+    config = experiment_file.load()
+    assert config["seeds"] >= 1 and "query_count" in config["ablations"]
+    assert config["ablations"]["query_count"]["enabled"] is True  # a schema default written in
+
+
+# ------------------------------------------------------------------------------------ the default results folder
+@pytest.mark.parametrize("preset,data,expected", [
+    ("small", "data/synthetic-small", "results"),
+    ("small", "data/synthetic-small/", "results"),
+    ("tiny", "data/synthetic-tiny", "results/tiny-synthetic-tiny"),
+    ("small", "data/synthetic-tiny", "results/small-synthetic-tiny"),
+    ("paper-m", "data/ShapeNet", "results/paper-m-ShapeNet"),
+])
+def test_default_results(preset, data, expected):
+    assert default_results(preset, data) == expected
+    assert Settings(preset, data, results="").results == expected  # "" in the experiment file means this
+    assert Settings(preset, data, results="elsewhere").results == "elsewhere"  # a folder given is kept
+
+
+def test_a_tiny_sweep_never_writes_into_the_committed_results():
+    assert Settings.from_config(experiment_file.load(preset="tiny", data="data/synthetic-tiny")).results \
+        == "results/tiny-synthetic-tiny"
+
+
+# ------------------------------------------------------------------------------------ informational_run
+@pytest.mark.parametrize("argv", [
+    ["--dry-run"], ["-n"], ["-np"], ["--cores", "2", "-n"], ["--summary"], ["--dag"], ["--rulegraph"], ["--lint"],
+    ["--list-changes", "code"], ["--dry-run=True"], ["--unlock"], ["--version"], ["-h"],
+])
+def test_informational_run_is_a_command_line_that_runs_no_job(argv):
+    assert informational_run(argv)
+
+
+@pytest.mark.parametrize("argv", [
+    [], ["--cores", "2"], ["-c2"], ["-j", "2"], ["--forceall"], ["-F"], ["results/tables.md"],
+    ["--cores", "2", "--", "-n"],  # after `--`: a target, not an option
+    ["--config", "results=runs/x-n"], ["--rerun-incomplete", "--keep-going"],
+])
+def test_a_command_line_that_runs_jobs_is_not_informational(argv):
+    assert not informational_run(argv)
+
+
+# ------------------------------------------------------------------------------------ end to end (tiny, 3 steps)
+ONE_RUN = textwrap.dedent("""
+    ablations:
+      decoder_depth:
+        title: Decoder depth
+        notebook: notebooks/ablations/ablation.ipynb
+        param: N_DEC_LAYERS
+        field: n_dec_layers
+        values: [1]
+        setting: "dec{value}"
+        reference: 1
+""")
+
+
+def _sweep(folder: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "lego", "sweep", "--experiment", str(folder / "one.yaml"), "--only", "decoder_depth",
+         "--preset", "tiny", "--data", str(folder / "boxes"), "--results", str(folder / "results"),
+         "--models", str(folder / "models dir" / "$(touch X)"), "--stems", str(folder / "stems"),
+         "--max-steps", "3", "--eval-views", "1", "--cores", "2", *extra],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory) -> Path:
+    """One tiny run swept through the workflow, its model folder under a path with a space and `$(touch X)`."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("Snakemake's local executor")
+    folder = tmp_path_factory.mktemp("sweep")
+    make_r2n2_dataset(folder / "boxes")
+    (folder / "one.yaml").write_text(ONE_RUN)
+    proc = _sweep(folder)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return folder
+
+
+def test_a_path_with_a_space_and_a_command_substitution_is_quoted(swept):
+    for where in (ROOT, swept, swept / "models dir", Path.cwd()):
+        assert not (where / "X").exists(), where  # no shell ran `touch X`
+    models = swept / "models dir" / "$(touch X)"
+    assert len(list(models.glob("*/cache.json"))) == 1 and len(list(models.glob("*/model.pt"))) == 1
+    assert (swept / "results" / "decoder_depth" / "dec1-seed0" / "metrics.json").is_file()
+
+
+def test_a_truncated_metrics_json_is_listed_by_a_dry_run_and_remade_by_a_real_run(swept):
+    metrics = swept / "results" / "decoder_depth" / "dec1-seed0" / "metrics.json"
+    good = json.loads(metrics.read_text())
+    truncated = metrics.read_text()[:40]
+    metrics.write_text(truncated)  # a write cut short
+
+    dry = _sweep(swept, "--dry-run")
+    assert dry.returncode == 0, dry.stdout[-3000:] + dry.stderr[-3000:]
+    assert "redo     decoder_depth/dec1-seed0" in dry.stdout and "not readable JSON (truncated?)" in dry.stdout
+    assert "1 runs (1 finished but made again)" in dry.stdout, dry.stdout
+    assert metrics.read_text() == truncated  # a dry run moves nothing
+    assert not (metrics.parent.parent / ".replaced").exists()
+
+    real = _sweep(swept)
+    assert real.returncode == 0, real.stdout[-3000:] + real.stderr[-3000:]
+    remade = json.loads(metrics.read_text())  # complete again
+    assert remade["params_hash"] == good["params_hash"] and remade["model"]["key"] == good["model"]["key"]
+    assert remade["overall"] == good["overall"]  # the same model (reused, not retrained) evaluated the same way
+    aside = list((metrics.parent.parent / ".replaced").glob("dec1-seed0.*/metrics.json"))
+    assert [a.read_text() for a in aside] == [truncated]  # the damaged run folder kept, not deleted
+    assert list((swept / "results" / ".replaced").glob("tables.md.*"))  # the tables it was in made again too
+    assert "decoder_depth" in (swept / "results" / "tables.md").read_text()
