@@ -18,7 +18,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from lego.experiments import ablations, measure, plan
+from lego.experiments import ablations, measure, outputs, plan
 from lego.commands import workflow
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,6 +62,8 @@ def test_notebook_writes_its_run_folder(executed, name):
     assert m["format"] == measure.METRICS_FORMAT and m["ablation"] == name
     assert m["run_id"] == run.run_id and m["params_hash"] == run.params_hash  # the sweep recognises it as done
     assert run.status() == "done"
+    digest = outputs.file_digest([run.notebook])
+    assert outputs.report_problem(run, digest) is None  # and the workflow counts it complete: not made again
     assert m["setting"] == {ablations.ABLATIONS[name].param: SETTINGS[name]}
     views = [1] if name == "main_results" else [1, 2]
     assert m["views"] == views and m["n_test_objects"] == 13
@@ -156,9 +158,29 @@ def test_parameters_cell(name):
         assert isinstance(value, (bool, int, float, str)), f"{line}: expected a scalar"
         assert "  # " in line, f"{line}: expected a comment listing the allowed values"
         names.append(target)
-    assert {"PRESET", "DATA_DIR", "SEED", "EVAL_VIEWS", "RUN_DIR", "MODEL_CACHE", ablations.ABLATIONS[name].param} <= set(names)
-    config_cell = nb.cells[i + 1].source
-    assert f'plan.ablation_config("{name}", PRESET, {ablations.ABLATIONS[name].param}' in config_cell
+    param = ablations.ABLATIONS[name].param
+    assert {"ABLATION", "PRESET", "DATA_DIR", "SEED", "EVAL_VIEWS", "RUN_DIR", "MODEL_CACHE", param} <= set(names)
+    # the ablation's name is written once, first in the parameters cell (papermill's parameters follow it)
+    assert nb.cells[i].source.splitlines()[0].startswith(f'ABLATION = "{name}"  # ')
     code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
-    assert "from lego.experiments import" in code and "LEGO_TINY" in code and "\nclass " not in code
+    assert code.count(f'"{name}"') == 1, "the ablation's name outside its ABLATION line"
+    # the next cell hands every parameter to report.setup (which resolves the config and honours LEGO_TINY=1)
+    config_call = ast.parse(nb.cells[i + 1].source).body[0].value
+    assert ast.unparse(config_call.func) == "report.setup" and ast.unparse(config_call.args[0]) == "ABLATION"
+    passed = {k.arg: ast.unparse(k.value) for k in config_call.keywords}
+    assert passed == {n: n for n in names if n != "ABLATION"}, passed
+    assert "from lego.experiments import" in code and "report" in code and "\nclass " not in code
+    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")
+
+
+def test_the_generic_notebook_reports_any_entry_through_its_parameter():
+    """notebooks/ablations/ablation.ipynb: ABLATION first in the parameters cell, naming an entry; the arm's value is
+    the entry's own parameter (set by papermill), handed to report.setup under that name."""
+    nb = nbformat.read(ROOT / "notebooks" / "ablations" / "ablation.ipynb", as_version=4)
+    tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
+    assert len(tagged) == 1
+    first = ast.parse(tagged[0].source.splitlines()[0]).body[0]
+    assert first.targets[0].id == "ABLATION" and ast.literal_eval(first.value) in ablations.ABLATIONS
+    code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
+    assert "report.setup(ABLATION," in code and "**{abl.param: VALUE}" in code
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")

@@ -534,13 +534,13 @@ def test_run_record_keeps_the_rows_of_ablations_not_planned(tmp_path):
 
     from lego.experiments.run_record import write_run_record
 
-    write_run_record(record("train_views", "tv4-seed0-a"), results)
-    write_run_record(record("query_count", "q12-seed0-b"), results)  # as `sweep --only query_count`
+    write_run_record(record("train_views", "tv4-seed0"), results)
+    write_run_record(record("query_count", "q12-seed0"), results)  # as `sweep --only query_count`
     saved = json.loads((results / "RUN_RECORD.json").read_text())
     assert [(r["ablation"], r["executed_now"]) for r in saved["runs"]] == [("query_count", True), ("train_views", False)]
     assert saved["runs_total"] == 2
     md = (results / "RUN_RECORD.md").read_text()
-    assert "tv4-seed0-a" in md and "q12-seed0-b" in md
+    assert "tv4-seed0" in md and "q12-seed0" in md
 
 
 def test_tutorials_are_executed_into_notebook_and_html(tmp_path, monkeypatch):
