@@ -1,15 +1,14 @@
-"""The supplementary table at the paper's 4³ patches (`lego.experiments.patches`, `python -m lego patches`)."""
+"""The supplementary table at the paper's 4³ patches: an ordinary, opt-in entry of the experiment file
+(`decoding_patches` in config/config.yaml), planned, trained and collected like every other ablation."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from lego.compute import fingerprint
-from lego.experiments import patches, plan
-from lego.experiments.measure import per_object_csv, read_per_object
-
-from cli_helpers import assert_one_line, run
+from lego.experiments import ablations, experiment_file, plan
+from lego.experiments.measure import per_object_csv
+from lego.experiments.plan import Plan, Settings
 
 
 @pytest.fixture()
@@ -24,56 +23,23 @@ def fake_data(tmp_path):
 def test_the_patch_arms_change_the_patch_side_only(fake_data):
     for scheme in ("naive", "naive_nar"):
         base = plan.ablation_config("decoding_schemes", "small", scheme)
-        arm = patches.arm_config("small", scheme, patches.PAPER_PATCH, 0)
+        arm = plan.ablation_config("decoding_patches", "small", scheme)
         assert base.vox_patch == 8 and arm.vox_patch == 4 and arm.n_decoder_queries == 512
         assert arm.to_dict() == {**base.to_dict(), "vox_patch": 4}
-    for scheme in ("naive_full", "lego"):  # the decoding-schemes ablation's own models: the same keys, trained once
-        cfg = patches.arm_config("small", scheme, None, 0)
-        assert fingerprint.model_key(cfg, fake_data) == fingerprint.model_key(
-            plan.ablation_config("decoding_schemes", "small", scheme), fake_data)
-    assert patches.arm_name(patches.arm_config("small", "naive", 4, 2)) == "naive-p4-seed2"
-    assert patches.arm_name(patches.arm_config("small", "lego", None, 0)) == "lego-seed0"
+        # the stem's pretraining does not read vox_patch: both arms train on the sweep's one stem
+        assert fingerprint.stem_key(arm, fake_data) == fingerprint.stem_key(base, fake_data)
+        assert fingerprint.model_key(arm, fake_data) != fingerprint.model_key(base, fake_data)
 
 
-def _frame(tmp_path, name, ious):
-    records = [{"taxonomy_id": "03001627", "model_id": f"m{i}", "category": "chair", "iou": {"4": v},
-                "fscore": {"4": v / 2}, "block_coverage": None} for i, v in enumerate(ious)]
-    path = tmp_path / f"{name}.csv.gz"
-    path.write_bytes(per_object_csv(records))
-    return read_per_object(path)
-
-
-def test_comparisons_pair_the_arms_by_object(tmp_path):
-    rng = np.random.default_rng(0)
-    base = rng.uniform(0.3, 0.7, 40)
-    arms = [{"name": "naive-p4-seed0", "scheme": "naive", "vox_patch": 4},
-            {"name": "naive-p8-seed0", "scheme": "naive", "vox_patch": 8},
-            {"name": "lego-seed0", "scheme": "lego", "vox_patch": 8}]
-    frames = {"naive-p4-seed0": _frame(tmp_path, "a", base - 0.05), "naive-p8-seed0": _frame(tmp_path, "b", base),
-              "lego-seed0": _frame(tmp_path, "c", base + 0.02)}
-    out = {(c["a"], c["b"], c["metric"]): c for c in patches.comparisons(arms, frames) if c["views"] == 4}
-    side = out[("naive-p4-seed0", "naive-p8-seed0", "iou")]  # 4³ against 8³: -0.05 on every object
-    assert side["mean"] == pytest.approx(-0.05) and side["low"] == pytest.approx(-0.05) and side["n_objects"] == 40
-    assert out[("lego-seed0", "naive-p4-seed0", "iou")]["mean"] == pytest.approx(0.07)
-    assert ("lego-seed0", "naive-p8-seed0", "fscore") in out
-
-
-def test_step_cost_measures_a_training_step():
-    cost = patches.step_cost(plan.ablation_config("decoding_schemes", "tiny", "lego"), steps=1)
-    assert cost["step_ms"] > 0 and cost["peak_memory_mb"] >= 0 and cost["threads"] == 1
-    assert "first training step" in cost["memory_method"]
-
-
-@pytest.mark.parametrize("args, expected", [
-    (["--preset", "nope"], "--preset 'nope': expected one of"),
-    (["--seed", "-1"], "--seed -1: expected 0 or more"),
-    (["--max-steps", "0"], "--max-steps 0: expected -1"),
-    (["--eval-views", "0"], "--views"),
-])
-def test_bad_arguments_get_one_line(capsys, args, expected):
-    code, err, _ = run(capsys, "patches", *args)
-    assert code == 2
-    assert_one_line(err, expected)
+def test_it_runs_only_when_asked_for_by_name(fake_data):
+    assert not ablations.get_ablation("decoding_patches").enabled
+    everything = Plan.build(Settings.from_config(experiment_file.load(preset="small", data=str(fake_data))))
+    assert not any(r.ablation == "decoding_patches" for r in everything.runs)
+    asked = Plan.build(Settings.from_config(experiment_file.load(preset="small", data=str(fake_data),
+                                                                 only=["decoding_patches"], seeds=2)))
+    assert sorted(r.run_id for r in asked.runs) == ["naive-p4-seed0", "naive-p4-seed1", "naive_nar-p4-seed0",
+                                                     "naive_nar-p4-seed1"]
+    assert {r.config.vox_patch for r in asked.runs} == {4}
 
 
 def test_per_object_rows_are_the_same_bytes_from_a_fresh_evaluation_and_from_the_json_cache():
@@ -91,34 +57,3 @@ def test_per_object_rows_are_the_same_bytes_from_a_fresh_evaluation_and_from_the
     assert per_object_csv(cached) == per_object_csv(fresh)
     rows = gzip.decompress(per_object_csv(cached)).decode().splitlines()[1:]
     assert [int(r.split(",")[3]) for r in rows] == views * 2
-
-
-def test_stems_and_models_are_made_at_the_workflows_thread_counts(monkeypatch, fake_data, tmp_path):
-    """`lego patches` pretrains a stem at STEM_THREADS and trains at TRAIN_THREADS, what the workflow's jobs use,
-    so its models are the ones the sweep makes (training is deterministic at a given thread count only)."""
-    import torch
-
-    from lego.engine import stem as stem_module
-    from lego.jobs import model_cache
-
-    class Stop(Exception):
-        pass
-
-    seen = {}
-
-    def fake_train(cfg, *args, **kwargs):
-        seen["train"] = torch.get_num_threads()
-        raise Stop
-
-    monkeypatch.setattr(stem_module, "ensure_stem", lambda cfg, *a, **k: seen.setdefault("stem", torch.get_num_threads()))
-    monkeypatch.setattr(model_cache, "train_or_load", fake_train)
-    monkeypatch.setattr(model_cache, "ensure_data", lambda data_dir: None)
-    before = torch.get_num_threads()
-    torch.set_num_threads(3)  # neither count: what is seen must come from the command
-    try:
-        with pytest.raises(Stop):
-            patches.run("small", str(fake_data), str(tmp_path / "results"), str(tmp_path / "models"))
-        assert torch.get_num_threads() == 3
-    finally:
-        torch.set_num_threads(before)
-    assert seen == {"stem": plan.STEM_THREADS, "train": plan.TRAIN_THREADS}

@@ -25,7 +25,6 @@ COMMAND_MODULES = (
     "lego.commands.import_official",
     "lego.commands.stem",
     "lego.commands.job",
-    "lego.commands.patches",
     "lego.commands.confirm",
 )
 
