@@ -126,15 +126,16 @@ ONE_RUN = textwrap.dedent("""
 def _sweep(folder: Path, *extra: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "lego", "sweep", "--experiment", str(folder / "one.yaml"), "--only", "decoder_depth",
-         "--preset", "tiny", "--data", str(folder / "boxes"), "--results", str(folder / "results"),
-         "--models", str(folder / "models dir" / "$(touch X)"), "--stems", str(folder / "stems"),
+         "--preset", "tiny", "--data", str(folder / "boxes"), "--results", str(folder / "my results"),
+         "--models", str(folder / "runs $(touch X)" / "models"), "--stems", str(folder / "stems"),
          "--max-steps", "3", "--eval-views", "1", "--cores", "2", *extra],
         cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory) -> Path:
-    """One tiny run swept through the workflow, its model folder under a path with a space and `$(touch X)`."""
+    """One tiny run swept through the workflow, its results folder a path with a space, its models (and so the jobs'
+    experiment file and logs beside them, which every job's shell line names) under one with `$(touch X)`."""
     if not sys.platform.startswith("linux"):
         pytest.skip("Snakemake's local executor")
     folder = tmp_path_factory.mktemp("sweep")
@@ -146,15 +147,17 @@ def swept(tmp_path_factory) -> Path:
 
 
 def test_a_path_with_a_space_and_a_command_substitution_is_quoted(swept):
-    for where in (ROOT, swept, swept / "models dir", Path.cwd()):
+    for where in (ROOT, swept, swept / "runs $(touch X)", Path.cwd()):
         assert not (where / "X").exists(), where  # no shell ran `touch X`
-    models = swept / "models dir" / "$(touch X)"
-    assert len(list(models.glob("*/cache.json"))) == 1 and len(list(models.glob("*/model.pt"))) == 1
-    assert (swept / "results" / "decoder_depth" / "dec1-seed0" / "metrics.json").is_file()
+    runs = swept / "runs $(touch X)"
+    assert len(list((runs / "models").glob("*/cache.json"))) == 1 and len(list((runs / "models").glob("*/model.pt"))) == 1
+    assert list((runs / "logs").glob("model-*.log")) and list((runs / "experiments").glob("*.json"))
+    assert (swept / "my results" / "decoder_depth" / "dec1-seed0" / "metrics.json").is_file()
+    assert "## Decoder depth" in (swept / "my results" / "tables.md").read_text()
 
 
 def test_a_truncated_metrics_json_is_listed_by_a_dry_run_and_remade_by_a_real_run(swept):
-    metrics = swept / "results" / "decoder_depth" / "dec1-seed0" / "metrics.json"
+    metrics = swept / "my results" / "decoder_depth" / "dec1-seed0" / "metrics.json"
     good = json.loads(metrics.read_text())
     truncated = metrics.read_text()[:40]
     metrics.write_text(truncated)  # a write cut short
@@ -173,5 +176,5 @@ def test_a_truncated_metrics_json_is_listed_by_a_dry_run_and_remade_by_a_real_ru
     assert remade["overall"] == good["overall"]  # the same model (reused, not retrained) evaluated the same way
     aside = list((metrics.parent.parent / ".replaced").glob("dec1-seed0.*/metrics.json"))
     assert [a.read_text() for a in aside] == [truncated]  # the damaged run folder kept, not deleted
-    assert list((swept / "results" / ".replaced").glob("tables.md.*"))  # the tables it was in made again too
-    assert "decoder_depth" in (swept / "results" / "tables.md").read_text()
+    assert list((swept / "my results" / ".replaced").glob("tables.md.*"))  # the tables it was in made again too
+    assert "decoder_depth" in (swept / "my results" / "tables.md").read_text()
