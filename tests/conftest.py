@@ -31,8 +31,8 @@ def data(request, tmp_path_factory):
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
     """An untrained `tiny` model.pt."""
-    from lego.engine.checkpoint import save_model
     from lego.base.presets import resolve
+    from lego.engine.checkpoint import save_model
     from lego.model import build_model
 
     cfg = resolve("tiny")

@@ -18,8 +18,8 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from lego.experiments import ablations, measure, outputs, plan
 from lego.commands import workflow
+from lego.experiments import ablations, measure, outputs, plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = {  # executed in this order

@@ -11,7 +11,6 @@ import textwrap
 from pathlib import Path
 
 import pytest
-
 from data_fixtures import make_r2n2_dataset
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Snakemake's local executor, /proc")

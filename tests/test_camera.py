@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from lego.base.errors import DataError
 from lego.data import camera
 from lego.data.camera import View
-from lego.base.errors import DataError
 
 
 def reference_extrinsic(azimuth, elevation, distance):

@@ -11,10 +11,10 @@ import torch
 from PIL import Image
 
 from lego.base import config as C
-from lego.base.presets import resolve
-from lego.engine.checkpoint import load_model, save_model
-from lego.commands.cli import main
 from lego.base.errors import UsageError
+from lego.base.presets import resolve
+from lego.commands.cli import main
+from lego.engine.checkpoint import load_model, save_model
 from lego.model import build_model
 
 # A value other than the tiny preset's for every field that is not a model field (str fields need one

@@ -5,9 +5,9 @@ import shutil
 
 import numpy as np
 import pytest
+from data_fixtures import make_r2n2_dataset
 from PIL import Image
 
-from data_fixtures import make_r2n2_dataset
 from lego.commands.cli import main
 from lego.data.binvox import encode_binvox
 

@@ -2,13 +2,13 @@
 
 import pytest
 import torch
-
 from data_fixtures import make_r2n2_dataset
+
+from lego.base.errors import DataError
 from lego.base.presets import resolve
 from lego.data.datamodule import ViewCountBatchSampler, make_loader
-from lego.engine.datamodules import LegoDataModule
 from lego.data.shapenet import ShapeNetDataset
-from lego.base.errors import DataError
+from lego.engine.datamodules import LegoDataModule
 
 
 @pytest.fixture(scope="module")

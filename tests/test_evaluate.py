@@ -10,12 +10,11 @@ import pytest
 import torch
 from PIL import Image
 
-from lego.engine.checkpoint import load_model, save_model
 from lego.base.presets import resolve
-from lego.engine.evaluate import evaluate, volumes_for_views, write_results
 from lego.base.views import parse_views
+from lego.engine.checkpoint import load_model, save_model
+from lego.engine.evaluate import evaluate, volumes_for_views, write_results
 from lego.model import build_model
-
 
 DATA_OBJECTS = (2, 1, 2)  # per category: train, val, test (the `data` fixture of conftest)
 
@@ -90,8 +89,8 @@ def test_checkpoint_round_trip_and_preset_check(tiny):
 
 
 def test_baselines(data):
-    from lego.jobs.baselines import THRESHOLDS, evaluate_baselines, load_grids
     from lego.compute.metrics import iou
+    from lego.jobs.baselines import THRESHOLDS, evaluate_baselines, load_grids
 
     res = evaluate_baselines(data, tau=0.3, with_fscore=False)
     train, _ = load_grids(data, "train")

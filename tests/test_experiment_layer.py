@@ -13,8 +13,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
-
 from data_fixtures import make_r2n2_dataset
+
 from lego.base.errors import UsageError
 from lego.commands.cli import main
 from lego.experiments import experiment_file

@@ -26,9 +26,9 @@ from cli_helpers import assert_one_line, run, sigint_as_default
 from data_fixtures import make_r2n2_dataset
 from PIL import Image
 
-from lego.engine.checkpoint import save_model
-from lego.commands.cli import main
 from lego.base.presets import resolve
+from lego.commands.cli import main
+from lego.engine.checkpoint import save_model
 from lego.model import build_model
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
@@ -213,8 +213,8 @@ def test_jpeg_named_png_is_refused_everywhere(capsys, data, tmp_path, ckpt):
     """One rule for data check, train and eval: renderings are RGBA (alpha marks the background)."""
     import shutil
 
-    from lego.data.layout import read_rendering
     from lego.base.errors import DataError
+    from lego.data.layout import read_rendering
 
     root = tmp_path / "jpeg"
     shutil.copytree(data, root)

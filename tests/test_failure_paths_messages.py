@@ -21,8 +21,8 @@ from cli_helpers import assert_one_line, run
 from PIL import Image
 
 import lego.engine.checkpoint as checkpoint_module
-from lego.base.presets import resolve
 from lego.base.errors import DataError
+from lego.base.presets import resolve
 from lego.commands.cli import build_parser
 from lego.compute.fingerprint import model_key
 from lego.data.shapenet import list_objects

@@ -16,8 +16,8 @@ import pytest
 import torch
 from cli_helpers import assert_one_line, run
 
-from lego.data.binvox import read_binvox
 from lego.base.errors import DataError
+from lego.data.binvox import read_binvox
 
 CPU = ["--set", "accelerator=cpu", "--no-progress"]
 

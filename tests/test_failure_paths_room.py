@@ -68,8 +68,8 @@ def test_a_full_disk_is_one_line(capsys, monkeypatch, data, tmp_path, code, word
 
     monkeypatch.setattr(lego.engine.evaluate, "write_results", full)
     monkeypatch.setattr(lego.engine.evaluate, "evaluate", lambda *a, **k: {"overall": {}})
-    from lego.engine.checkpoint import save_model
     from lego.base.presets import resolve
+    from lego.engine.checkpoint import save_model
     from lego.model import build_model
 
     cfg = resolve("tiny")

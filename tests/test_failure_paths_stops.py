@@ -21,8 +21,8 @@ import pytest
 import torch
 from cli_helpers import assert_one_line, run
 
-from lego.base.presets import resolve
 from lego.base.errors import Interrupted
+from lego.base.presets import resolve
 from lego.engine.lit import LitLegoFormer
 from lego.engine.train import fit
 

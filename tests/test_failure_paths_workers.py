@@ -13,7 +13,6 @@ import textwrap
 import time
 
 import pytest
-
 from cli_helpers import sigint_as_default
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")

@@ -14,10 +14,10 @@ import os
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 import golden_cases as G
+import pytest
 from data_fixtures import make_r2n2_dataset
+
 from lego.base.atomic import read_json, write_json
 from lego.compute import versions
 

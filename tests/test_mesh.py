@@ -1,10 +1,10 @@
 """voxels_to_mesh: watertight, in the F-score protocol's coordinates; export_mesh round trips."""
 
+import data_fixtures
 import numpy as np
 import pytest
 import trimesh
 
-import data_fixtures
 from lego.base.errors import UsageError
 from lego.compute.mesh import export_mesh, voxels_to_mesh
 from lego.compute.metrics import surface_triangles

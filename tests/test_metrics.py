@@ -3,6 +3,7 @@ determinism, per-sample independence, conventions and input handling."""
 
 import os
 
+import data_fixtures
 import mcubes
 import numpy as np
 import pytest
@@ -11,7 +12,6 @@ from scipy.ndimage import binary_dilation, gaussian_filter
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-import data_fixtures
 from lego.base.errors import UsageError
 from lego.compute.metrics import close_flags, fscore, fscore_points, iou, sample_surface, surface_triangles
 

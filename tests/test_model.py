@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from lego.base.config import SCHEMES, LegoConfig
-from lego.base.presets import PRESETS, resolve
 from lego.base.errors import ConfigError
+from lego.base.presets import PRESETS, resolve
 from lego.model import build_model, compose_volume, count_parameters, part_volumes
 from lego.model.schemes import causal_mask, no_self_mask, patches_to_volume, volume_to_patches
 
@@ -292,8 +292,8 @@ def test_a_preset_is_not_shared_state():
 
 
 def test_overrides_parse_by_field_type_and_reject_bad_values():
-    from lego.base.presets import apply_overrides, get_preset
     from lego.base.errors import UsageError
+    from lego.base.presets import apply_overrides, get_preset
 
     cfg = apply_overrides(get_preset("tiny"), ["n_queries=6", "lr=1", "share_layers=true", "scheme=naive_nar"])
     assert (cfg.n_queries, cfg.lr, cfg.share_layers, cfg.scheme) == (6, 1.0, True, "naive_nar")

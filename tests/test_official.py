@@ -32,11 +32,10 @@ from public_reference import (
 )
 from torch import nn
 
-from lego.engine.checkpoint import load_model
-from lego.commands.cli import main
-from lego.base.presets import get_preset
 from lego.base.errors import ConfigError
-from lego.model.positional import patch_encoding, patch_tokens
+from lego.base.presets import get_preset
+from lego.commands.cli import main
+from lego.engine.checkpoint import load_model
 from lego.engine.official import (
     RestrictedUnpickler,
     import_official,
@@ -46,6 +45,7 @@ from lego.engine.official import (
     public_views,
     safe_load,
 )
+from lego.model.positional import patch_encoding, patch_tokens
 
 VGG_CONVS = (0, 2, 5, 7, 10, 12, 14, 17)  # conv layers of VGG16 features[:18]
 
@@ -473,8 +473,8 @@ def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     from data_fixtures import make_r2n2_dataset
 
     from lego.base.presets import resolve
-    from lego.model import build_model
     from lego.engine.official import evaluate_public
+    from lego.model import build_model
 
     root = make_r2n2_dataset(tmp_path / "r2n2", n_train=1, n_val=1, n_test=2)
     cfg = dataclasses.replace(resolve("tiny"), eval_pipeline="public")

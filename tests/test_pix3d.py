@@ -4,10 +4,10 @@ import json
 
 import pytest
 import torch
-
 from data_fixtures import make_pix3d_dataset
-from lego.data.pix3d import Pix3DDataset, downsample_voxels, segment_and_crop
+
 from lego.base.errors import DataError
+from lego.data.pix3d import Pix3DDataset, downsample_voxels, segment_and_crop
 
 BG = (240 / 255 - 0.5) / 0.5
 

@@ -10,27 +10,27 @@ from __future__ import annotations
 
 import csv
 import json
-import time
 import math
-import re
 import os
+import re
 import signal
 import sys
+import time
 from pathlib import Path
 
 import nbformat
 import pytest
-
 from data_fixtures import write_fake_ablation_notebook
-from lego.experiments import ablations, collect, measure, plan
+
 from lego.base import atomic, views
-from lego.compute import fingerprint
-from lego.experiments import tasks as jobs
-from lego.jobs import model_cache
-from lego.experiments.plan import Plan, Settings
-from lego.commands.cli import main
 from lego.base.errors import DataError, UsageError
 from lego.base.paths import project_root
+from lego.commands.cli import main
+from lego.compute import fingerprint
+from lego.experiments import ablations, collect, measure, plan
+from lego.experiments import tasks as jobs
+from lego.experiments.plan import Plan, Settings
+from lego.jobs import model_cache
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = collect.PAPER_DIR

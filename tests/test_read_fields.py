@@ -8,8 +8,8 @@ import dataclasses
 
 import pytest
 import torch
-
 from data_fixtures import make_r2n2_dataset
+
 from lego.base.config import LegoConfig, model_identity, read_fields
 from lego.base.presets import resolve
 from lego.engine.train import fit

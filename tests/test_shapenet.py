@@ -6,12 +6,12 @@ import shutil
 import numpy as np
 import pytest
 import torch
-
 from data_fixtures import DEFAULT_CATEGORIES, make_r2n2_dataset
-from lego.data.binvox import read_binvox
-from lego.data.shapenet import ShapeNetDataset, eval_dataset, list_objects
-from lego.data.layout import read_rendering
+
 from lego.base.errors import DataError, UsageError
+from lego.data.binvox import read_binvox
+from lego.data.layout import read_rendering
+from lego.data.shapenet import ShapeNetDataset, eval_dataset, list_objects
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from data_fixtures import make_r2n2_dataset
 
 ROOT = Path(__file__).resolve().parents[1]

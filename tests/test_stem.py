@@ -8,15 +8,15 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from data_fixtures import make_r2n2_dataset
 from torch.testing import assert_close
 
-from data_fixtures import make_r2n2_dataset
-from lego.engine.checkpoint import load_model
+from lego.base.errors import ConfigError, DataError
 from lego.base.presets import resolve
+from lego.compute.metrics import block_coverage
 from lego.data import transforms as T
 from lego.data.shapenet import ShapeNetDataset
-from lego.base.errors import ConfigError, DataError
-from lego.compute.metrics import block_coverage
+from lego.engine.checkpoint import load_model
 from lego.engine.stem import FeatureDataset, ensure_stem, fit_with_stem, pretraining_config
 
 OVERRIDES = ["stem=pretrained", "stem_steps=2", "max_steps=3", "batch_size=4", "val_every_steps=100"]

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from lego.base.errors import UsageError
 from lego.commands.cli import main
 from lego.data import camera, render, silhouette, synth, taxonomy
 from lego.data.binvox import read_binvox_with_header
-from lego.base.errors import UsageError
 
 N = 1  # objects per category in the generated fixture dataset (13 objects)
 

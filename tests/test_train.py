@@ -9,10 +9,10 @@ import pytest
 import pytorch_lightning as pl
 import torch
 
-from lego.base.presets import resolve
 from lego.base.errors import ConfigError
-from lego.engine.lit import LitLegoFormer, lr_factor
+from lego.base.presets import resolve
 from lego.compute.losses import NonFiniteLossError
+from lego.engine.lit import LitLegoFormer, lr_factor
 from lego.engine.train import fit
 
 # 9 training objects, batch 4 -> 2 batches per epoch, so step 3 and step 5 are mid-epoch

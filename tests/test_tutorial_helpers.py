@@ -9,8 +9,8 @@ import shutil
 
 import pytest
 
-from lego.base.presets import resolve
 from lego.base.errors import DataError, UsageError
+from lego.base.presets import resolve
 from lego.data.taxonomy import STAMP_FILE
 from lego.experiments import tutorial
 

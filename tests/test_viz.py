@@ -21,12 +21,38 @@ import umsgpack
 from matplotlib.figure import Figure
 
 from lego.model import part_volumes
-from lego.viz import (GRID_AXES, PALETTE, aggregate, chair_boxes, denormalize, draw_voxels, factors_from_boxes,
-                      offline_scene, part_labels, part_summary, part_values, plot_aggregation, plot_gallery, plot_parts,
-                      plot_patch_attention, plot_query_attention, plot_reconstruction, plot_training,
-                      plot_view_attention, plot_views, plot_voxels,
-                      reconstruction_scene, save_aggregation_html, save_figure, save_scene_html, scene_html,
-                      smooth_mesh, to_world, voxel_faces, voxel_scene)
+from lego.viz import (
+    GRID_AXES,
+    PALETTE,
+    aggregate,
+    chair_boxes,
+    denormalize,
+    draw_voxels,
+    factors_from_boxes,
+    offline_scene,
+    part_labels,
+    part_summary,
+    part_values,
+    plot_aggregation,
+    plot_gallery,
+    plot_parts,
+    plot_patch_attention,
+    plot_query_attention,
+    plot_reconstruction,
+    plot_training,
+    plot_view_attention,
+    plot_views,
+    plot_voxels,
+    reconstruction_scene,
+    save_aggregation_html,
+    save_figure,
+    save_scene_html,
+    scene_html,
+    smooth_mesh,
+    to_world,
+    voxel_faces,
+    voxel_scene,
+)
 from lego.viz.scene import CAMERA_FOV, _view_axes
 
 

@@ -14,8 +14,17 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from lego.viz import (GT_COLOR, PALETTE, aggregate, chair_boxes, factors_from_boxes, reconstruction_scene,
-                      save_aggregation_html, save_scene_html, voxel_scene)
+from lego.viz import (
+    GT_COLOR,
+    PALETTE,
+    aggregate,
+    chair_boxes,
+    factors_from_boxes,
+    reconstruction_scene,
+    save_aggregation_html,
+    save_scene_html,
+    voxel_scene,
+)
 from lego.viz.meshes import hex_to_rgb
 
 pytestmark = pytest.mark.browser

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import psutil
 import pytest
-
 from cli_helpers import sigint_as_default
 from data_fixtures import make_r2n2_dataset, write_fake_ablation_notebook
 
