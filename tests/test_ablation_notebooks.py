@@ -160,10 +160,13 @@ def test_parameters_cell(name):
         names.append(target)
     param = ablations.ABLATIONS[name].param
     assert {"ABLATION", "PRESET", "DATA_DIR", "SEED", "EVAL_VIEWS", "RUN_DIR", "MODEL_CACHE", param} <= set(names)
-    # the ablation's name is written once, first in the parameters cell (papermill's parameters follow it)
-    assert nb.cells[i].source.splitlines()[0].startswith(f'ABLATION = "{name}"  # ')
+    # the ablation's name is written once, first in the parameters cell (papermill's parameters follow it); an entry
+    # that reports through another's notebook (decoding_patches: decoding_schemes.ipynb) is handed its name by papermill
+    owner = ablations.ABLATIONS[name].notebook.stem
+    assert owner in ablations.ABLATIONS and ablations.ABLATIONS[owner].param == param
+    assert nb.cells[i].source.splitlines()[0].startswith(f'ABLATION = "{owner}"  # ')
     code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
-    assert code.count(f'"{name}"') == 1, "the ablation's name outside its ABLATION line"
+    assert code.count(f'"{owner}"') == 1, "the ablation's name outside its ABLATION line"
     # the next cell hands every parameter to report.setup (which resolves the config and honours LEGO_TINY=1)
     config_call = ast.parse(nb.cells[i + 1].source).body[0].value
     assert ast.unparse(config_call.func) == "report.setup" and ast.unparse(config_call.args[0]) == "ABLATION"
