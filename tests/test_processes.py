@@ -71,3 +71,16 @@ def test_the_guard_ends_everything_under_it_when_its_parent_dies(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_a_job_that_starts_after_its_sweep_is_gone_stops_at_once():
+    """A job still importing when its sweep was SIGKILLed never sees the front among its ancestors: it stops (the
+    race that left a second report job running); a SLURM job, whose front is never an ancestor, does not."""
+    code = "from lego.base import processes; processes.stop_with_sweep(); import time; time.sleep(30)"
+    gone = {**os.environ, processes.FRONT_ENV: "999999999:1.0"}
+    gone.pop("SLURM_JOB_ID", None)
+    local = subprocess.run([sys.executable, "-c", code], env=gone, capture_output=True, text=True, timeout=60)
+    assert local.returncode == -signal.SIGTERM and "stops too" in local.stderr
+    on_a_node = subprocess.run([sys.executable, "-c", code.replace("30", "0.1")], env={**gone, "SLURM_JOB_ID": "7"},
+                               capture_output=True, text=True, timeout=60)
+    assert on_a_node.returncode == 0

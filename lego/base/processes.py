@@ -128,6 +128,13 @@ def stop_with_sweep(poll: float = 1.0, grace: float = 60.0) -> threading.Thread 
     sweep's front is gone (SIGTERM, then SIGKILL after `grace` s). None (nothing watched) outside such a sweep."""
     chain = sweep_ancestors()
     if not chain:
+        if os.environ.get(FRONT_ENV) and not os.environ.get("SLURM_JOB_ID"):
+            # started by a local sweep whose front (or the engine between) is already gone: the job started, or got
+            # here, after a SIGKILL of its sweep (a SLURM job on a node never has the front among its ancestors)
+            sys.stderr.write("stopping: the sweep that started this job is gone, so this job stops too (run the "
+                             "sweep again to redo it)\n")
+            sys.stderr.flush()
+            os.kill(os.getpid(), signal.SIGTERM)
         return None
 
     def watch() -> None:
