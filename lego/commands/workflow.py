@@ -28,7 +28,8 @@ from lego.base.paths import project_path, project_root
 from lego.commands import snakemake_args, sweep_lock
 from lego.compute.fingerprint import describe_key_mismatch
 from lego.experiments import experiment_file, outputs
-from lego.experiments.ablations import ABLATIONS, notebook_path
+from lego.experiments.ablations import ABLATIONS
+from lego.experiments.graph import notebook_digests
 from lego.experiments.plan import Settings
 
 SNAKEFILE = Path("workflow") / "Snakefile"
@@ -144,7 +145,7 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | 
 def status_lines(plan) -> list[str]:
     """One line per run of the plan (its state and model) and a summary: what a dry run shows of ours. A finished
     run that this checkout would make again says why (e.g. its model was keyed by another TRAINING_VERSION)."""
-    digests = {n: outputs.file_digest([project_path(notebook_path(a))]) for n, a in ABLATIONS.items()}
+    digests = notebook_digests()
     lines, why_lines = [], []
     trained = {}
     for r in plan.runs:

@@ -122,7 +122,7 @@ class Graph:
             self.plan()
 
     def notebook_digests(self) -> dict[str, str]:
-        return {name: outputs.file_digest([project_path(notebook_path(a))]) for name, a in ABLATIONS.items()}
+        return notebook_digests()
 
     @property
     def tutorials_dir(self) -> str:
@@ -215,6 +215,11 @@ def informational_run(argv: list[str]) -> bool:
         if a.startswith("-") and not a.startswith("--") and a[1:].isalpha() and SHORT_INFORMATIONAL & set(a[1:]):
             return True
     return False
+
+
+def notebook_digests() -> dict[str, str]:
+    """{ablation: the digest of the notebook that reports its runs} (what a report's status.json records)."""
+    return {name: outputs.file_digest([project_path(notebook_path(a))]) for name, a in ABLATIONS.items()}
 
 
 def tutorial_digest(name: str) -> str:
