@@ -23,8 +23,9 @@ TRAINING_VERSION = 1
 # Bump when an evaluation of the same model gives other numbers or other per-object records: the metrics
 # (lego/compute/metrics.py, scoring.py), the evaluation loop and its view choice (lego/engine/evaluate.py), how test
 # images or volumes are read (lego/data/). Enters the evaluation cache's key (runs/models/<key>/eval-<hash>.json)
-# and the baselines' identity.
-EVAL_VERSION = 1
+# and the baselines' identity. 2: the per-object records gained IoU at each robustness threshold and the F-score
+# ceiling, and the val split is scored too (the values of version 1 are unchanged; its caches lack the new fields).
+EVAL_VERSION = 2
 
 # Bump when the stem's pretraining computes another stem or other features from the same config and data: its
 # pretraining setup and feature extraction (lego/engine/stem.py). A change of training itself bumps
