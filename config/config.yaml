@@ -9,6 +9,7 @@
 # ---------------------------------------------------------------------------------------------------- the sweep
 preset: small                # config preset of every run: tiny | small | paper-m (GPU) | ...
 data: data/synthetic-small   # dataset root (3D-R2N2 layout); a synthetic-tiny/-small folder is made if missing
+confirmation: auto           # the confirmation test set (evaluation only): auto = DATA-confirm for synthetic data, "" = none
 results: ""                  # run folders and tables; "" = results/ for small on data/synthetic-small, else results/<preset>-<dataset>
 models: runs/models          # trained-model folders, one per unique training
 stems: runs/stems            # pretrained CNN stems, one per dataset and stem config

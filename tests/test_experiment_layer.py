@@ -1,7 +1,8 @@
 """The experiment layer's own behaviour: the experiment file's validation (one line naming the key), the default
 results folder of a preset and dataset, which Snakemake command lines run no job (`informational_run`: only a real
 run moves incomplete outputs aside), and, end to end on a tiny sweep, a path with a space and a `$(...)` in it
-reaching the jobs quoted, and a truncated metrics.json listed by a dry run and remade by a real run."""
+reaching the jobs quoted, a truncated metrics.json listed by a dry run and remade by a real run, and every run scored
+on the confirmation test set, a damaged scoring remade alone."""
 
 from __future__ import annotations
 
@@ -91,6 +92,27 @@ def test_a_tiny_sweep_never_writes_into_the_committed_results():
         == "results/tiny-synthetic-tiny"
 
 
+# ------------------------------------------------------------------------------------ the confirmation test set
+@pytest.mark.parametrize("data,confirmation,expected", [
+    ("data/synthetic-small", "auto", "data/synthetic-small-confirm"),  # made by `data synth --confirmation`
+    ("data/synthetic-tiny/", "auto", "data/synthetic-tiny-confirm"),
+    ("data/ShapeNet", "auto", None),  # a user's dataset has no confirmation set unless one is named
+    ("data/ShapeNet", "data/ShapeNet-test2", "data/ShapeNet-test2"),
+    ("data/synthetic-small", "", None),
+])
+def test_the_confirmation_set_of_a_dataset(data, confirmation, expected):
+    assert Settings("small", data, confirmation=confirmation).confirmation_data == expected
+
+
+def test_the_committed_experiment_scores_every_run_on_the_confirmation_set_the_workflow_makes():
+    from lego.experiments.graph import Graph
+
+    g = Graph(experiment_file.load(None))
+    assert g.confirmation_data == "data/synthetic-small-confirm" and g.confirmation_size == "small"
+    assert g.confirmation_marker_path.startswith("data/synthetic-small-confirm/")
+    assert Graph(experiment_file.load(None, confirmation="")).confirmation_data is None
+
+
 # ------------------------------------------------------------------------------------ informational_run
 @pytest.mark.parametrize("argv", [
     ["--dry-run"], ["-n"], ["-np"], ["--cores", "2", "-n"], ["--summary"], ["--dag"], ["--rulegraph"], ["--lint"],
@@ -178,3 +200,31 @@ def test_a_truncated_metrics_json_is_listed_by_a_dry_run_and_remade_by_a_real_ru
     assert [a.read_text() for a in aside] == [truncated]  # the damaged run folder kept, not deleted
     assert list((swept / "my results" / ".replaced").glob("tables.md.*"))  # the tables it was in made again too
     assert "decoder_depth" in (swept / "my results" / "tables.md").read_text()
+
+
+def test_every_run_is_scored_on_the_confirmation_set_and_a_damaged_scoring_is_remade_alone(swept):
+    run = swept / "my results" / "decoder_depth" / "dec1-seed0"
+    metrics = json.loads((run / "metrics.json").read_text())
+    report_written = (run / "metrics.json").stat().st_mtime_ns
+    proc = _sweep(swept, "--confirmation", str(swept / "boxes"))  # the development data, as a stand-in
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    done = json.loads((run / "confirmation" / "evaluation.json").read_text())
+    assert done["model_key"] == metrics["model"]["key"] and done["views"] == metrics["views"] == [1]
+    assert (run / "confirmation" / "per_object.csv.gz").is_file()
+    assert (run / "metrics.json").stat().st_mtime_ns == report_written  # scored, not reported or trained again
+    assert "confirmation test set" in (swept / "my results" / "confirmation.md").read_text()
+
+    (run / "confirmation" / "evaluation.json").write_text('{"model_key": "another"}')
+    proc = _sweep(swept, "--confirmation", str(swept / "boxes"))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "confirmation is not complete (scores model another" in proc.stdout + proc.stderr
+    assert json.loads((run / "confirmation" / "evaluation.json").read_text()) == done  # the same model, scored again
+    assert list((run / ".replaced").glob("confirmation.*/evaluation.json"))  # the damaged one kept
+    assert (run / "metrics.json").stat().st_mtime_ns == report_written
+
+
+def test_a_confirmation_set_that_is_not_there_is_one_line(swept):
+    proc = _sweep(swept, "--confirmation", str(swept / "nowhere"), "--dry-run")
+    assert proc.returncode == 1, proc.stdout[-3000:] + proc.stderr[-3000:]
+    lines = [ln for ln in proc.stderr.splitlines() if "nowhere" in ln]
+    assert lines and "no dataset there" in lines[0] and "Traceback" not in proc.stderr, proc.stderr[-2000:]

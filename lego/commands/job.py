@@ -4,6 +4,7 @@
     python -m lego job model KEY      --experiment FILE   train and evaluate one model
     python -m lego job baselines      --experiment FILE   the trivial baselines
     python -m lego job report ABL/RUN --experiment FILE   execute one ablation notebook (loads its model)
+    python -m lego job confirm ABL/RUN --experiment FILE  score the run's model on the confirmation test set
     python -m lego job tutorial NAME --out DIR            execute one tutorial
 
 FILE is the experiment file the workflow validated (config/config.yaml with the sweep's settings written onto it);
@@ -71,6 +72,7 @@ def register(sub) -> None:
     kinds = p.add_subparsers(dest="kind", required=True, metavar="KIND")
     for kind, target, helptext in (("stem", "KEY", "pretrain one stem"), ("model", "KEY", "train and evaluate one model"),
                                    ("report", "ABLATION/RUN-ID", "execute one ablation notebook"),
+                                   ("confirm", "ABLATION/RUN-ID", "score one run's model on the confirmation test set"),
                                    ("baselines", None, "the trivial baselines of the dataset")):
         k = kinds.add_parser(kind, help=helptext)
         if target:
@@ -97,6 +99,10 @@ def run(args) -> int:
         print(jobs.model(plan, args.target))
     elif args.kind == "baselines":
         print(jobs.baselines(plan))
+    elif args.kind == "confirm":
+        done = jobs.confirm(plan, args.target)
+        print(f"{args.target}: scored on the confirmation set's {done['n_objects']} test objects"
+              + (" (already)" if done.get("skipped") else ""))
     else:
         print(jobs.report(plan, args.target))
     return 0

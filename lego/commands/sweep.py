@@ -20,7 +20,7 @@ from lego.base.paths import project_path
 from lego.commands import workflow
 from lego.commands.job import add_plan_args, settings_from_args
 from lego.compute.fingerprint import data_fingerprint
-from lego.experiments.plan import Plan, synthetic_size
+from lego.experiments.plan import Plan, check_confirmation, synthetic_size
 
 
 def _only(text: str | None) -> list[str] | None:
@@ -103,6 +103,7 @@ def run_sweep(args) -> int:
         raise UsageError(f"--results {settings.results}: is a file (expected a folder for the run folders)")
     if project_path(settings.data).exists() or not synthetic_size(settings.data):
         data_fingerprint(settings.data)  # a one-line DataError unless it is a dataset (a synthetic one is made)
+    check_confirmation(settings)  # the same for a confirmation set of the user's
     if args.dry_run:
         if project_path(settings.data).exists():
             print("\n".join(workflow.status_lines(Plan.build(settings))))

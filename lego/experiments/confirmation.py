@@ -25,9 +25,8 @@ from lego.base.paths import project_path
 from lego.compute.fingerprint import data_fingerprint
 from lego.experiments.ablations import ABLATIONS
 from lego.experiments.measure import PER_OBJECT_FILE, per_object_csv
-
-FOLDER = "confirmation"  # the run folder's subfolder of its confirmation-set evaluation
-DONE_FILE = "evaluation.json"
+from lego.experiments.outputs import CONFIRMATION_DONE as DONE_FILE
+from lego.experiments.outputs import CONFIRMATION_FOLDER as FOLDER
 
 
 def run_folders(results_dir: str | os.PathLike, only: Iterable[str] | None = None) -> list[Path]:

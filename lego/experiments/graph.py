@@ -18,6 +18,7 @@ from typing import Any
 
 from lego.base.errors import DataError
 from lego.base.paths import project_path, project_root
+from lego.compute.fingerprint import data_fingerprint
 from lego.data.synth import FORMAT_VERSION
 from lego.data.taxonomy import STAMP_FILE, TAXONOMY_FILE
 from lego.experiments import experiment_file, outputs
@@ -28,6 +29,8 @@ from lego.experiments.plan import (  # noqa: F401 (rules read them)
     TRAIN_THREADS,
     Plan,
     Settings,
+    check_confirmation,
+    confirmation_size,
     default_results,
     synthetic_size,
     tutorial_notebooks,
@@ -70,6 +73,28 @@ class Graph:
     def data_exists(self) -> bool:
         return project_path(self.data_marker_path).is_file()
 
+    # ------------------------------------------------------------------------------- the confirmation test set
+    @property
+    def confirmation_data(self) -> str | None:
+        return self.settings.confirmation_data
+
+    @property
+    def confirmation_size(self) -> str | None:
+        return confirmation_size(self.confirmation_data)
+
+    def confirmation_fingerprint(self) -> str | None:
+        """The confirmation set's fingerprint; "" while it is not made yet (no scoring on disk can be of it); None
+        when the plan has none."""
+        if not self.confirmation_data:
+            return None
+        if not project_path(self.confirmation_marker_path).is_file():
+            return ""
+        return data_fingerprint(self.confirmation_data)
+
+    @property
+    def confirmation_marker_path(self) -> str:
+        return _join(self.confirmation_data, STAMP_FILE if self.confirmation_size else TAXONOMY_FILE)
+
     @property
     def ablation_names(self) -> list[str]:
         return list(ABLATIONS)
@@ -94,7 +119,8 @@ class Graph:
         self._checked = True
         tutorials = self.tutorial_digests() if self.settings.tutorials else {}  # only where this run makes them
         found = outputs.incomplete_outputs(self._plan, self.notebook_digests(), tutorials,
-                                           project_path(self.tutorials_dir), project_path(self.baselines_output()))
+                                           project_path(self.tutorials_dir), project_path(self.baselines_output()),
+                                           self.confirmation_fingerprint())
         for path, why in found:
             if self.executes():
                 where = outputs.move_aside(path)
@@ -118,6 +144,7 @@ class Graph:
     def check_before_run(self) -> None:
         """Check the outputs now (the rules' files call this once parsed) when the dataset is there, so Snakemake
         sees what was moved aside from its first look at the files; else once the dataset is made."""
+        check_confirmation(self.settings)
         if self.data_exists():
             self.plan()
 
@@ -148,6 +175,11 @@ class Graph:
         """results/baselines/<dataset folder>.csv.gz: the baselines' per-object scores on the test split."""
         return _join(self.settings.results, "baselines", f"{Path(os.path.normpath(self.settings.data)).name}.csv.gz")
 
+    def confirm_path(self, run) -> str:
+        """<run folder>/confirmation/evaluation.json: the run's model scored on the confirmation set (written last)."""
+        return _join(self.settings.results, run.ablation, run.run_id, outputs.CONFIRMATION_FOLDER,
+                     outputs.CONFIRMATION_DONE)
+
     def tables_path(self) -> str:
         return _join(self.settings.results, "tables.md")
 
@@ -174,8 +206,16 @@ class Graph:
         return {"notebook": str(notebook_path(ABLATIONS[run.ablation])), "model": self.model_path(run.model_key),
                 "baselines": self.baselines_output()}
 
+    def confirm_inputs(self, wildcards) -> dict[str, str]:
+        """The run's report (its metrics.json names the model), its model and the confirmation set."""
+        run = self._run(wildcards)
+        return {"run": self.run_path(run), "model": self.model_path(run.model_key),
+                "data": self.confirmation_marker_path}
+
     def tables_inputs(self, wildcards) -> list[str]:
-        return [self.run_path(r) for r in self.plan().runs] + [self.baselines_output()]
+        runs = self.plan().runs
+        confirm = [self.confirm_path(r) for r in runs] if self.confirmation_data else []
+        return [self.run_path(r) for r in runs] + confirm + [self.baselines_output()]
 
     def tutorial_inputs(self, wildcards) -> dict[str, str]:
         """Its notebook and the data (weights/ enters the digest `outputs.tutorial_problem` checks)."""

@@ -20,6 +20,7 @@ from typing import Any
 from lego.base import atomic
 from lego.base.atomic import atomic_path
 from lego.base.paths import project_path
+from lego.experiments.outputs import PER_OBJECT_FILE
 from lego.experiments.robustness import CEILING_COLUMN, THRESHOLDS, iou_column
 
 METRICS_FORMAT = "lego-ablation-run-1"
@@ -203,7 +204,7 @@ def run_metrics(run: dict[str, Any], cfg, preset: str, results: dict[str, Any], 
     }
 
 
-PER_OBJECT_FILE = "per_object.csv.gz"  # one row per (test object, view count): what the confidence intervals resample
+# PER_OBJECT_FILE (lego.experiments.outputs): one row per (test object, view count), what the confidence intervals resample
 PER_OBJECT_FIELDS = ("taxonomy_id", "model_id", "category", "views", "iou", "fscore", "block_coverage",
                      *(iou_column(t) for t in THRESHOLDS), CEILING_COLUMN)  # IoU at each robustness tau; F's ceiling
 

@@ -10,6 +10,7 @@ remakes it. A dry run moves nothing and lists them instead.
     cache.json     of a model: readable, its key, and model.pt beside it a readable zip (torch.save's format)
     stem.json      of a stem: readable, its key
     <name>.ipynb   of a tutorial: a readable notebook whose inputs' digest is the one recorded in it, .html beside it
+    confirmation/evaluation.json   of a run: readable, of its model, of the confirmation set as it is, per_object beside it
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from lego.base.atomic import read_json
 from lego.compute.fingerprint import describe_key_mismatch
 
 REPLACED = ".replaced"  # where an output that is not complete goes
+CONFIRMATION_FOLDER = "confirmation"  # a run folder's subfolder: its model scored on the confirmation test set
+CONFIRMATION_DONE = "evaluation.json"  # in it, written last (lego.experiments.confirmation)
+PER_OBJECT_FILE = "per_object.csv.gz"  # a run's per-object scores (lego.experiments.measure)
 DIGEST_KEY = "lego_inputs"  # an executed tutorial's metadata: the digest of what it loaded
 
 
@@ -57,6 +61,24 @@ def report_problem(run, notebook_digest: str) -> str | None:
     status = read_json(run.run_dir / "status.json") or {}
     if status.get("notebook_digest") != notebook_digest:
         return "made by another version of its notebook"
+    return None
+
+
+def confirmation_problem(run, fingerprint: str) -> str | None:
+    """Why <run>/confirmation/ is not a complete scoring of the run's model on the confirmation set as it is now
+    (`fingerprint`, `lego.compute.fingerprint.data_fingerprint`); None: it is."""
+    folder = run.run_dir / CONFIRMATION_FOLDER
+    done = read_json(folder / CONFIRMATION_DONE)
+    if not isinstance(done, dict):
+        return f"{CONFIRMATION_DONE} is not readable JSON (truncated?)"
+    if done.get("model_key") != run.model_key:
+        return f"scores model {done.get('model_key')}, this plan trains {run.model_key}"
+    if not fingerprint:
+        return "the confirmation set it was scored on is not there"
+    if done.get("data_fingerprint") != fingerprint:
+        return f"scored on another confirmation set (fingerprint {done.get('data_fingerprint')}, now {fingerprint})"
+    if not (folder / PER_OBJECT_FILE).is_file():
+        return f"{PER_OBJECT_FILE} is missing"
     return None
 
 
@@ -107,9 +129,11 @@ def move_aside(path: Path) -> Path:
 
 
 def incomplete_outputs(plan, notebook_digests: dict[str, str], tutorial_digests: dict[str, str],
-                       tutorials_dir: Path, baselines: Path) -> list[tuple[Path, str]]:
+                       tutorials_dir: Path, baselines: Path,
+                       confirmation_fingerprint: str | None = None) -> list[tuple[Path, str]]:
     """[(what to move aside, why)] of every output of the plan that is present but not complete. The tables are
-    complete when every run they are made from is: a report remade (or new: more seeds) makes them again."""
+    complete when every run they are made from is: a report remade (or new: more seeds) makes them again.
+    `confirmation_fingerprint`: the confirmation set's, when the plan scores every run on it (else None)."""
     found: list[tuple[Path, str]] = []
     runs_missing = not baselines.is_file()
     for run in plan.runs:
@@ -118,8 +142,17 @@ def incomplete_outputs(plan, notebook_digests: dict[str, str], tutorial_digests:
             if why:
                 found.append((run.run_dir, why))
                 runs_missing = True
+                continue  # its confirmation folder goes with it
         else:
             runs_missing = True
+        if confirmation_fingerprint is not None:
+            if (run.run_dir / CONFIRMATION_FOLDER / CONFIRMATION_DONE).exists():
+                why = confirmation_problem(run, confirmation_fingerprint)
+                if why:
+                    found.append((run.run_dir / CONFIRMATION_FOLDER, why))
+                    runs_missing = True
+            else:
+                runs_missing = True
     tables = plan.tables_path()
     if tables.exists() and runs_missing:
         found.append((tables, "a run or the baselines it is made from is missing or made again"))

@@ -26,12 +26,12 @@ from typing import Any, Iterable, Sequence
 
 from lego.base.atomic import read_json
 from lego.base.config import LegoConfig
-from lego.base.errors import UsageError
+from lego.base.errors import DataError, UsageError
 from lego.base.paths import project_path
 from lego.base.presets import PRESETS, resolve
 from lego.base.views import parse_views
 from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
-from lego.data.taxonomy import N_RENDERINGS
+from lego.data.taxonomy import N_RENDERINGS, TAXONOMY_FILE
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
 
@@ -104,7 +104,6 @@ def current_model_key(metrics: dict[str, Any]) -> str | None:
     """The model key this checkout would train for a finished run's metrics.json (its parameters, its
     dataset's fingerprint, today's training code), or None where that cannot be worked out here (the
     dataset is not on this machine, or the parameters name no preset this checkout knows)."""
-    from lego.base.errors import DataError
 
     p = metrics.get("params") or {}
     try:
@@ -185,7 +184,9 @@ def baselines_per_object_path(results: str | os.PathLike, data_dir: str | os.Pat
 
 
 # ------------------------------------------------------------------------------------ the plan
-SETTING_NAMES = ("preset", "data", "results", "models", "stems", "seeds", "only", "eval_views", "max_steps", "tutorials")
+SETTING_NAMES = ("preset", "data", "confirmation", "results", "models", "stems", "seeds", "only", "eval_views", "max_steps",
+                 "tutorials")
+CONFIRMATION_AUTO = "auto"  # the confirmation setting's default: <data>-confirm for a synthetic dataset, else none
 
 
 def default_results(preset: str, data: str) -> str:
@@ -210,10 +211,11 @@ class Settings:
     eval_views: str = EVAL_VIEWS
     max_steps: int = -1
     tutorials: str = ""  # folder of the tutorials' executed copies ("" = none)
+    confirmation: str = CONFIRMATION_AUTO  # the confirmation test set ("" = none; `confirmation_data`)
     experiment: dict[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
 
     def __post_init__(self):
-        for name in ("data", "results", "models", "stems", "tutorials"):  # paths are kept as the strings given
+        for name in ("data", "confirmation", "results", "models", "stems", "tutorials"):  # paths: the strings given
             object.__setattr__(self, name, str(getattr(self, name)))
         if not self.results:
             object.__setattr__(self, "results", default_results(self.preset, self.data))
@@ -243,6 +245,14 @@ class Settings:
     def to_config(self) -> dict[str, Any]:
         """The experiment config of these settings (what the workflow's jobs read back)."""
         return {**self.experiment, **{k: getattr(self, k) for k in SETTING_NAMES}, "only": list(self.only)}
+
+    @property
+    def confirmation_data(self) -> str | None:
+        """The confirmation test set every run's model is also scored on (evaluation only), or None: the setting's
+        path, or with "auto" `<data>-confirm` beside a synthetic dataset (`data synth --confirmation` makes it)."""
+        if self.confirmation == CONFIRMATION_AUTO:
+            return f"{os.path.normpath(self.data)}-confirm" if synthetic_size(self.data) else None
+        return self.confirmation or None
 
     @property
     def logs_dir(self) -> Path:
@@ -403,6 +413,22 @@ def synthetic_size(data: str | os.PathLike) -> str | None:
     name = project_path(data).name
     size = name[len("synthetic-"):] if name.startswith("synthetic-") else None
     return size if size in ("tiny", "small") else None
+
+
+def confirmation_size(confirmation: str | os.PathLike | None) -> str | None:
+    """"tiny" or "small" when the confirmation set is one the workflow makes itself (a folder named
+    synthetic-tiny-confirm or synthetic-small-confirm: `data synth --confirmation`); None for a user's dataset."""
+    name = project_path(confirmation).name if confirmation else ""
+    size = name[len("synthetic-"):-len("-confirm")] if name.startswith("synthetic-") and name.endswith("-confirm") else None
+    return size if size in ("tiny", "small") else None
+
+
+def check_confirmation(settings: "Settings") -> None:
+    """A one-line DataError when the confirmation set is a user's dataset that is not there."""
+    data = settings.confirmation_data
+    if data and not confirmation_size(data) and not (project_path(data) / TAXONOMY_FILE).is_file():
+        raise DataError(f"confirmation {data}: no dataset there ({TAXONOMY_FILE} is missing); expected a test set "
+                        "in the 3D-R2N2 layout, or confirmation \"\" for none")
 
 
 def _model_key(cfg: LegoConfig, data: str) -> str:

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from lego.base import atomic
-from lego.base.errors import LegoError
+from lego.base.errors import DataError, LegoError, UsageError
 from lego.base.paths import project_path
 from lego.base.processes import guarded
 from lego.experiments import outputs
@@ -113,6 +113,27 @@ def notebook_env(*, tiny: bool = False, **extra: str) -> dict[str, str]:
         env.pop("LEGO_TINY", None)
     env.update(extra)
     return env
+
+
+def confirm(plan: Plan, name: str) -> dict[str, Any]:
+    """Score the run `name`'s model on the plan's confirmation test set (evaluation only; `lego.experiments.
+    confirmation`): RUN_DIR/confirmation/, evaluation.json last. Its report must be there (its metrics.json names
+    the model and the view counts)."""
+    import torch
+
+    from lego.experiments import confirmation
+
+    data = plan.settings.confirmation_data
+    if not data:
+        raise UsageError(f"run {name}: the experiment has no confirmation test set (setting confirmation is \"\"); "
+                         "expected a dataset path or \"auto\"")
+    run = plan.run(name)
+    done = confirmation.evaluate_run(run.run_dir, data, plan.settings.models,
+                                     device="cuda" if torch.cuda.is_available() else "cpu")
+    if done.get("model_key") != run.model_key:
+        raise DataError(f"{run.metrics_path}: names model {done.get('model_key')}, this plan trains {run.model_key}; "
+                        "expected the run's own report (its folder is remade by the next sweep)")
+    return done
 
 
 def report(plan: Plan, name: str, *, timeout: float | None = None) -> dict[str, Any]:

@@ -20,6 +20,25 @@ if G.synthetic_size:
             "{params.lego} data synth --out {params.data:q} --preset {params.size} --seed 0 > {log:q} 2>&1"
 
 
+if G.confirmation_size:
+
+    rule confirmation_dataset:
+        output:
+            G.confirmation_marker_path,
+        params:
+            lego=LEGO,
+            data=lambda w, output: os.path.dirname(output[0]),
+            size=G.confirmation_size,
+        threads: workflow.cores
+        resources:
+            mem_mb=8000,
+            runtime=30,
+        log:
+            f"{LOGS}/confirmation-dataset.log",
+        shell:
+            "{params.lego} data synth --confirmation --out {params.data:q} --preset {params.size} > {log:q} 2>&1"
+
+
 rule stem:
     input:
         ancient(G.data_marker_path),

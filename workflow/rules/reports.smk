@@ -1,4 +1,5 @@
-# One report per run (its ablation's notebook executed by papermill; it loads its model), then the tables.
+# One report per run (its ablation's notebook executed by papermill; it loads its model), its model scored on the
+# confirmation test set (evaluation only), then the tables.
 
 
 rule report:
@@ -21,6 +22,28 @@ rule report:
         f"{BENCH}/report-{{ablation}}-{{setting}}-seed{{seed}}.tsv"
     shell:
         "{params.lego} job report {params.run:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+
+
+rule confirm:
+    input:
+        unpack(lambda w: {k: ancient(v) for k, v in G.confirm_inputs(w).items()}),
+    output:
+        f"{RESULTS}/{{ablation}}/{{setting}}-seed{{seed}}/confirmation/evaluation.json",
+    params:
+        lego=LEGO,
+        experiment=EXPERIMENT,
+        run=lambda w: f"{w.ablation}/{w.setting}-seed{w.seed}",
+    priority: lambda w: G.report_priority(w.ablation, w.setting, w.seed)
+    threads: graph.TRAIN_THREADS
+    resources:
+        mem_mb=3000,
+        runtime=30,
+    log:
+        f"{LOGS}/confirm-{{ablation}}-{{setting}}-seed{{seed}}.log",
+    benchmark:
+        f"{BENCH}/confirm-{{ablation}}-{{setting}}-seed{{seed}}.tsv"
+    shell:
+        "{params.lego} job confirm {params.run:q} --experiment {params.experiment:q} > {log:q} 2>&1"
 
 
 rule tables:

@@ -49,6 +49,10 @@ properties:
     not: {const: 0}
     description: bound every training to N steps (-1 = the preset's max_steps)
     default: -1
+  confirmation:
+    type: string
+    description: 'the confirmation test set every model is also scored on, evaluation only ("auto" = DATA-confirm for a synthetic dataset, made by `data synth --confirmation`, else none; "" = none)'
+    default: auto
   tutorials:
     type: string
     description: also execute the tutorials at their defaults into this folder ("" = none)
