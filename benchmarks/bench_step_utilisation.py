@@ -23,6 +23,9 @@ For each step it reports:
   util      gflop / ms against sgemm: the share of the core's matrix-product rate the step reaches
   parts     ms per step of batch assembly, forward, backward, optimizer, moving average: each part's share in
             torch.profiler (record_function around each part) times the timed ms
+  products  ms per step inside the matrix-product kernels (aten::mm, addmm, bmm, convolutions: their self time's share
+            of all self time in torch.profiler, times the timed ms) and the GFLOP/s they reach: how fast the arithmetic
+            itself runs, against everything else a step does (the other ops, autograd, Python)
 and the load average (os.getloadavg) at every figure, since the machine is shared. The features come from the
 preset's untrained stem (a step's cost does not depend on the stem's weights). Last line: one JSON object.
 """
@@ -51,6 +54,7 @@ from lego.engine.trainer import keep_freed_memory
 
 DEFAULT_SETTINGS = ["small", "small-s", "small:scheme=naive", "small:scheme=naive_nar", "small:scheme=naive_full"]
 PARTS = ("batch", "forward", "backward", "optimizer", "average")
+PRODUCT_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::mkldnn_convolution", "aten::convolution_backward")
 
 
 def config_of(setting: str):
@@ -132,9 +136,13 @@ def part_ms(step, n: int, step_ms: float) -> dict[str, float]:
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(n):
             step(parts=True)
-    totals = {e.key: e.cpu_time_total for e in prof.key_averages() if e.key in PARTS}  # microseconds
+    events = prof.key_averages()
+    totals = {e.key: e.cpu_time_total for e in events if e.key in PARTS}  # microseconds
     whole = sum(totals.values()) or 1.0
-    return {name: totals.get(name, 0.0) / whole * step_ms for name in PARTS}
+    parts = {name: totals.get(name, 0.0) / whole * step_ms for name in PARTS}
+    self_all = sum(e.self_cpu_time_total for e in events) or 1.0
+    parts["products"] = sum(e.self_cpu_time_total for e in events if e.key in PRODUCT_OPS) / self_all * step_ms
+    return parts
 
 
 def load() -> float:
@@ -195,7 +203,8 @@ def main() -> None:
                 ms = statistics.median(times[kind])
                 row[kind] = {"gflop": gflop[kind], "ms": ms, "repeats_ms": times[kind], "load": loads[kind],
                              "gflops": gflop[kind] / ms * 1000, "utilisation": gflop[kind] / ms * 1000 / sgemm,
-                             "samples_per_cpu_s": cfg.batch_size * 1000 / ms, "parts_ms": parts[kind]}
+                             "samples_per_cpu_s": cfg.batch_size * 1000 / ms, "parts_ms": parts[kind],
+                             "products_gflops": gflop[kind] / parts[kind]["products"] * 1000}
             row["speedup"] = row["old"]["ms"] / row["new"]["ms"]
             rows[setting] = row
         del feats
@@ -203,13 +212,14 @@ def main() -> None:
     print(f"data {args.data}, one thread, {args.repeats} x {args.steps} steps each, old/new interleaved, CPU time, "
           f"malloc {args.malloc}" + (" (took)" if malloc_kept else ""))
     print(f"{'setting':<24} {'step':>4} {'GFLOP':>6} {'ms':>7} {'GFLOP/s':>8} {'sgemm':>6} {'util':>5}  "
-          + " ".join(f"{p:>9}" for p in PARTS) + "  load")
+          + " ".join(f"{p:>9}" for p in PARTS) + " products  GFLOP/s  load")
     for setting, row in rows.items():
         for kind in ("old", "new"):
             r = row[kind]
             print(f"{setting:<24} {kind:>4} {r['gflop']:>6.3f} {r['ms']:>7.1f} {r['gflops']:>8.1f} "
                   f"{row['sgemm_gflops']:>6.1f} {r['utilisation']:>5.0%}  "
                   + " ".join(f"{r['parts_ms'][p]:>9.2f}" for p in PARTS)
+                  + f" {r['parts_ms']['products']:>8.2f} {r['products_gflops']:>8.1f}"
                   + f"  {min(r['load']):.1f}-{max(r['load']):.1f}")
         print(f"{setting:<24} new/old speed {row['speedup']:.2f}x")
     print(json.dumps({"data": args.data, "steps": args.steps, "repeats": args.repeats, "malloc": args.malloc,
