@@ -14,6 +14,7 @@ after the other on the same machine: a compile is per process.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -83,7 +84,7 @@ def main() -> None:
                 loss = step()
             times.append((time.process_time() - t) * 1000 / 50)
         print(f"{args.setting} {args.mode}: warm-up {warm:.1f} s, ms/step {[round(x, 1) for x in times]}, "
-              f"last loss {float(loss):.6f}, load {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())}")
+              f"last loss {float(loss):.6f}, load {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":
