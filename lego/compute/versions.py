@@ -36,6 +36,12 @@ STEM_VERSION = 1
 # thresholds) give other numbers; their identity is this and EVAL_VERSION (they are scored by the same metrics).
 BASELINE_VERSION = 1
 
+# Torch threads of a CPU stem pretraining and of a CPU training of the model cache. They enter no key, but float sums
+# run in another order with another thread count, so a cached stem or model is the same bit for bit only when every
+# maker (the workflow's jobs, a tutorial, `lego stem`) uses these: `lego.engine.trainer.torch_threads` around each.
+STEM_THREADS = 2
+TRAIN_THREADS = 1  # a small model is fastest on one core; a sweep runs one training per core
+
 # The identities keys have had, newest first: what `describe_key_mismatch` names.
 KEY_ERAS = {
     "versions": "explicit versions (lego/compute/versions.py)",

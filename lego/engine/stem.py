@@ -50,7 +50,7 @@ from lego.compute.fingerprint import (  # noqa: F401
     short_hash,  # (re-exported: the stem's identity, torch-free)
     stem_key,
 )
-from lego.compute.versions import STEM_VERSION, TRAINING_VERSION
+from lego.compute.versions import STEM_THREADS, STEM_VERSION, TRAINING_VERSION
 
 FORMAT = "lego-stem-1"
 FEATURE_SPLITS = ("train", "val")  # training and validation; the sweep adds "test" (lego.jobs.model_cache.evaluate_model)
@@ -234,7 +234,7 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
     from lego.data.layout import check_data_root
     from lego.engine.datamodules import LegoDataModule
     from lego.engine.train import fit
-
+    from lego.engine.trainer import torch_threads
 
     if cfg.backbone != "cnn":
         raise DataError(f"config field backbone={cfg.backbone!r}: a pretrained stem is made for backbone 'cnn' only")
@@ -258,8 +258,9 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
                 shutil.rmtree(run_dir)  # a pretraining that died before its first checkpoint
             datamodule = LegoDataModule(pre, data_root)  # its decoded images are reused for the features
             start = time.perf_counter()
-            fit(pre, data_root, run_dir, resume=resume, preset=preset, datamodule=datamodule, progress=progress,
-                model_summary=False)
+            with torch_threads(STEM_THREADS, cfg=pre):  # the same stem whoever makes it (workflow, tutorial)
+                fit(pre, data_root, run_dir, resume=resume, preset=preset, datamodule=datamodule, progress=progress,
+                    model_summary=False)
             seconds = round(time.perf_counter() - start, 2)
             model_state = torch.load(run_dir / "model.pt", map_location="cpu", weights_only=True)["state_dict"]
             state = {k[len("embedding.stem."):]: v for k, v in model_state.items() if k.startswith("embedding.stem.")}
@@ -292,8 +293,9 @@ def ensure_stem(cfg: LegoConfig, data_root: str | os.PathLike, cache_dir: str | 
             if ds is None:
                 ds = ShapeNetDataset(data_root, split, image_size=cfg.image_size, train=False, n_vox=cfg.n_vox)
             start = time.perf_counter()
-            extract_features(stem, ds, folder, split, stem_hash=digest, data_fingerprint=fingerprint,
-                             image_size=cfg.image_size, progress=progress)
+            with torch_threads(STEM_THREADS, cfg=pre):  # features too are the same bit for bit at one thread count
+                extract_features(stem, ds, folder, split, stem_hash=digest, data_fingerprint=fingerprint,
+                                 image_size=cfg.image_size, progress=progress)
             record = {**record, f"extract_seconds_{split}": round(time.perf_counter() - start, 2)}
             write_json(folder / "stem.json", record)
     return PretrainedStem(key=key, folder=folder, stem_hash=digest, data_fingerprint=fingerprint, reused=reused)

@@ -46,6 +46,23 @@ MMAP_BYTES = 32 << 20  # blocks up to this size come from the heap (glibc's larg
 TRIM_BYTES = 256 << 20  # free heap kept before glibc returns it to the system
 
 
+@contextlib.contextmanager
+def torch_threads(n: int, *, cfg: LegoConfig | None = None):
+    """Torch's intra-op threads set to `n` inside, restored after: a cached stem or model is then the same bit for bit
+    whoever makes it (lego.compute.versions.STEM_THREADS, TRAIN_THREADS). Left alone for a training on a GPU
+    (cfg's accelerator is not "cpu" and CUDA is there), whose CPU threads only feed it."""
+    import torch
+
+    on_gpu = cfg is not None and cfg.accelerator != "cpu" and torch.cuda.is_available()
+    before = torch.get_num_threads()
+    if not on_gpu:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def keep_freed_memory() -> bool:
     """Keep freed blocks in the heap for reuse (glibc on Linux; elsewhere nothing). True if the setting took."""
     if not sys.platform.startswith("linux"):

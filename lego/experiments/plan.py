@@ -31,6 +31,7 @@ from lego.base.paths import project_path
 from lego.base.presets import PRESETS, resolve
 from lego.base.views import parse_views
 from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
+from lego.compute.versions import STEM_THREADS, TRAIN_THREADS  # noqa: F401 (the jobs' threads; re-exported)
 from lego.data.taxonomy import N_RENDERINGS, TAXONOMY_FILE
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
@@ -39,8 +40,6 @@ TINY_VIEWS = 4  # LEGO_TINY=1: evaluate at most this many views
 TINY_MAX_STEPS = 5  # LEGO_TINY=1: train at most this many steps
 HASH_EXCLUDED = frozenset({"RUN_DIR", "MODEL_CACHE", "ABLATION"})  # where a run is written (and the name the generic
 # notebook is told, notebooks/ablations/ablation.ipynb) do not change its result
-STEM_THREADS = 2  # torch threads of a stem pretraining: fixed, so the stem (and all after it) is the same anywhere
-TRAIN_THREADS = 1  # torch threads of one CPU training, report or tutorial (a small model is fastest on one core)
 
 
 # ------------------------------------------------------------------------------------ configs

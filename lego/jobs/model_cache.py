@@ -23,7 +23,7 @@ from lego.base.atomic import file_lock, read_json
 from lego.base.errors import DataError, UsageError
 from lego.base.paths import project_path
 from lego.compute.fingerprint import baseline_identity, data_fingerprint, eval_identity, model_key, short_hash
-from lego.compute.versions import TRAINING_VERSION
+from lego.compute.versions import TRAIN_THREADS, TRAINING_VERSION
 
 
 def default_data_dir(preset: str) -> str:
@@ -55,6 +55,7 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
     """
     from lego.engine.checkpoint import CheckpointError, checkpoint_info, load_model
     from lego.engine.stem import fit_with_stem
+    from lego.engine.trainer import torch_threads
 
     cache = project_path(cache_dir)
     key = model_key(cfg, data_dir)
@@ -68,9 +69,10 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
             if folder.exists() and not resume:
                 shutil.rmtree(folder)  # a training that died before its first checkpoint
             start = time.perf_counter()
-            fit_with_stem(cfg, project_path(data_dir), folder, resume=resume, preset=preset, progress=progress,
-                          stem_cache=None if stem_cache is None else project_path(stem_cache),
-                model_summary=False)
+            with torch_threads(TRAIN_THREADS, cfg=cfg):  # the same model whoever trains it (workflow, tutorial)
+                fit_with_stem(cfg, project_path(data_dir), folder, resume=resume, preset=preset, progress=progress,
+                              stem_cache=None if stem_cache is None else project_path(stem_cache),
+                              model_summary=False)
             record = {"key": key, "config": cfg.to_dict(), "data_dir": str(data_dir), "preset": preset,
                       "data_fingerprint": data_fingerprint(data_dir), "training_version": TRAINING_VERSION,
                       "resumed": resume,
