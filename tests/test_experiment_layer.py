@@ -99,9 +99,25 @@ def test_a_tiny_sweep_never_writes_into_the_committed_results():
     ("data/ShapeNet", "auto", None),  # a user's dataset has no confirmation set unless one is named
     ("data/ShapeNet", "data/ShapeNet-test2", "data/ShapeNet-test2"),
     ("data/synthetic-small", "", None),
+    ("data/synthetic-small-draw2", "auto", "data/synthetic-small-confirm"),  # every draw is scored on the same set
 ])
 def test_the_confirmation_set_of_a_dataset(data, confirmation, expected):
     assert Settings("small", data, confirmation=confirmation).confirmation_data == expected
+
+
+@pytest.mark.parametrize("data,size,seed", [
+    ("data/synthetic-small", "small", 0), ("data/synthetic-small-draw2", "small", 2), ("x/synthetic-tiny-draw7", "tiny", 7),
+    ("data/synthetic-huge", None, 0), ("data/ShapeNet", None, 0), ("data/synthetic-small-confirm", None, 0),
+])
+def test_a_second_draw_of_the_synthetic_data_is_named_by_its_seed(data, size, seed):
+    from lego.experiments.plan import synthetic_seed, synthetic_size
+
+    assert (synthetic_size(data), synthetic_seed(data)) == (size, seed)
+
+
+def test_the_confirmation_seed_cannot_be_a_training_draw():
+    with pytest.raises(UsageError, match="draws the confirmation test set"):
+        Settings("small", "data/synthetic-small-draw1")
 
 
 def test_the_committed_experiment_scores_every_run_on_the_confirmation_set_the_workflow_makes():

@@ -32,6 +32,7 @@ from lego.experiments.plan import (  # noqa: F401 (rules read them)
     check_confirmation,
     confirmation_size,
     default_results,
+    synthetic_seed,
     synthetic_size,
     tutorial_notebooks,
 )
@@ -61,6 +62,11 @@ class Graph:
     @property
     def synthetic_size(self) -> str | None:
         return synthetic_size(self.settings.data)
+
+    @property
+    def synthetic_seed(self) -> int:
+        """The dataset seed it is made with: N for synthetic-SIZE-drawN, else the development data's."""
+        return synthetic_seed(self.settings.data)
 
     @property
     def data_marker_path(self) -> str:

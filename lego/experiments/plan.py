@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -32,6 +33,7 @@ from lego.base.presets import PRESETS, resolve
 from lego.base.views import parse_views
 from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
 from lego.compute.versions import STEM_THREADS, TRAIN_THREADS  # noqa: F401 (the jobs' threads; re-exported)
+from lego.data.synth import CONFIRMATION_SEED, DEVELOPMENT_SEED
 from lego.data.taxonomy import N_RENDERINGS, TAXONOMY_FILE
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
@@ -228,6 +230,10 @@ class Settings:
         if views[-1] > N_RENDERINGS:  # else every run would fail after its training
             raise UsageError(f"eval_views {self.eval_views}: {views[-1]} views is more than the {N_RENDERINGS} "
                              "renderings per object of the 3D-R2N2 layout")
+        if synthetic_size(self.data) and synthetic_seed(self.data) == CONFIRMATION_SEED:
+            raise UsageError(f"data {self.data}: dataset seed {CONFIRMATION_SEED} draws the confirmation test set "
+                             "(lego.data.synth.CONFIRMATION_SEED); expected another draw, e.g. "
+                             f"synthetic-{synthetic_size(self.data)}-draw2")
         if int(self.max_steps) == 0 or int(self.max_steps) < -1:
             raise UsageError(f"max_steps {self.max_steps}: expected a positive count, or -1 for the preset's own")
 
@@ -249,8 +255,9 @@ class Settings:
     def confirmation_data(self) -> str | None:
         """The confirmation test set every run's model is also scored on (evaluation only), or None: the setting's
         path, or with "auto" `<data>-confirm` beside a synthetic dataset (`data synth --confirmation` makes it)."""
-        if self.confirmation == CONFIRMATION_AUTO:
-            return f"{os.path.normpath(self.data)}-confirm" if synthetic_size(self.data) else None
+        if self.confirmation == CONFIRMATION_AUTO:  # the same set for every draw of the training data
+            size = synthetic_size(self.data)
+            return os.path.join(os.path.dirname(os.path.normpath(self.data)), f"synthetic-{size}-confirm") if size else None
         return self.confirmation or None
 
     @property
@@ -406,12 +413,22 @@ class Plan:
         return [p.stem for p in tutorial_notebooks()]
 
 
+SYNTHETIC_NAME = re.compile(r"synthetic-(tiny|small)(?:-draw([0-9]+))?")  # a dataset folder the workflow makes
+
+
 def synthetic_size(data: str | os.PathLike) -> str | None:
     """"tiny" or "small" when the data folder is one of the synthetic datasets the workflow makes itself
-    (data/synthetic-tiny, data/synthetic-small, or a folder of that name elsewhere)."""
-    name = project_path(data).name
-    size = name[len("synthetic-"):] if name.startswith("synthetic-") else None
-    return size if size in ("tiny", "small") else None
+    (data/synthetic-tiny, data/synthetic-small, another draw of one such as data/synthetic-small-draw2, or a folder
+    of such a name elsewhere)."""
+    match = SYNTHETIC_NAME.fullmatch(project_path(data).name)
+    return match.group(1) if match else None
+
+
+def synthetic_seed(data: str | os.PathLike) -> int:
+    """The dataset seed of a synthetic data folder: N for synthetic-SIZE-drawN (another draw of the same generator,
+    categories and size), else the development data's (lego.data.synth.DEVELOPMENT_SEED)."""
+    match = SYNTHETIC_NAME.fullmatch(project_path(data).name)
+    return int(match.group(2)) if match and match.group(2) is not None else DEVELOPMENT_SEED
 
 
 def confirmation_size(confirmation: str | os.PathLike | None) -> str | None:

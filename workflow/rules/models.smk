@@ -10,6 +10,7 @@ if G.synthetic_size:
             lego=LEGO,
             data=lambda w, output: os.path.dirname(output[0]),
             size=G.synthetic_size,
+            seed=G.synthetic_seed,
         threads: workflow.cores
         resources:
             mem_mb=8000,
@@ -17,7 +18,7 @@ if G.synthetic_size:
         log:
             f"{LOGS}/dataset.log",
         shell:
-            "{params.lego} data synth --out {params.data:q} --preset {params.size} --seed 0 > {log:q} 2>&1"
+            "{params.lego} data synth --out {params.data:q} --preset {params.size} --seed {params.seed} > {log:q} 2>&1"
 
 
 if G.confirmation_size:
