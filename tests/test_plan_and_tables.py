@@ -136,6 +136,24 @@ def test_plan_trains_each_unique_model_once(fake_data, tmp_path):
         p.model("m-lego-q12-nope")
 
 
+def test_an_ablation_entry_with_its_own_seed_count_runs_that_many_seeds(fake_data, tmp_path):
+    from lego.experiments import ablations, experiment_file
+
+    config = experiment_file.load(None, preset="tiny", data=str(fake_data), results=str(tmp_path / "r"), seeds=1)
+    config["ablations"]["weight_sharing"]["seeds"] = 3  # the experiment file's entry: three seeds, the sweep one
+    try:
+        settings = Settings.from_config(experiment_file.validate(config, "test"))
+        runs = Plan.build(settings).runs
+        seeds = {name: sorted({r.seed for r in runs if r.ablation == name}) for name in ("weight_sharing", "main_results")}
+        assert seeds == {"weight_sharing": [0, 1, 2], "main_results": [0]}
+        bad = {**config, "ablations": {**config["ablations"], "weight_sharing": {**config["ablations"]["weight_sharing"],
+                                                                                "seeds": 0}}}
+        with pytest.raises(UsageError, match="seeds"):
+            experiment_file.validate(bad, "test")
+    finally:
+        ablations.use(experiment_file.load(None))  # the committed entries for the other tests
+
+
 def test_tiny_settings_shrink(tmp_path):
     tiny = tmp_path / "tiny"
     tiny.mkdir()

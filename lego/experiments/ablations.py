@@ -66,6 +66,11 @@ class Ablation:
     row_header: str = "training views"  # the first column's name when the series are rows
     figure: str = "views"  # "views": metrics against evaluation views; "grid": against the value at a few views
     extras: tuple[str, ...] = field(default_factory=tuple)  # lego.experiments.extras by name
+    seeds: int | None = None  # its own seed count (seeds 0..seeds-1 of every arm), else the sweep's
+
+    def seed_count(self, sweep_seeds: int) -> int:
+        """How many seeds each arm runs: the entry's own count when it has one, else the sweep's."""
+        return int(self.seeds) if self.seeds is not None else int(sweep_seeds)
 
     @property
     def values(self) -> tuple:
@@ -116,7 +121,7 @@ def from_entry(name: str, entry: dict[str, Any]) -> Ablation:
                     arms=tuple(arms), paper_table=paper["table"], enabled=entry["enabled"],
                     reference=entry.get("reference"), compare_views=tuple(entry["compare_views"]),
                     views_as_rows=entry["layout"] == "views_as_rows", row_header=entry["row_header"],
-                    figure=entry["figure"], extras=tuple(entry["extras"]))
+                    figure=entry["figure"], extras=tuple(entry["extras"]), seeds=entry.get("seeds"))
 
 
 def from_config(config: dict[str, Any]) -> dict[str, Ablation]:

@@ -350,7 +350,7 @@ class Plan:
         for name in parse_names(s.only or None):
             abl = ABLATIONS[name]
             for value in abl.values:
-                for seed in range(int(s.seeds)):
+                for seed in range(abl.seed_count(s.seeds)):
                     params = {"PRESET": s.preset, "DATA_DIR": s.data, "SEED": seed, "EVAL_VIEWS": s.eval_views,
                               "MAX_STEPS": int(s.max_steps), abl.param: value}
                     info = run_identity(name, **params)

@@ -110,6 +110,10 @@ $defs:
           setting: {type: string, default: "", description: "the paper series of a value, a format of {value}"}
       reference: {$ref: "#/$defs/value"}
       compare_views: {type: array, items: {type: integer, minimum: 1}, default: [1, 4]}
+      seeds:
+        type: integer
+        minimum: 1
+        description: "this ablation's own seed count (seeds 0..N-1 of every arm), whatever the sweep's `seeds`: more seeds where fewer leave its verdicts undecided"
       layout: {enum: [views_as_rows, views_as_columns], default: views_as_columns}
       row_header: {type: string, default: training views, description: "first column's name (views_as_columns)"}
       figure: {enum: [views, grid], default: views, description: "metrics against views, or against the grid value"}
