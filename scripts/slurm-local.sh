@@ -148,6 +148,9 @@ SelectTypeParameters=CR_Core_Memory
 DefMemPerCPU=$defmem
 SchedulerType=sched/backfill
 ReturnToService=2
+# a node whose slurmd stops answering is NOT_RESPONDING after a failed ping (every SlurmdTimeout/3) and DOWN after
+# SlurmdTimeout (default 300 s): 30 s, so that a dead slurmd shows in seconds on this one-node cluster
+SlurmdTimeout=30
 MpiDefault=none
 MailProg=/bin/true
 # finished jobs stay visible to squeue for 5 min (the plugin's squeue status mode needs >= 120 s)

@@ -1,6 +1,7 @@
 """The main job on a real SLURM cluster: a one-node SLURM on loopback (scripts/slurm-local.sh, Debian's
 slurmctld, slurmd, slurmdbd, MariaDB, munge), the tiny weight-sharing sweep submitted through Snakemake's
-SLURM executor, a training job cancelled with `scancel` in the middle of its training; and that its daemons listen
+SLURM executor, a training job cancelled with `scancel` in the middle of its training; a sweep whose node dies
+(slurmd killed mid-job: one line, then Ctrl-C ends it with 130 and its jobs); and that its daemons listen
 on loopback only (`ss -ltnp`).
 
 Checks: the cancelled training leaves nothing that counts as done (no cache.json, no finished model.pt) and
@@ -13,8 +14,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -63,9 +66,9 @@ def test_the_daemons_listen_on_loopback_only(cluster):
         assert all(a.startswith(("127.0.0.1:", "[::1]:")) for a in addresses), (name, addresses)
 
 
-def sweep_argv(data: Path, out: Path, *extra: str) -> list[str]:
+def sweep_argv(data: Path, out: Path, *extra: str, steps: int = STEPS) -> list[str]:
     return [sys.executable, "-m", "lego", "sweep", "--preset", "tiny", "--data", str(data), "--only", "weight_sharing",
-            "--max-steps", str(STEPS), "--eval-views", "1", "--results", str(out / "results"),
+            "--max-steps", str(steps), "--eval-views", "1", "--results", str(out / "results"),
             "--models", str(out / "models"), "--stems", str(out / "stems"), *extra]
 
 
@@ -125,3 +128,83 @@ def test_the_sweep_on_slurm_survives_scancel_and_equals_the_local_run(cluster, t
     assert (folder / "cache.json").is_file() and json.loads((folder / "cache.json").read_text())["resumed"] is True
     assert metrics(remote) == expected  # the same numbers as the local run, the resumed training included
     assert not squeue(cluster)  # nothing left queued or running
+
+
+def slurmd_pid(env) -> int:
+    return int((Path(env["SLURM_LOCAL_DIR"]) / "run" / "slurmd.pid").read_text().strip())
+
+
+def processes_naming(path: Path) -> list[str]:
+    """The processes whose command line names `path` (the sweep's front, its engine, its jobs on the node)."""
+    import psutil
+
+    found = []
+    for p in psutil.process_iter(["pid", "cmdline"]):
+        cmdline = " ".join(p.info["cmdline"] or [])
+        if str(path) in cmdline and p.pid != os.getpid():
+            found.append(f"{p.pid}: {cmdline[:160]}")
+    return found
+
+
+def test_a_sweep_whose_node_dies_says_so_once_and_stops_on_ctrl_c(cluster, tmp_path):
+    """Issue 34, item 8: slurmd killed while a training job runs. Within 2 minutes the sweep prints one line naming
+    the node, its state and what to do; a SIGINT then ends it within 45 s with exit 130 and one line; its jobs are
+    cancelled (none of them left in squeue once slurmd is back) and no process of it is left."""
+    data = make_r2n2_dataset(tmp_path / "boxes")
+    out = tmp_path / "dead-node"
+    slurm = ["--executor", "slurm", "--slurm-partition", "debug", "--slurm-account", "lego", "--slurm-node-grace", "10"]
+    front = subprocess.Popen(sweep_argv(data, out, *slurm, steps=20000), stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, env=cluster, start_new_session=True)
+    lines: list[tuple[float, str]] = []
+    reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), ln) for ln in front.stdout), daemon=True)
+    reader.start()
+    killed = False
+    try:
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline and not any(
+                state == "RUNNING" and comment.startswith("rule_model_") for _, state, comment in squeue(cluster)):
+            assert front.poll() is None, "".join(ln for _, ln in lines)[-3000:]
+            time.sleep(1)
+        assert time.monotonic() < deadline, "no training job ran within 10 minutes"
+        time.sleep(5)
+        os.kill(slurmd_pid(cluster), signal.SIGTERM)
+        killed, t_kill = True, time.monotonic()
+
+        def said():
+            return [(t, ln) for t, ln in list(lines) if ln.startswith("slurm: node ")]
+
+        while not said() and time.monotonic() - t_kill < 120 and front.poll() is None:
+            time.sleep(1)
+        assert said(), "no line about the dead node within 120 s:\n" + "".join(ln for _, ln in lines)[-3000:]
+        [(t_said, line)] = said()
+        assert " is down" in line or "not responding" in line, line
+        node = subprocess.run(["hostname", "-s"], capture_output=True, text=True).stdout.strip()
+        assert line.startswith(f"slurm: node {node} is ") and "slurm-local.sh start" in line and "Ctrl-C" in line
+
+        time.sleep(3)
+        t_int = time.monotonic()
+        front.send_signal(signal.SIGINT)
+        rc = front.wait(timeout=45)
+        took = time.monotonic() - t_int
+        reader.join(timeout=10)
+        text = "".join(ln for _, ln in lines)
+        assert rc == 130, text[-3000:]
+        assert took < 45
+        assert [ln for _, ln in lines if ln.startswith("python -m lego sweep: ")] == [
+            next(ln for _, ln in lines if ln.startswith("python -m lego sweep: stopped by signal 2;"))], text[-3000:]
+        assert len(said()) == 1  # said once
+        with pytest.raises(ProcessLookupError):
+            os.killpg(front.pid, 0)  # nothing of the front's session (its engine, their children) is left
+        print(f"line {t_said - t_kill:.0f} s after the kill; exit 130 {took:.1f} s after SIGINT")
+    finally:
+        if front.poll() is None:
+            os.killpg(front.pid, signal.SIGKILL)
+        if killed:  # slurmd back: it ends what was left on the node of the cancelled jobs
+            started = subprocess.run(["bash", str(SCRIPT), "start"], capture_output=True, text=True, env=cluster,
+                                     timeout=300)
+            assert started.returncode == 0, started.stderr
+    deadline = time.monotonic() + 120
+    while (squeue(cluster) or processes_naming(out)) and time.monotonic() < deadline:
+        time.sleep(2)
+    assert not squeue(cluster)  # none of its jobs is left
+    assert not processes_naming(out)  # nor any process of it, on the node either

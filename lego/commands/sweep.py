@@ -1,7 +1,8 @@
 """`python -m lego sweep` (the main job on its engine), `collect` (tables), `tutorials` (executed copies).
 
     python -m lego sweep [--experiment FILE] [--preset small] [--only query_count,train_views] [--seeds N]
-                         [--cores K] [--executor local|slurm] [--tutorials DIR] [--data DIR] [--results DIR]
+                         [--cores K] [--executor local|slurm] [--slurm-partition P] [--slurm-account A]
+                         [--slurm-node-grace SECONDS] [--tutorials DIR] [--data DIR] [--results DIR]
                          [--dry-run] [-- SNAKEMAKE-ARGS...]
 
 Every setting option writes onto the experiment file (config/config.yaml, or --experiment FILE merged over it);
@@ -39,6 +40,10 @@ def register(sub) -> None:
                    help="slurm executor: the partition of every job (default $LEGO_SLURM_PARTITION, else SLURM's)")
     p.add_argument("--slurm-account", default=None, metavar="NAME",
                    help="slurm executor: the account of every job (default $LEGO_SLURM_ACCOUNT)")
+    p.add_argument("--slurm-node-grace", type=float, default=workflow.NODE_GRACE_S, metavar="SECONDS",
+                   help="slurm executor: how long a down, drained or not-responding node may hold this sweep's jobs "
+                        "up before the sweep says so, in one line (it keeps waiting; Ctrl-C cancels its jobs) "
+                        f"(default {workflow.NODE_GRACE_S:.0f})")
     p.add_argument("--dry-run", action="store_true", help="list the runs, their state and Snakemake's jobs; run nothing")
     p.add_argument("--since", type=float, default=None, metavar="EPOCH",
                    help="count the run record's total wall time from this Unix time (`make tables` passes its start)")
@@ -99,6 +104,8 @@ def run_sweep(args) -> int:
         return run_collect(args)
     if args.cores is not None and args.cores < 1:
         raise UsageError(f"--cores {args.cores}: expected at least 1")
+    if not args.slurm_node_grace >= 0:
+        raise UsageError(f"--slurm-node-grace {args.slurm_node_grace:g}: expected a number of seconds, at least 0")
     if project_path(settings.results).exists() and not project_path(settings.results).is_dir():
         raise UsageError(f"--results {settings.results}: is a file (expected a folder for the run folders)")
     if project_path(settings.data).exists() or not synthetic_size(settings.data):
@@ -110,4 +117,4 @@ def run_sweep(args) -> int:
             print("\n".join(workflow.committed_lines(settings)))
     return workflow.run(settings, cores=args.cores, executor=args.executor, dry_run=args.dry_run, since=args.since,
                         extra=args.snakemake_args, slurm_partition=args.slurm_partition,
-                        slurm_account=args.slurm_account)
+                        slurm_account=args.slurm_account, slurm_node_grace=args.slurm_node_grace)

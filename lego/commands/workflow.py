@@ -7,7 +7,10 @@ incomplete outputs after a crash, a log per job, submitting to SLURM) is Snakema
 
     executor "local"  all cores of this machine (`--cores N`), no daemon
     executor "slurm"  every job submitted with sbatch (snakemake-executor-plugin-slurm), each with its
-                      rule's resources (threads, mem_mb, runtime, gpu); profile workflow/profiles/slurm
+                      rule's resources (threads, mem_mb, runtime, gpu); profile workflow/profiles/slurm.
+                      Snakemake runs as `lego.commands.slurm_engine` (a finished job is noticed within the
+                      profile's seconds-between-status-checks; a stop is not held up by the plugin's wait) and
+                      the front watches the nodes the jobs need (`lego.commands.slurm_front`)
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -26,6 +30,7 @@ from lego.base.atomic import read_json
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
 from lego.commands import snakemake_args, sweep_lock
+from lego.commands.slurm_front import SlurmFront, job_name_prefix
 from lego.compute.fingerprint import describe_key_mismatch
 from lego.experiments import experiment_file, outputs
 from lego.experiments.ablations import ABLATIONS
@@ -35,6 +40,8 @@ from lego.experiments.plan import Settings
 SNAKEFILE = Path("workflow") / "Snakefile"
 PROFILES = Path("workflow") / "profiles"
 EXECUTORS = ("local", "slurm")
+ENGINE_STOP_GRACE_S = 20.0  # a SLURM sweep's engine that has not ended this long after a stop is ended (SIGTERM)
+NODE_GRACE_S = 60.0  # how long a node may hold a SLURM sweep's jobs up before the sweep says so
 INFORMATIONAL = {"-n", "--dry-run", "--dag", "--rulegraph", "--filegraph", "--summary", "--detailed-summary",
                  "--list-changes", "--lc", "--list-rules", "-l"}  # Snakemake options that run nothing
 
@@ -47,12 +54,14 @@ def config_args(s: Settings) -> list[str]:
 
 def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
                       dry_run: bool = False, extra: Sequence[str] = (), slurm_partition: str | None = None,
-                      slurm_account: str | None = None) -> list[str]:
-    """The Snakemake command line of a sweep with these settings."""
+                      slurm_account: str | None = None, slurm_job_prefix: Sequence[str] = ()) -> list[str]:
+    """The Snakemake command line of a sweep with these settings (slurm_job_prefix: the options that name its SLURM
+    jobs, `slurm_front.job_name_prefix`)."""
     if executor not in EXECUTORS:
         raise UsageError(f"--executor {executor}: expected one of {', '.join(EXECUTORS)}")
     root = project_root()
-    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(root / SNAKEFILE), "--directory", str(root),
+    engine = "snakemake" if executor == "local" else "lego.commands.slurm_engine"
+    cmd = [sys.executable, "-m", engine, "--snakefile", str(root / SNAKEFILE), "--directory", str(root),
            *config_args(s)]  # the rerun triggers: workflow/profiles/default (plain `snakemake` reads it too)
     if executor == "local":
         # one GPU training at a time: it takes every visible GPU through Lightning's DDP (devices="auto")
@@ -64,6 +73,7 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
         defaults = ([f"slurm_partition={partition}"] if partition else []) + ([f"slurm_account={account}"] if account else [])
         if defaults:
             cmd += ["--default-resources", *defaults]
+        cmd += list(slurm_job_prefix)
     # flags last: an option of several values (--config, --resources, ...) ends at the next option, so the
     # targets in `extra` are never taken for its values
     cmd += ["--rerun-incomplete", "--keep-going", "--show-failed-logs"]
@@ -74,24 +84,28 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
 
 def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_run: bool = False,
         since: float | None = None, extra: Sequence[str] = (), env: dict[str, str] | None = None,
-        slurm_partition: str | None = None, slurm_account: str | None = None) -> int:
+        slurm_partition: str | None = None, slurm_account: str | None = None,
+        slurm_node_grace: float = NODE_GRACE_S) -> int:
     """Run the sweep's workflow; afterwards (not after a dry run) write results/RUN_RECORD.{json,md}.
     -> Snakemake's exit status."""
+    prefix, prefix_args = job_name_prefix(extra) if executor == "slurm" else ("", [])
     cmd = snakemake_command(s, cores=cores, executor=executor, dry_run=dry_run, extra=extra,
-                            slurm_partition=slurm_partition, slurm_account=slurm_account)
+                            slurm_partition=slurm_partition, slurm_account=slurm_account, slurm_job_prefix=prefix_args)
     snakemake_args.check(cmd[3:], extra)  # after `python -m snakemake`: one line for an option it refuses
     informational = dry_run or bool(INFORMATIONAL.intersection(extra))
+    front = SlurmFront(prefix, grace=slurm_node_grace) if executor == "slurm" and not informational else None
     with contextlib.nullcontext() if informational else sweep_lock.take(s.results):  # one sweep per results folder
-        return _run_and_record(s, cmd, env, executor=executor, cores=cores, since=since, informational=informational)
+        return _run_and_record(s, cmd, env, executor=executor, cores=cores, since=since, informational=informational,
+                               front=front)
 
 
 def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: int | None, since: float | None,
-                    informational: bool) -> int:
+                    informational: bool, front: SlurmFront | None = None) -> int:
     from lego.experiments.plan import Plan
     from lego.experiments.run_record import run_record, write_run_record
 
     t0 = time.time()
-    rc, stopped_by = _run_engine(cmd, env)
+    rc, stopped_by, cancelled = _run_engine(cmd, env, front)
     if informational:  # nothing ran: no run record
         return rc
     from lego.base.paths import project_path
@@ -101,19 +115,25 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
                             cores=cores or os.cpu_count() or 1)
         print(f"run record: {write_run_record(record, s.results)}")
     if stopped_by is not None:
-        print(f"python -m lego sweep: stopped by signal {stopped_by}; the jobs that were running were stopped "
+        slurm = f" (SLURM jobs {', '.join(cancelled)} of this sweep cancelled)" if cancelled else ""
+        print(f"python -m lego sweep: stopped by signal {stopped_by}; the jobs that were running were stopped{slurm} "
               "and are not done; the same command resumes", file=sys.stderr)
         return 128 + stopped_by
+    if cancelled:
+        print(f"python -m lego sweep: SLURM jobs {', '.join(cancelled)} of this sweep outlived its engine and were "
+              "cancelled", file=sys.stderr)
     return rc
 
 
-def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | None]:
+def _run_engine(cmd: list[str], env: dict[str, str] | None,
+                front: SlurmFront | None = None) -> tuple[int, int | None, list[str]]:
     """Run Snakemake in a process group of its own; a SIGINT or SIGTERM to us is passed on as SIGINT to that
     whole group, as a terminal's Ctrl-C would be: Snakemake stops scheduling and marks the running jobs'
     outputs incomplete, and each local job stops (`lego.experiments.tasks.run_child` stops a notebook's kernel too).
-    The SLURM executor cancels its jobs with scancel. -> (Snakemake's exit status, the signal or None)."""
-    import signal
-
+    The SLURM executor cancels its jobs with scancel. A SLURM sweep (`front`) also watches the nodes its jobs need
+    while Snakemake runs, ends Snakemake's group (SIGTERM, then SIGKILL) when it has not ended `ENGINE_STOP_GRACE_S`
+    after a stop (it is only waiting on SLURM: the jobs are SLURM's), and cancels whatever is left of this sweep's
+    jobs once Snakemake has ended. -> (Snakemake's exit status, the signal or None, the SLURM jobs cancelled here)."""
     # a session of its own: a terminal's Ctrl-C reaches Snakemake and its jobs once, from us, not twice
     # and SIGINT restored: a sweep started in the background by a script (`cmd &`, nohup) inherits SIGINT ignored,
     # and Snakemake and its jobs would ignore the stop we pass on
@@ -121,25 +141,48 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None) -> tuple[int, int | 
     proc = subprocess.Popen(cmd, cwd=project_root(), env={**os.environ, **(env or {}), **processes.front_env()},
                             start_new_session=True, preexec_fn=functools.partial(processes.engine_preexec, os.getpid()))
     received: list[int] = []
+    stopped_at: list[float] = []
 
     def forward(signum, frame):
         received.append(signum)
+        stopped_at.append(time.monotonic())
         if proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGINT)
 
     previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    cancelled: list[str] = []
     try:
-        while True:
-            try:
-                rc = proc.wait()
-                break
-            except KeyboardInterrupt:  # pragma: no cover - the handler above replaces it
-                continue
+        if front is not None:
+            front.start()
+        rc = _wait_engine(proc, stopped_at if front is not None else None)
     finally:
+        if front is not None:
+            front.stop()
+            cancelled = front.cancel_left()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return rc, (received[0] if received else None)
+    return rc, (received[0] if received else None), cancelled
+
+
+def _wait_engine(proc: subprocess.Popen, stopped_at: list[float] | None) -> int:
+    """Snakemake's exit status. With `stopped_at` (the times of the stops received; a SLURM sweep), an engine still
+    there ENGINE_STOP_GRACE_S after the first stop gets SIGTERM, and SIGKILL 5 s later, with its whole group."""
+    ended: list[int] = []  # the signals sent to the engine's group
+    while True:
+        try:
+            return proc.wait(timeout=None if stopped_at is None else 0.5)
+        except subprocess.TimeoutExpired:
+            if not stopped_at:
+                continue
+            late = time.monotonic() - stopped_at[0] - ENGINE_STOP_GRACE_S
+            for signum, after in ((signal.SIGTERM, 0.0), (signal.SIGKILL, 5.0)):
+                if late >= after and signum not in ended:
+                    ended.append(signum)
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, signum)
+        except KeyboardInterrupt:  # pragma: no cover - the handler above replaces it
+            continue
 
 
 def status_lines(plan) -> list[str]:

@@ -7,6 +7,9 @@ jobs: 100
 # The plugin (2.4 and later) reads states from sacct, where a job ended by scancel reads "CANCELLED by 0" and is
 # taken for a running one: squeue sees it end (needs MinJobAge >= 120 s, the default is 300).
 slurm-status-command: squeue
+# The plugin waits 5 s, then 10 s longer after every status check that finds no job finished; `lego sweep` runs
+# Snakemake as lego.commands.slurm_engine, which caps that wait at seconds-between-status-checks (the plugin alone
+# goes up to 180 s): a job that ended is noticed within 15 s and one squeue call.
 slurm-init-seconds-before-status-checks: 5
-seconds-between-status-checks: 5
+seconds-between-status-checks: 15
 latency-wait: 30
