@@ -160,13 +160,17 @@ def test_a_sweep_whose_node_dies_says_so_once_and_stops_on_ctrl_c(cluster, tmp_p
     reader.start()
     killed = False
     try:
+        def training():  # a model job past its launch (its inner srun needs slurmd): the training has begun
+            return any(state == "RUNNING" and comment.startswith("rule_model_wildcards_") and
+                       (out / "models" / comment[len("rule_model_wildcards_"):] / "config.json").is_file()
+                       for _, state, comment in squeue(cluster))
+
         deadline = time.monotonic() + 600
-        while time.monotonic() < deadline and not any(
-                state == "RUNNING" and comment.startswith("rule_model_") for _, state, comment in squeue(cluster)):
+        while time.monotonic() < deadline and not training():
             assert front.poll() is None, "".join(ln for _, ln in lines)[-3000:]
             time.sleep(1)
-        assert time.monotonic() < deadline, "no training job ran within 10 minutes"
-        time.sleep(5)
+        assert time.monotonic() < deadline, "no training began within 10 minutes"
+        time.sleep(3)
         os.kill(slurmd_pid(cluster), signal.SIGTERM)
         killed, t_kill = True, time.monotonic()
 

@@ -168,7 +168,7 @@ class FakeFront:
 
     def cancel_left(self):
         self.calls.append("cancel_left")
-        return ["41", "42"]
+        return ["41", "42"], ""
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals")
@@ -189,6 +189,25 @@ def test_an_engine_that_ignores_the_stop_is_ended_and_this_sweeps_jobs_are_cance
     t0 = time.monotonic()
     rc, stopped_by, cancelled = workflow._run_engine(stubborn, None, front)
     took = time.monotonic() - t0
-    assert (rc, stopped_by, cancelled) == (-signal.SIGTERM, signal.SIGINT, ["41", "42"])
+    assert (rc, stopped_by, cancelled) == (-signal.SIGTERM, signal.SIGINT, (["41", "42"], ""))
     assert took < 10, took  # the grace (1 s) and SIGTERM, not the 60 s the engine would have slept
     assert front.calls == ["start", "stop", "cancel_left"]
+
+
+def test_what_is_left_cancelled_is_this_sweeps_jobs_only(monkeypatch):
+    calls = []
+
+    def fake_slurm(*argv):
+        calls.append(argv)
+        return (SQUEUE, "") if argv[0] == "squeue" else ("", "")
+
+    monkeypatch.setattr(slurm_front, "_slurm", fake_slurm)
+    assert slurm_front.SlurmFront(PREFIX[:-1], grace=10).cancel_left() == (["12", "13", "15"], "")
+    assert calls[-1] == ("scancel", "12", "13", "15")  # not 14, another sweep's
+
+
+def test_a_controller_that_cannot_be_asked_is_said_where_nothing_could_be_cancelled(monkeypatch):
+    monkeypatch.setattr(slurm_front, "_slurm", lambda *argv: (None, f"{argv[0]}: Unable to contact slurm controller"))
+    ids, why = slurm_front.SlurmFront(PREFIX[:-1], grace=10).cancel_left()
+    assert ids == [] and why.startswith("squeue: Unable to contact slurm controller; see `squeue -u ")
+    assert f"begin with {PREFIX}" in why

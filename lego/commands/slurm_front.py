@@ -103,10 +103,12 @@ class SlurmFront:
             for line in self.look():
                 print(line, file=self.out or sys.stderr, flush=True)
 
-    def cancel_left(self) -> list[str]:
-        """scancel every job of this sweep that SLURM still holds -> their ids (none when all ended)."""
-        jobs, _ = self.jobs()
+    def cancel_left(self) -> tuple[list[str], str]:
+        """scancel every job of this sweep that SLURM still holds -> (their ids (none when all ended), "" or why they
+        could not be listed or cancelled)."""
+        jobs, error = self.jobs()
         ids = [j.id for j in jobs or []]
         if ids:
-            _slurm("scancel", *ids)
-        return ids
+            _, error = _slurm("scancel", *ids)
+        return ids, (f"{error}; see `squeue -u {pwd.getpwuid(os.getuid()).pw_name} -n <name>`: this sweep's job "
+                     f"names begin with {self.prefix}_" if error else "")

@@ -105,7 +105,7 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
     from lego.experiments.run_record import run_record, write_run_record
 
     t0 = time.time()
-    rc, stopped_by, cancelled = _run_engine(cmd, env, front)
+    rc, stopped_by, (cancelled, not_cancelled) = _run_engine(cmd, env, front)
     if informational:  # nothing ran: no run record
         return rc
     from lego.base.paths import project_path
@@ -116,24 +116,27 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
         print(f"run record: {write_run_record(record, s.results)}")
     if stopped_by is not None:
         slurm = f" (SLURM jobs {', '.join(cancelled)} of this sweep cancelled)" if cancelled else ""
+        slurm += f"; what is left of its SLURM jobs could not be cancelled ({not_cancelled})" if not_cancelled else ""
         print(f"python -m lego sweep: stopped by signal {stopped_by}; the jobs that were running were stopped{slurm} "
               "and are not done; the same command resumes", file=sys.stderr)
         return 128 + stopped_by
-    if cancelled:
-        print(f"python -m lego sweep: SLURM jobs {', '.join(cancelled)} of this sweep outlived its engine and were "
-              "cancelled", file=sys.stderr)
+    if cancelled or not_cancelled:
+        print(f"python -m lego sweep: SLURM jobs {', '.join(cancelled) or '?'} of this sweep outlived its engine; "
+              + (f"cancelling them failed ({not_cancelled})" if not_cancelled else "they were cancelled"),
+              file=sys.stderr)
     return rc
 
 
 def _run_engine(cmd: list[str], env: dict[str, str] | None,
-                front: SlurmFront | None = None) -> tuple[int, int | None, list[str]]:
+                front: SlurmFront | None = None) -> tuple[int, int | None, tuple[list[str], str]]:
     """Run Snakemake in a process group of its own; a SIGINT or SIGTERM to us is passed on as SIGINT to that
     whole group, as a terminal's Ctrl-C would be: Snakemake stops scheduling and marks the running jobs'
     outputs incomplete, and each local job stops (`lego.experiments.tasks.run_child` stops a notebook's kernel too).
     The SLURM executor cancels its jobs with scancel. A SLURM sweep (`front`) also watches the nodes its jobs need
     while Snakemake runs, ends Snakemake's group (SIGTERM, then SIGKILL) when it has not ended `ENGINE_STOP_GRACE_S`
     after a stop (it is only waiting on SLURM: the jobs are SLURM's), and cancels whatever is left of this sweep's
-    jobs once Snakemake has ended. -> (Snakemake's exit status, the signal or None, the SLURM jobs cancelled here)."""
+    jobs once Snakemake has ended. -> (Snakemake's exit status, the signal or None, (the SLURM jobs cancelled here,
+    "" or why what was left could not be cancelled))."""
     # a session of its own: a terminal's Ctrl-C reaches Snakemake and its jobs once, from us, not twice
     # and SIGINT restored: a sweep started in the background by a script (`cmd &`, nohup) inherits SIGINT ignored,
     # and Snakemake and its jobs would ignore the stop we pass on
@@ -151,7 +154,7 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None,
                 os.killpg(proc.pid, signal.SIGINT)
 
     previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
-    cancelled: list[str] = []
+    cancelled: tuple[list[str], str] = ([], "")
     try:
         if front is not None:
             front.start()
