@@ -17,6 +17,7 @@ from types import SimpleNamespace
 import pytest
 
 from lego.commands import slurm_engine, slurm_front, workflow
+from lego.commands.cli import main
 from lego.commands.slurm_state import NodeWatch, blocked, expand_hostlist, parse_jobs, parse_nodes
 
 PREFIX = "lego-123-abcdef_"
@@ -211,3 +212,10 @@ def test_a_controller_that_cannot_be_asked_is_said_where_nothing_could_be_cancel
     ids, why = slurm_front.SlurmFront(PREFIX[:-1], grace=10).cancel_left()
     assert ids == [] and why.startswith("squeue: Unable to contact slurm controller; see `squeue -u ")
     assert f"begin with {PREFIX}" in why
+
+
+@pytest.mark.parametrize("value", ["-1", "nan"])
+def test_a_bad_grace_period_is_one_line(value, capsys):
+    assert main(["sweep", "--preset", "tiny", "--executor", "slurm", "--slurm-node-grace", value, "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"python -m lego sweep: error: --slurm-node-grace {value}: expected a number of seconds, at least 0"]

@@ -23,6 +23,7 @@ NO_START_STATES = {"down", "drain", "drained", "draining", "fail", "failing", "m
                    "reboot", "reboot_issued", "reboot_requested"}  # a node that starts no new job
 RUNNING_STATES = {"RUNNING", "COMPLETING", "SUSPENDED", "CONFIGURING", "STOPPED", "RESIZING", "SIGNALING",
                   "STAGE_OUT"}  # a job that holds its nodes
+PENDING_STATES = {"PENDING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED"}  # a job waiting for a node (again)
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,7 @@ def blocked(jobs: list[Job], nodes: list[Node]) -> dict[str, tuple[Node, tuple[s
     for job in jobs:
         if job.state in RUNNING_STATES:
             culprits = [by_name[n] for n in job.nodes if n in by_name and by_name[n].holds_running_jobs_up]
-        elif job.state == "PENDING":
+        elif job.state in PENDING_STATES:
             members = by_partition.get(job.partition, [])
             culprits = members if members and not any(n.starts_jobs for n in members) else []
         else:
