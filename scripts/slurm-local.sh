@@ -141,7 +141,10 @@ SlurmctldLogFile=${LOGFILE[slurmctld]}
 SlurmdLogFile=${LOGFILE[slurmd]}
 SlurmctldDebug=info
 SlurmdDebug=info
-ProctrackType=proctrack/linuxproc
+# a job's processes are its process group's: an orphan of a killed job (re-parented to init, e.g. the job's inner
+# Snakemake deadlocked in its own SIGTERM handler) is still ended at the job's end; linuxproc follows parent pids
+# only and left such one running (seen after slurmd was killed mid-job and the job cancelled)
+ProctrackType=proctrack/pgid
 TaskPlugin=task/none
 SelectType=select/cons_tres
 SelectTypeParameters=CR_Core_Memory

@@ -197,9 +197,11 @@ def test_a_sweep_whose_node_dies_says_so_once_and_stops_on_ctrl_c(cluster, tmp_p
         assert [ln for _, ln in lines if ln.startswith("python -m lego sweep: ")] == [
             next(ln for _, ln in lines if ln.startswith("python -m lego sweep: stopped by signal 2;"))], text[-3000:]
         assert len(said()) == 1  # said once
+        assert not [ln for _, ln in lines if ln.startswith("slurm: ") and "goes on" in ln]  # a stop is no return
         with pytest.raises(ProcessLookupError):
             os.killpg(front.pid, 0)  # nothing of the front's session (its engine, their children) is left
-        print(f"line {t_said - t_kill:.0f} s after the kill; exit 130 {took:.1f} s after SIGINT")
+        print(f"\n{line}line {t_said - t_kill:.0f} s after the kill; exit 130 {took:.1f} s after SIGINT; last lines:\n"
+              + "".join(ln for _, ln in lines[-3:]))
     finally:
         if front.poll() is None:
             os.killpg(front.pid, signal.SIGKILL)

@@ -164,6 +164,9 @@ class FakeFront:
     def start(self):
         self.calls.append("start")
 
+    def quiet(self):
+        self.calls.append("quiet")
+
     def stop(self):
         self.calls.append("stop")
 
@@ -183,6 +186,7 @@ def test_an_engine_that_ignores_the_stop_is_ended_and_this_sweeps_jobs_are_cance
         deadline = time.monotonic() + 20
         while not ready.exists() and time.monotonic() < deadline:
             time.sleep(0.05)
+        time.sleep(0.2)  # the front's handler is in place long before: it is set right after the engine's start
         os.kill(os.getpid(), signal.SIGINT)  # a Ctrl-C to the front (its handler runs in the main thread)
 
     front = FakeFront()
@@ -192,7 +196,7 @@ def test_an_engine_that_ignores_the_stop_is_ended_and_this_sweeps_jobs_are_cance
     took = time.monotonic() - t0
     assert (rc, stopped_by, cancelled) == (-signal.SIGTERM, signal.SIGINT, (["41", "42"], ""))
     assert took < 10, took  # the grace (1 s) and SIGTERM, not the 60 s the engine would have slept
-    assert front.calls == ["start", "stop", "cancel_left"]
+    assert front.calls == ["start", "quiet", "stop", "cancel_left"]  # silent from the stop on
 
 
 def test_what_is_left_cancelled_is_this_sweeps_jobs_only(monkeypatch):

@@ -93,14 +93,22 @@ class SlurmFront:
         self._thread = threading.Thread(target=self._run, name="lego-slurm-watch", daemon=True)
         self._thread.start()
 
-    def stop(self) -> None:
+    def quiet(self) -> None:
+        """Print nothing more (the sweep is stopping: its jobs go because it cancels them, not because a node is
+        back). Safe in a signal handler."""
         self._stop.set()
+
+    def stop(self) -> None:
+        self.quiet()
         if self._thread is not None:
             self._thread.join(timeout=QUERY_TIMEOUT_S * 2 + 1)
 
     def _run(self) -> None:
         while not self._stop.wait(self.interval):
-            for line in self.look():
+            lines = self.look()
+            if self._stop.is_set():
+                break
+            for line in lines:
                 print(line, file=self.out or sys.stderr, flush=True)
 
     def cancel_left(self) -> tuple[list[str], str]:

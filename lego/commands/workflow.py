@@ -149,6 +149,8 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None,
     def forward(signum, frame):
         received.append(signum)
         stopped_at.append(time.monotonic())
+        if front is not None:
+            front.quiet()
         if proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGINT)
