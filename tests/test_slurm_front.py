@@ -67,6 +67,11 @@ def test_a_node_holds_up_the_jobs_on_it_and_the_pending_ones_of_a_partition_it_a
     assert {name: ids for name, (_, ids) in found.items()} == held
 
 
+def test_the_jobs_held_up_are_named_in_order():
+    jobs = parse_jobs(f"23|{PREFIX}x|PENDING|debug|\n9|{PREFIX}x|RUNNING|debug|vm\n21|{PREFIX}x|RUNNING|debug|vm\n", PREFIX)
+    assert blocked(jobs, parse_nodes(SINFO_DOWN))["vm"][1] == ("9", "21", "23")
+
+
 def test_a_pending_job_waits_without_a_word_while_one_node_of_its_partition_can_start_it():
     jobs = parse_jobs(f"13|{PREFIX}x|PENDING|debug|\n", PREFIX)
     assert blocked(jobs, parse_nodes("vm|debug|down*|Not responding\nvm2|debug|allocated|none\n")) == {}

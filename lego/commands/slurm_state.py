@@ -123,7 +123,7 @@ def blocked(jobs: list[Job], nodes: list[Node]) -> dict[str, tuple[Node, tuple[s
             culprits = []
         for n in culprits:
             held.setdefault(n.name, []).append(job.id)
-    return {name: (by_name[name], tuple(ids)) for name, ids in held.items()}
+    return {name: (by_name[name], tuple(sorted(ids, key=lambda i: (len(i), i)))) for name, ids in held.items()}
 
 
 @dataclass
