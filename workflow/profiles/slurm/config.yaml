@@ -9,7 +9,7 @@ jobs: 100
 slurm-status-command: squeue
 # The plugin waits 5 s, then 10 s longer after every status check that finds no job finished; `lego sweep` runs
 # Snakemake as lego.commands.slurm_engine, which caps that wait at seconds-between-status-checks (the plugin alone
-# goes up to 180 s): a job that ended is noticed within 15 s and one squeue call.
+# goes up to 180 s): a job that ended is noticed within about 15 s (one squeue call more).
 slurm-init-seconds-before-status-checks: 5
 seconds-between-status-checks: 15
 latency-wait: 30
