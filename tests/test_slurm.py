@@ -128,6 +128,11 @@ def test_the_sweep_on_slurm_survives_scancel_and_equals_the_local_run(cluster, t
     assert (folder / "cache.json").is_file() and json.loads((folder / "cache.json").read_text())["resumed"] is True
     assert metrics(remote) == expected  # the same numbers as the local run, the resumed training included
     assert not squeue(cluster)  # nothing left queued or running
+    deadline = time.monotonic() + 60
+    while processes_naming(remote) and time.monotonic() < deadline:
+        time.sleep(2)
+    # nor any process of the cancelled job (its inner Snakemake once outlived it: proctrack/pgid, slurm-local.sh)
+    assert not processes_naming(remote)
 
 
 def slurmd_pid(env) -> int:
