@@ -141,13 +141,19 @@ SlurmctldLogFile=${LOGFILE[slurmctld]}
 SlurmdLogFile=${LOGFILE[slurmd]}
 SlurmctldDebug=info
 SlurmdDebug=info
-ProctrackType=proctrack/linuxproc
+# a job's processes are its process group's: an orphan of a killed job (re-parented to init, e.g. the job's inner
+# Snakemake deadlocked in its own SIGTERM handler) is still ended at the job's end; linuxproc follows parent pids
+# only and left such one running (seen after slurmd was killed mid-job and the job cancelled)
+ProctrackType=proctrack/pgid
 TaskPlugin=task/none
 SelectType=select/cons_tres
 SelectTypeParameters=CR_Core_Memory
 DefMemPerCPU=$defmem
 SchedulerType=sched/backfill
 ReturnToService=2
+# a node whose slurmd stops answering is NOT_RESPONDING after a failed ping (every SlurmdTimeout/3) and DOWN after
+# SlurmdTimeout (default 300 s): 30 s, so that a dead slurmd shows in seconds on this one-node cluster
+SlurmdTimeout=30
 MpiDefault=none
 MailProg=/bin/true
 # finished jobs stay visible to squeue for 5 min (the plugin's squeue status mode needs >= 120 s)
