@@ -58,3 +58,29 @@ def test_the_check_sees_a_changed_cell_and_skips_the_injected_parameters():
     assert len(differences(source, stale)) == 1 and "cell 0 (markdown)" in differences(source, stale)[0]
     shorter = v4.new_notebook(cells=source.cells[:1])
     assert differences(source, shorter) == ["the notebook has 2 cells, the copy 1"]
+
+
+@pytest.mark.parametrize("name", TUTORIALS)
+def test_executed_copy_names_no_path_of_the_machine_that_made_it(name):
+    copy = COPIES / f"{name}.ipynb"
+    if not copy.is_file():
+        pytest.skip(f"{copy.name}: not executed yet")
+    papermill = nbformat.read(copy, as_version=4).metadata.get("papermill", {})
+    assert [p for p in (papermill.get("input_path"), papermill.get("output_path")) if p and Path(p).is_absolute()] == []
+
+
+def test_record_digest_makes_papermills_paths_relative_to_the_root(tmp_path):
+    import json
+
+    from lego.experiments import outputs
+
+    nb = tmp_path / "results" / "t.ipynb"
+    nb.parent.mkdir()
+    nb.write_text(json.dumps({"cells": [], "metadata": {"papermill": {
+        "input_path": str(tmp_path / "notebooks" / "t.ipynb"), "output_path": str(nb), "other": "/elsewhere/x"}},
+        "nbformat": 4, "nbformat_minor": 5}))
+    outputs.record_digest(nb, "abc", tmp_path)
+    meta = json.loads(nb.read_text())["metadata"]
+    assert meta[outputs.DIGEST_KEY] == "abc"
+    assert meta["papermill"] == {"input_path": "notebooks/t.ipynb", "output_path": "results/t.ipynb",
+                                 "other": "/elsewhere/x"}

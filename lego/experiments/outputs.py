@@ -176,8 +176,14 @@ def incomplete_outputs(plan, notebook_digests: dict[str, str], tutorial_digests:
     return found
 
 
-def record_digest(notebook: Path, digest: str) -> None:
-    """Write the inputs' digest into an executed notebook's metadata (atomically)."""
+def record_digest(notebook: Path, digest: str, root: Path | None = None) -> None:
+    """Write the inputs' digest into an executed notebook's metadata (atomically); with `root`, papermill's
+    input and output paths there are made relative to it (an executed copy names no path of the machine that made it)."""
     nb: dict[str, Any] = json.loads(notebook.read_text())
     nb.setdefault("metadata", {})[DIGEST_KEY] = digest
+    papermill = nb["metadata"].get("papermill") or {}
+    for key in ("input_path", "output_path") if root is not None else ():
+        path = Path(str(papermill.get(key, "")))
+        if path.is_absolute() and path.is_relative_to(root):
+            papermill[key] = path.relative_to(root).as_posix()
     atomic.write_text(notebook, json.dumps(nb, indent=1, ensure_ascii=False) + "\n")

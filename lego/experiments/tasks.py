@@ -26,7 +26,7 @@ from typing import Any
 
 from lego.base import atomic
 from lego.base.errors import DataError, LegoError, UsageError
-from lego.base.paths import project_path
+from lego.base.paths import project_path, project_root
 from lego.base.processes import guarded
 from lego.experiments import outputs
 from lego.experiments.graph import tutorial_digest
@@ -186,7 +186,7 @@ def tutorial(name: str, out_dir: str | os.PathLike, *, timeout: float | None = N
            "--no-progress-bar", "--log-level", "WARNING"]
     rc = run_notebook(cmd, log_path, notebook_env(tiny=os.environ.get("LEGO_TINY") == "1", **(env or {})), timeout)
     if rc == 0:
-        outputs.record_digest(executed, tutorial_digest(name))
+        outputs.record_digest(executed, tutorial_digest(name), project_root())
         try:  # the .html beside it, readable offline (no CDN script; MathJax from OUT/mathjax/)
             export_html(executed)
         except Exception as err:  # any failure of the export is this job's failure, with its reason in the log
