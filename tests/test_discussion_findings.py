@@ -136,3 +136,50 @@ def test_collect_draws_each_tables_profile_and_links_it(tmp_path):
     assert written["png_profile"] == results / "figures" / "weight_sharing_profile.png" and written["png_profile"].is_file()
     assert "![performance profile](figures/weight_sharing_profile.png)" in written["md"].read_text()
     assert "Holm–Bonferroni over the family of all" in written["md"].read_text()
+
+
+def _confirm(results, shared: bool, seed: int, iou_at_4: float) -> None:
+    """The run's model scored on a confirmation set: at 4 views IoU iou_at_4 (+- 0.01), at 1 view 0.5."""
+    from lego.experiments.outputs import CONFIRMATION_DONE, CONFIRMATION_FOLDER
+
+    run = plan.run_identity("weight_sharing", PRESET="tiny", DATA_DIR="d", SEED=seed, EVAL_VIEWS="1,4",
+                            MAX_STEPS=-1, SHARE_LAYERS=shared)
+    noise = np.random.default_rng([seed, int(shared), 7]).normal(0, 0.01, len(OBJECTS))
+    records = [{"taxonomy_id": t, "model_id": f"new-{m}", "category": c,
+                "iou": {"1": 0.5, "4": float(iou_at_4 + noise[i])}, "fscore": {"1": 0.3, "4": 0.3},
+                "block_coverage": None, "iou_at": {"0.3": {"1": 0.5, "4": float(iou_at_4 + noise[i])}},
+                "fscore_ceiling": CEILING[c]} for i, (t, m, c) in enumerate(OBJECTS)]
+    folder = results / "weight_sharing" / run["run_id"] / CONFIRMATION_FOLDER
+    atomic.write_bytes(folder / measure.PER_OBJECT_FILE, measure.per_object_csv(records))
+    atomic.write_json(folder / CONFIRMATION_DONE, {"views": [1, 4], "n_objects": len(OBJECTS)})
+
+
+def test_the_confirmation_report_sets_each_verdict_and_mean_beside_the_development_splits(tmp_path):
+    """Sharing costs 0.1 IoU at 4 views on the development split and nothing on the confirmation set: that verdict
+    (and only that one: at 1 view both read 0.5 everywhere) is listed as changed, with both means."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.5, "0.5": 0.5}, None)
+        _confirm(results, False, seed, 0.6)
+        _confirm(results, True, seed, 0.6)
+    collect.collect(results, preset="tiny", only=["weight_sharing"], figures=False)
+    dev_line = _line((results / "tables.md").read_text(), "- parameter sharing − vanilla, IoU at 4 views:")
+    assert "→ **reproduced**" in dev_line
+    text = (results / "confirmation.md").read_text()
+    changed = _line(text, "| weight_sharing: parameter sharing − vanilla, IoU at 4 views |")
+    assert changed.count("reproduced") == 2 and "undecided" in changed  # per claim and family, then undecided
+    assert "| weight_sharing: parameter sharing − vanilla, IoU at 1 view |" not in text  # the same on both
+    assert "Verdicts that differ between the two (1 of " in text
+    vanilla = _line(text, "| weight_sharing | vanilla | 4 |")
+    shared = _line(text, "| weight_sharing | parameter sharing | 4 |")
+
+    def mean(line: str, column: int) -> float:
+        return float(line.split("|")[column].split()[0])
+
+    assert abs(mean(vanilla, 4) - 0.6) < 0.01 and abs(mean(vanilla, 5) - 0.6) < 0.01 and vanilla.endswith("(2) |")
+    assert abs(mean(shared, 4) - 0.5) < 0.01 and abs(mean(shared, 5) - 0.6) < 0.01
+    assert "## The verdicts, table by table" in text
