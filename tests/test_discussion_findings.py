@@ -183,3 +183,20 @@ def test_the_confirmation_report_sets_each_verdict_and_mean_beside_the_developme
     assert abs(mean(vanilla, 4) - 0.6) < 0.01 and abs(mean(vanilla, 5) - 0.6) < 0.01 and vanilla.endswith("(2) |")
     assert abs(mean(shared, 4) - 0.5) < 0.01 and abs(mean(shared, 5) - 0.6) < 0.01
     assert "## The verdicts, table by table" in text
+
+
+def test_a_confirmation_set_scored_for_some_seeds_is_compared_on_those_seeds(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.5, "0.5": 0.5}, None)
+    for shared in (False, True):
+        _confirm(results, shared, 0, 0.6)  # seed 1 not (yet) scored on the confirmation set
+    collect.collect(results, preset="tiny", only=["weight_sharing"], figures=False)
+    assert "(95% interval, 2 seeds × 20 paired objects)" in (results / "tables.md").read_text()
+    text = (results / "confirmation.md").read_text()
+    assert "(95% interval, 1 seed × 20 paired objects)" in text and "Seeds per setting: 1." in text
+    assert _line(text, "| weight_sharing | vanilla | 4 |").endswith("(1) |")

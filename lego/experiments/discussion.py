@@ -145,7 +145,8 @@ def _per_object(run_dir: str, mtime_ns: int):
 def per_object_by_seed(table, group, evaluation: str | None = None) -> dict[int, "pd.DataFrame"] | None:  # noqa: F821
     """{seed: per-object frame} of a group's runs, or None when the table has no folder or a run kept none; with
     `evaluation` the frames of that subfolder of each run folder (e.g. "confirmation",
-    `lego.experiments.confirmation`), else the run's own (the development split)."""
+    `lego.experiments.confirmation`) of the runs that were scored there (None when none was), else the run's own
+    (the development split)."""
     if table.results_dir is None:
         return None
     frames = {}
@@ -154,10 +155,12 @@ def per_object_by_seed(table, group, evaluation: str | None = None) -> dict[int,
         folder = folder / evaluation if evaluation else folder
         path = folder / "per_object.csv.gz"
         frame = _per_object(str(folder), path.stat().st_mtime_ns) if path.is_file() else None
+        if frame is None and evaluation:
+            continue  # a run not (yet) scored on that test set: the seeds that were
         if frame is None:
             return None
         frames[int(run.get("seed", 0))] = frame
-    return frames
+    return frames or None
 
 
 def profiles(table, views: int, metric: str = "iou", evaluation: str | None = None) -> dict[str, "np.ndarray"]:
@@ -351,7 +354,8 @@ def markdown(table, family: Family | None = None, evaluation: str | None = None)
         m = sum(c.adjusted_p is not None for c in comps)
         scope = f"over this table's {m} comparisons"
     lines = [f"### What this sweep shows: {abl.title.lower()}", ""]
-    seeds = sorted({len(g.runs) for g in table.groups.values() if g.runs})
+    seeds = sorted({len(g.runs) if evaluation is None else len(per_object_by_seed(table, g, evaluation) or ())
+                    for g in table.groups.values() if g.runs})
     lines.append(f"Seeds per setting: {', '.join(map(str, seeds)) or 'none finished yet'}. "
                  "Each difference is against the paper's choice, "
                  f"{ABLATIONS[table.ablation].label(abl.reference)}, on the same objects of "
