@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 import textwrap
@@ -192,6 +193,22 @@ def test_a_path_with_a_space_and_a_command_substitution_is_quoted(swept):
     assert list((runs / "logs").glob("model-*.log")) and list((runs / "experiments").glob("*.json"))
     assert (swept / "my results" / "decoder_depth" / "dec1-seed0" / "metrics.json").is_file()
     assert "## Decoder depth" in (swept / "my results" / "tables.md").read_text()
+
+
+@pytest.mark.parametrize("only", [None, "decoder_depth"])
+def test_the_tables_job_names_only_the_ablations_asked_for(swept, tmp_path, only):
+    """Without --only the collect line has no --only (Snakemake's `:q` of "" is nothing, and `--only` once took the
+    next option as its value: every `make tables` failed at its last job)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "lego", "sweep", "--experiment", str(swept / "one.yaml"), *(["--only", only] if only else []),
+         "--preset", "tiny", "--data", str(swept / "boxes"), "--results", str(tmp_path / "r"),
+         "--models", str(tmp_path / "runs" / "models"), "--dry-run", "--", "--printshellcmds"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    collect_line = next(line for line in proc.stdout.splitlines() if " -m lego collect " in line)
+    options = shlex.split(collect_line.split(" -m lego collect ", 1)[1].split(" > ")[0])
+    assert options[options.index("--preset") + 1] == "tiny"
+    assert (options[options.index("--only") + 1] == only) if only else "--only" not in options
 
 
 def test_a_truncated_metrics_json_is_listed_by_a_dry_run_and_remade_by_a_real_run(swept):

@@ -55,7 +55,7 @@ rule tables:
         lego=LEGO,
         results=lambda w, output: os.path.dirname(output[0]),
         preset=S.preset,
-        only=",".join(S.only),
+        only=["--only", ",".join(S.only)] if S.only else [],  # a list: `:q` of "" is nothing, and --only took the next option
         experiment=EXPERIMENT,
     resources:
         mem_mb=3000,
@@ -63,4 +63,4 @@ rule tables:
     log:
         f"{LOGS}/tables.log",
     shell:
-        "{params.lego} collect --results {params.results:q} --preset {params.preset:q} --only {params.only:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+        "{params.lego} collect --results {params.results:q} --preset {params.preset:q} {params.only:q} --experiment {params.experiment:q} > {log:q} 2>&1"
