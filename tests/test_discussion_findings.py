@@ -200,3 +200,25 @@ def test_a_confirmation_set_scored_for_some_seeds_is_compared_on_those_seeds(tmp
     text = (results / "confirmation.md").read_text()
     assert "(95% interval, 1 seed × 20 paired objects)" in text and "Seeds per setting: 1." in text
     assert _line(text, "| weight_sharing | vanilla | 4 |").endswith("(1) |")
+
+
+def test_runs_evaluated_before_the_threshold_columns_leave_the_threshold_word_out(tmp_path):
+    """Seed 1's per-object files are of the former evaluation (no IoU at other thresholds, no F-score ceiling): the
+    verdicts stand on both seeds, the τ word and F over its ceiling are left out instead of failing the collection."""
+    import gzip
+    import io
+
+    import pandas as pd
+
+    results = tmp_path / "results"
+    for seed in (0, 1):
+        _run(results, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+        _run(results, True, seed, {"0.2": 0.5, "0.3": 0.5, "0.4": 0.5, "0.5": 0.5}, None)
+    for path in results.glob("weight_sharing/*seed1*/per_object.csv.gz"):
+        frame = pd.read_csv(path, dtype={"taxonomy_id": str, "model_id": str})
+        old = frame[["taxonomy_id", "model_id", "category", "views", "iou", "fscore", "block_coverage"]]
+        path.write_bytes(gzip.compress(old.to_csv(index=False).encode(), mtime=0))
+        assert "iou_tau0.2" not in pd.read_csv(io.BytesIO(path.read_bytes()), compression="gzip").columns
+    at4 = _line(discussion.markdown(_table(results)), "- parameter sharing − vanilla, IoU at 4 views:")
+    assert "(95% interval, 2 seeds × 20 paired objects)" in at4 and "→ **reproduced**" in at4
+    assert "τ:" not in at4

@@ -207,8 +207,9 @@ def _with_derived_columns(frames: dict, runs: list[dict]) -> dict:
 
 
 def _interval(frames, ref_frames, column: str, views: int) -> tuple[Interval | None, np.ndarray, np.ndarray]:
-    """(interval of the paired difference of `column`, d (seeds, objects), strata) of two settings' frames."""
-    if column not in next(iter(frames.values())).columns or column not in next(iter(ref_frames.values())).columns:
+    """(interval of the paired difference of `column`, d (seeds, objects), strata) of two settings' frames; None
+    when a frame lacks the column (e.g. a run evaluated before EVAL_VERSION 2 kept no IoU at other thresholds)."""
+    if not all(column in f.columns for f in (*frames.values(), *ref_frames.values())):
         return None, np.zeros((0, 0)), np.zeros(0, dtype=object)
     d, strata = intervals.paired_differences(frames, ref_frames, column, views)
     return intervals.stratified_bootstrap(d, strata), d, strata
