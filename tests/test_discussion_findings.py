@@ -183,6 +183,10 @@ def test_the_confirmation_report_sets_each_verdict_and_mean_beside_the_developme
     assert abs(mean(vanilla, 4) - 0.6) < 0.01 and abs(mean(vanilla, 5) - 0.6) < 0.01 and vanilla.endswith("(2) |")
     assert abs(mean(shared, 4) - 0.5) < 0.01 and abs(mean(shared, 5) - 0.6) < 0.01
     assert "## The verdicts, table by table" in text
+    assert not (results / "figures").exists()  # figures=False
+    collect.collect(results, preset="tiny", only=["weight_sharing"])
+    assert (results / "figures" / "weight_sharing_profile_confirmation.png").stat().st_size > 1000
+    assert "(figures/weight_sharing_profile_confirmation.png)" in (results / "confirmation.md").read_text()
 
 
 def test_a_confirmation_set_scored_for_some_seeds_is_compared_on_those_seeds(tmp_path):
