@@ -261,3 +261,22 @@ def test_a_confirmation_set_that_is_not_there_is_one_line(swept):
     assert proc.returncode == 1, proc.stdout[-3000:] + proc.stderr[-3000:]
     lines = [ln for ln in proc.stderr.splitlines() if "nowhere" in ln]
     assert lines and "no dataset there" in lines[0] and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+
+
+def test_a_scoring_stands_while_its_confirmation_set_is_not_there(tmp_path):
+    """A fresh clone has the committed scorings and no confirmation set: they are complete (else every model would be
+    trained again to score it again); once the set is there, its fingerprint decides."""
+    from types import SimpleNamespace
+
+    from lego.experiments import outputs
+
+    run = SimpleNamespace(run_dir=tmp_path / "q12-seed0", model_key="m-key")
+    folder = run.run_dir / outputs.CONFIRMATION_FOLDER
+    folder.mkdir(parents=True)
+    (folder / outputs.CONFIRMATION_DONE).write_text(json.dumps({"model_key": "m-key", "data_fingerprint": "5d4eaa25e9e4"}))
+    (folder / "per_object.csv.gz").write_bytes(b"")
+    assert outputs.confirmation_problem(run, "") is None  # the set is not there (yet)
+    assert outputs.confirmation_problem(run, "5d4eaa25e9e4") is None
+    assert "another confirmation set" in outputs.confirmation_problem(run, "000000000000")
+    assert "scores model m-key, this plan trains m-other" in outputs.confirmation_problem(
+        SimpleNamespace(run_dir=run.run_dir, model_key="m-other"), "")

@@ -604,3 +604,28 @@ def test_collector_leaves_out_runs_of_another_training_recipe(fake_data, tmp_pat
         _write(results, m)
     collect.collect(results, only=["query_count"], paper_dir=PAPER, figures=False)
     assert "Left out" not in (results / "query_count.md").read_text()
+
+
+def test_a_dry_run_counts_to_train_only_the_models_an_unfinished_run_needs(tmp_path, monkeypatch):
+    """A fresh clone: every run reported and scored, no model in the cache -> nothing to train (as Snakemake says);
+    a run not yet scored on the confirmation set needs its model again."""
+    from types import SimpleNamespace
+
+    from lego.commands import workflow
+    from lego.experiments import outputs
+
+    monkeypatch.setattr(workflow, "notebook_digests", lambda: {"query_count": "d"})
+    monkeypatch.setattr(outputs, "report_problem", lambda run, digest: None)  # every report is complete
+    runs = []
+    for seed in (0, 1):
+        run_dir = tmp_path / f"q12-seed{seed}"
+        (run_dir / outputs.CONFIRMATION_FOLDER).mkdir(parents=True)
+        (run_dir / "metrics.json").write_text("{}")
+        (run_dir / outputs.CONFIRMATION_FOLDER / outputs.CONFIRMATION_DONE).write_text("{}")
+        runs.append(SimpleNamespace(name=f"query_count/q12-seed{seed}", ablation="query_count", model_key=f"m{seed}",
+                                    run_dir=run_dir, metrics_path=run_dir / "metrics.json"))
+    models = {r.model_key: SimpleNamespace(done_path=tmp_path / "models" / r.model_key / "cache.json") for r in runs}
+    p = SimpleNamespace(runs=runs, models=models, stems={}, settings=SimpleNamespace(confirmation_data="data/c"))
+    assert "2 distinct models (0 to train)" in workflow.status_lines(p)[-1]
+    (runs[1].run_dir / outputs.CONFIRMATION_FOLDER / outputs.CONFIRMATION_DONE).unlink()
+    assert "2 distinct models (1 to train)" in workflow.status_lines(p)[-1]

@@ -195,16 +195,19 @@ def status_lines(plan) -> list[str]:
     run that this checkout would make again says why (e.g. its model was keyed by another TRAINING_VERSION)."""
     digests = notebook_digests()
     lines, why_lines = [], []
-    trained = {}
+    trained, needed = {}, set()  # needed: the models a run that is not done (or not yet scored) still needs
+    scored = bool(plan.settings.confirmation_data)
     for r in plan.runs:
         m = plan.models[r.model_key]
         trained.setdefault(r.model_key, m.done_path.is_file())
         why = outputs.report_problem(r, digests[r.ablation]) if r.metrics_path.exists() else "not run yet"
         state = "done" if why is None else ("pending" if why == "not run yet" else "redo")
+        if why is not None or (scored and not (r.run_dir / outputs.CONFIRMATION_FOLDER / outputs.CONFIRMATION_DONE).is_file()):
+            needed.add(r.model_key)
         lines.append(f"{state:8s} {r.name:40s} model {r.model_key}")
         if state == "redo":
             why_lines.append(f"  {r.name}: {why}")
-    todo = sum(not v for v in trained.values())
+    todo = sum(not done and key in needed for key, done in trained.items())
     redo = len(why_lines)
     lines.append(f"{len(plan.runs)} runs ({redo} finished but made again), {len(trained)} distinct models "
                  f"({todo} to train), {len(plan.stems)} pretrained stem(s)")

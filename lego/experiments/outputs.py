@@ -66,16 +66,16 @@ def report_problem(run, notebook_digest: str) -> str | None:
 
 def confirmation_problem(run, fingerprint: str) -> str | None:
     """Why <run>/confirmation/ is not a complete scoring of the run's model on the confirmation set as it is now
-    (`fingerprint`, `lego.compute.fingerprint.data_fingerprint`); None: it is."""
+    (`fingerprint`, `lego.compute.fingerprint.data_fingerprint`; "" while the set is not there); None: it is. A
+    scoring stands while its set is not there to compare with (a fresh clone: the workflow makes the synthetic set
+    from its seed only when a scoring is missing), as a present output stands without its inputs."""
     folder = run.run_dir / CONFIRMATION_FOLDER
     done = read_json(folder / CONFIRMATION_DONE)
     if not isinstance(done, dict):
         return f"{CONFIRMATION_DONE} is not readable JSON (truncated?)"
     if done.get("model_key") != run.model_key:
         return f"scores model {done.get('model_key')}, this plan trains {run.model_key}"
-    if not fingerprint:
-        return "the confirmation set it was scored on is not there"
-    if done.get("data_fingerprint") != fingerprint:
+    if fingerprint and done.get("data_fingerprint") != fingerprint:
         return f"scored on another confirmation set (fingerprint {done.get('data_fingerprint')}, now {fingerprint})"
     if not (folder / PER_OBJECT_FILE).is_file():
         return f"{PER_OBJECT_FILE} is missing"
