@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 from lego.compute import fingerprint
 from lego.compute.versions import TRAINING_VERSION
 
-COMMITTED = Path(__file__).resolve().parents[1] / "results" / "query_count" / "q12-seed0" / "metrics.json"
+# What a run of the source-hash era recorded (results/query_count/q12-seed2/metrics.json, made at a825a79): its model
+# has no training_version. Written out here, so that regenerating that run does not take the test's case away.
+SOURCE_HASH_ERA = {"ablation": "query_count", "run_id": "q12-seed2-8497be65",
+                   "model": {"global_step": 7500, "key": "m-lego-q12-tv4-seed2-1f656276ef6c", "reused": True},
+                   "env": {"git_commit": "a825a79f8497ddbea1e04b8d93377657a1466eba", "threads": 1}}
 
 
 def test_a_committed_run_of_the_source_hash_era_is_named_so():
-    metrics = json.loads(COMMITTED.read_text())
+    metrics = SOURCE_HASH_ERA
     line = fingerprint.describe_key_mismatch(metrics)
     assert line is not None and "\n" not in line
     assert metrics["model"]["key"] in line and "source files" in line
