@@ -28,6 +28,7 @@ include_patterns = [
     "docs/*.md",
     "results/tutorials/0*.ipynb",
     "results/tables.md",
+    "results/confirmation.md",
     "results/decoding_patches.md",
     "results/RUN_RECORD.md",
     "results/TUNING.md",
