@@ -4,6 +4,7 @@ threshold word (every tau and each model's own tau chosen on val) and the F-scor
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from lego.base import atomic
 from lego.experiments import collect, discussion, measure, plan
@@ -226,3 +227,34 @@ def test_runs_evaluated_before_the_threshold_columns_leave_the_threshold_word_ou
     at4 = _line(discussion.markdown(_table(results)), "- parameter sharing − vanilla, IoU at 4 views:")
     assert "(95% interval, 2 seeds × 20 paired objects)" in at4 and "→ **reproduced**" in at4
     assert "τ:" not in at4
+
+
+def test_a_second_draw_of_the_training_data_is_pooled_into_the_confirmation_verdicts(tmp_path):
+    """On draw 0 sharing costs 0.1 IoU at 4 views on the confirmation set; on draw 2 (results/tiny-synthetic-tiny-draw2,
+    the same confirmation objects) it gains 0.02: each draw alone is decided, pooled the verdict is undecided and the
+    draws carry the spread."""
+    results = tmp_path / "results"
+    draw2 = results / "tiny-synthetic-tiny-draw2"
+    for seed in (0, 1):
+        for folder, shared_iou in ((results, 0.5), (draw2, 0.62)):
+            _run(folder, False, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+            _run(folder, True, seed, {"0.2": 0.6, "0.3": 0.6, "0.4": 0.6, "0.5": 0.6}, None)
+            _confirm(folder, False, seed, 0.6)
+            _confirm(folder, True, seed, shared_iou)
+    collect.collect(results, preset="tiny", only=["weight_sharing"], figures=False)
+    text = (results / "confirmation.md").read_text()
+    pooled_section = text[text.index("## Pooled over draws of the training data"):text.index("## The verdicts, table")]
+    assert "draw 0: `results/` (2 seeds), draw 2: `results/tiny-synthetic-tiny-draw2/` (2 seeds)" in pooled_section
+    row = _line(pooled_section, "| weight_sharing: parameter sharing − vanilla, IoU at 4 views |").split("|")
+    draw0, drawn2, pooled, verdict, sources = (row[i].strip() for i in (3, 4, 5, 6, 7))
+    mean = {name: float(cell.split()[0]) for name, cell in (("draw 0", draw0), ("draw 2", drawn2), ("pooled", pooled))}
+    assert abs(mean["draw 0"] + 0.1) < 0.01 and abs(mean["draw 2"] - 0.02) < 0.01
+    assert mean["pooled"] == pytest.approx((mean["draw 0"] + mean["draw 2"]) / 2, abs=0.001)
+    assert verdict == "undecided (undecided)"
+    sd_draws, sd_seeds, sd_objects = (float(x) for x in sources.split(" / "))
+    assert sd_draws > 5 * max(sd_seeds, sd_objects)
+    assert _line(pooled_section, "| draw 0 alone (2 seeds) | 1 / 0 / 3 |")
+    assert _line(pooled_section, "| draw 2 alone (2 seeds) | 0 / 1 / 3 |")  # the paper's cost, contradicted
+    assert _line(pooled_section, "| pooled over the 2 draws | 0 / 0 / 4 | 0 / 0 / 4 |")
+    collect.collect(draw2, preset="tiny", only=["weight_sharing"], figures=False)  # a draw's own sweep: no pooling
+    assert "## Pooled over" not in (draw2 / "confirmation.md").read_text()

@@ -164,3 +164,51 @@ def test_spread_sources_names_where_the_spread_comes_from():
     d = rng.normal(0, 0.1, size=(3, 100))
     assert np.array_equal(intervals.bootstrap_replicates(d, strata, n=50),
                           intervals.bootstrap_replicates(d, strata, n=50, resample=intervals.SOURCES))
+
+
+def test_pooled_over_one_draw_is_the_stratified_bootstrap_itself():
+    from lego.experiments import draws
+
+    rng = np.random.default_rng(11)
+    d = rng.normal(0.01, 0.05, size=(3, 60))
+    strata = np.array(["a"] * 25 + ["b"] * 35)
+    one = intervals.stratified_bootstrap(d, strata, n=500)
+    pooled = draws.pooled_interval(d, strata, np.zeros(3, dtype=int), n=500)
+    assert (pooled.mean, pooled.low, pooled.high, pooled.p_value) == pytest.approx(
+        (one.mean, one.low, one.high, one.p_value), abs=1e-12)
+
+
+def test_pooling_weighs_each_draw_alike_and_keeps_only_what_every_draw_shows():
+    """Draw 0 (3 seeds) shows +0.05, draw 2 (1 seed) -0.05, objects and seeds agree within a draw: each draw alone
+    excludes zero, pooled they cancel, the interval spans both draws' means and the draws carry the spread."""
+    from lego.experiments import draws
+
+    rng = np.random.default_rng(3)
+    strata = np.array(["a"] * 40 + ["b"] * 40)
+    d = np.vstack([np.full((3, 80), 0.05), np.full((1, 80), -0.05)]) + rng.normal(0, 0.002, size=(4, 80))
+    draw_of = np.array([0, 0, 0, 2])
+    assert draws.pooled_mean(d, draw_of) == pytest.approx(0.0, abs=1e-3)  # not the cell mean, +0.025
+    for draw in (0, 2):
+        assert intervals.stratified_bootstrap(d[draw_of == draw], strata, n=500).excludes_zero()
+    pooled = draws.pooled_interval(d, strata, draw_of, n=2000)
+    assert not pooled.excludes_zero() and pooled.low < -0.045 and pooled.high > 0.045
+    assert intervals.verdict(pooled, 0.05) == "undecided"
+    s = draws.spread(d, strata, draw_of, n=2000)
+    assert s["draws"] > 20 * max(s["seeds"], s["objects"]) and s["total"] >= s["draws"] * 0.9
+    agree = np.vstack([np.full((3, 80), 0.05), np.full((1, 80), 0.05)]) + rng.normal(0, 0.002, size=(4, 80))
+    assert intervals.verdict(draws.pooled_interval(agree, strata, draw_of, n=2000), 0.05) == "reproduced"
+
+
+def test_draw_folders_are_the_sweeps_of_other_dataset_seeds(tmp_path):
+    from lego.experiments import draws
+
+    results = tmp_path / "results"
+    for name in ("small-synthetic-small-draw2", "small-synthetic-small-draw5", "tiny-synthetic-tiny-draw3",
+                 "small-synthetic-small-draw7", "small-synthetic-small"):
+        (results / name / "query_count").mkdir(parents=True)
+    for name in ("small-synthetic-small-draw2", "small-synthetic-small-draw5", "tiny-synthetic-tiny-draw3"):
+        (results / name / "query_count" / "q12-seed0").mkdir()
+        (results / name / "query_count" / "q12-seed0" / "metrics.json").write_text("{}")
+    assert draws.draw_folders(results, "small") == {0: results, 2: results / "small-synthetic-small-draw2",
+                                                    5: results / "small-synthetic-small-draw5"}  # draw7: no runs
+    assert set(draws.draw_folders(results, None)) == {0, 2, 3, 5}

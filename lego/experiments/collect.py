@@ -24,7 +24,7 @@ from lego.base.atomic import read_json
 from lego.base.errors import UsageError
 from lego.base.views import DEFAULT_VIEWS
 from lego.compute.fingerprint import short_hash
-from lego.experiments import confirmation_report, discussion, extras, plan
+from lego.experiments import confirmation_report, discussion, draws, extras, plan
 from lego.experiments.ablations import ABLATIONS, parse_names
 from lego.experiments.figures import profile_figure, save_png, table_figure
 from lego.experiments.outputs import CONFIRMATION_DONE, CONFIRMATION_FOLDER
@@ -219,9 +219,13 @@ def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = 
                       + "\n".join(mds))
     scored = [t for t in tables.values() if confirmation_runs(t)]
     if scored:
+        folders = draws.draw_folders(results, preset)
+        other_draws = {draw: {n: build_table(n, folder, paper, preset) for n in ABLATIONS
+                              if any((folder / n).glob("*/metrics.json"))}
+                       for draw, folder in folders.items() if folder != results}
         write_confirmation(results, scored, f"`python -m lego collect` from "
                            f"`{results_dir}/<ablation>/<run>/{CONFIRMATION_FOLDER}/`", development=family,
-                           figures=figures)
+                           figures=figures, other_draws=other_draws, draw_folders=folders)
     return written
 
 
@@ -244,15 +248,23 @@ def confirmation_runs(table: Table) -> list[Path]:
 
 
 def write_confirmation(results: Path, tables: list[Table], made_by: str,
-                       development: discussion.Family | None = None, figures: bool = True) -> Path:
+                       development: discussion.Family | None = None, figures: bool = True,
+                       other_draws: dict[int, dict[str, Table]] | None = None,
+                       draw_folders: dict[int, Path] | None = None) -> Path:
     """results/confirmation.md: every table's verdicts on the confirmation test set, adjusted as one family, after
     the two test sets side by side (`lego.experiments.confirmation_report`; `development`: the family of
-    results/tables.md, by default that of `tables`), and each table's performance profiles on the confirmation set
-    (figures/<ablation>_profile_confirmation.png)."""
+    results/tables.md, by default that of `tables`), the verdicts pooled over the draws of the training data where
+    `other_draws` holds the tables of other draws' sweeps ({dataset seed: {ablation: Table}}, `lego.experiments.draws`),
+    and each table's performance profiles on the confirmation set (figures/<ablation>_profile_confirmation.png)."""
     family = discussion.family_of(tables, evaluation=CONFIRMATION_FOLDER)
     development = development or discussion.family_of(tables)
     head = (confirmation_report.verdict_lines(confirmation_report.paired(development, family))
-            + confirmation_report.mean_lines(tables, CONFIRMATION_FOLDER) + ["## The verdicts, table by table", ""])
+            + confirmation_report.mean_lines(tables, CONFIRMATION_FOLDER))
+    if other_draws:
+        by_draw = {draws.DEVELOPMENT_SEED: {t.ablation: t for t in tables}, **other_draws}
+        folders = draw_folders or {draws.DEVELOPMENT_SEED: results}
+        head += draws.markdown_lines(draws.pooled_comparisons(by_draw, CONFIRMATION_FOLDER), folders, results)
+    head += ["## The verdicts, table by table", ""]
     parts = []
     for t in tables:
         parts.append(discussion.markdown(t, family, evaluation=CONFIRMATION_FOLDER))

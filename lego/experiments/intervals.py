@@ -98,16 +98,27 @@ def bootstrap_replicates(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTST
     `resample` is kept as it is (`spread_sources`). d must not be empty."""
     n_seeds, n_objects = d.shape
     rng = np.random.default_rng(seed)
-    weights = np.zeros((n, n_objects)) if "objects" in resample else np.ones((n, n_objects))  # (replicates, objects)
-    rows = np.arange(n)[:, None]
-    for value in np.unique(strata) if "objects" in resample else ():
-        members = np.flatnonzero(strata == value)
-        draws = members[rng.integers(0, len(members), size=(n, len(members)))]  # (replicates, members)
-        np.add.at(weights, (rows, draws), 1.0)
+    weights = object_weights(rng, strata, n, resample=resample)  # (replicates, objects)
     per_seed = weights @ d.T / n_objects  # (replicates, seeds): each seed's object mean in each replicate
     seed_draws = (rng.integers(0, n_seeds, size=(n, n_seeds)) if "seeds" in resample
                   else np.broadcast_to(np.arange(n_seeds), (n, n_seeds)))  # (replicates, seeds)
     return np.take_along_axis(per_seed, seed_draws, axis=1).mean(axis=1)  # (replicates,)
+
+
+def object_weights(rng: np.random.Generator, strata: np.ndarray, n: int, *,
+                   resample: tuple[str, ...] = SOURCES) -> np.ndarray:
+    """strata (objects,) -> (n, objects) how often each object is drawn in each of n replicates, the objects of each
+    stratum drawn with replacement from that stratum; all ones when "objects" is not in `resample`."""
+    n_objects = len(strata)
+    if "objects" not in resample:
+        return np.ones((n, n_objects))
+    weights = np.zeros((n, n_objects))  # (replicates, objects)
+    rows = np.arange(n)[:, None]
+    for value in np.unique(strata):
+        members = np.flatnonzero(strata == value)
+        draws = members[rng.integers(0, len(members), size=(n, len(members)))]  # (replicates, members)
+        np.add.at(weights, (rows, draws), 1.0)
+    return weights
 
 
 def spread_sources(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP, seed: int = BOOTSTRAP_SEED
@@ -115,8 +126,8 @@ def spread_sources(d: np.ndarray, strata: np.ndarray, *, n: int = N_BOOTSTRAP, s
     """How much of the interval's spread each source contributes: the variance of the replicates when only the
     seeds are resampled, when only the objects are, and when both are ("total"). {"seeds", "objects", "total"}.
     The total exceeds the sum of the two: a replicate that draws a seed twice averages each object over fewer
-    distinct seeds. The source with the larger share is the one more of would narrow the interval. A second draw
-    of the dataset would be a third source, resampled the same way."""
+    distinct seeds. The source with the larger share is the one more of would narrow the interval. Draws of the
+    training data are a third source (`lego.experiments.draws.spread`)."""
     out = {source: float(np.var(bootstrap_replicates(d, strata, n=n, seed=seed, resample=(source,))))
            for source in SOURCES}
     out["total"] = float(np.var(bootstrap_replicates(d, strata, n=n, seed=seed)))
