@@ -280,3 +280,13 @@ def test_a_scoring_stands_while_its_confirmation_set_is_not_there(tmp_path):
     assert "another confirmation set" in outputs.confirmation_problem(run, "000000000000")
     assert "scores model m-key, this plan trains m-other" in outputs.confirmation_problem(
         SimpleNamespace(run_dir=run.run_dir, model_key="m-other"), "")
+
+
+def test_a_sweep_on_another_draw_names_the_command_that_pools_it():
+    from lego.commands.sweep import pooling_hint
+
+    hint = pooling_hint(Settings(preset="small", data="data/synthetic-small-draw2"))
+    assert "`python -m lego collect --results results --preset small`" in hint and "results/confirmation.md" in hint
+    assert "results/tiny-synthetic-tiny/" in pooling_hint(Settings(preset="tiny", data="data/synthetic-tiny-draw3"))
+    assert pooling_hint(Settings(preset="small", data="data/synthetic-small")) is None
+    assert pooling_hint(Settings(preset="small", data="/data/ShapeNet")) is None

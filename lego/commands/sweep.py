@@ -21,7 +21,7 @@ from lego.base.paths import project_path
 from lego.commands import workflow
 from lego.commands.job import add_plan_args, settings_from_args
 from lego.compute.fingerprint import data_fingerprint
-from lego.experiments.plan import Plan, check_confirmation, synthetic_size
+from lego.experiments.plan import Plan, check_confirmation, default_results, synthetic_seed, synthetic_size
 
 
 def _only(text: str | None) -> list[str] | None:
@@ -116,6 +116,23 @@ def run_sweep(args) -> int:
             print("\n".join(workflow.status_lines(Plan.build(settings))))
         else:  # the dataset is made first; what the committed runs were made by is known without it
             print("\n".join(workflow.committed_lines(settings)))
-    return workflow.run(settings, cores=args.cores, executor=args.executor, dry_run=args.dry_run, since=args.since,
+    code = workflow.run(settings, cores=args.cores, executor=args.executor, dry_run=args.dry_run, since=args.since,
                         extra=args.snakemake_args, slurm_partition=args.slurm_partition,
                         slurm_account=args.slurm_account, slurm_node_grace=args.slurm_node_grace)
+    hint = pooling_hint(settings)
+    if code == 0 and not args.dry_run and hint:
+        print(hint)
+    return code
+
+
+def pooling_hint(settings) -> str | None:
+    """For a sweep on another draw of the training data (data/synthetic-SIZE-drawN): the command that pools it with the
+    first draw's runs in that results folder's confirmation.md (`lego.experiments.draws`); None for any other sweep."""
+    from lego.data.synth import DEVELOPMENT_SEED
+
+    size = synthetic_size(settings.data)
+    if not size or synthetic_seed(settings.data) == DEVELOPMENT_SEED:
+        return None
+    first = default_results(settings.preset, f"data/synthetic-{size}")
+    return (f"another draw of the training data: `python -m lego collect --results {first} --preset {settings.preset}` "
+            f"pools it with the other draws under {first}/ in {first}/confirmation.md")
