@@ -69,6 +69,11 @@ def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) ->
     return finished, failed, stale
 
 
+def has_runs(results_dir: Path, ablation: str) -> bool:
+    """Whether results_dir/<ablation>/ holds a run folder with a metrics.json."""
+    return any((results_dir / ablation).glob("*/metrics.json"))
+
+
 def presets_found(results_dir: Path) -> set[str]:
     found = set()
     for name in ABLATIONS:
@@ -195,7 +200,7 @@ def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = 
     if not paper:
         raise UsageError(f"{paper_dir}: no paper tables (*.csv); expected the transcribed tables of lego/experiments/paper_tables/")
     written: dict[str, dict[str, Path]] = {}
-    in_tables = [n for n in ABLATIONS if n in names or any((results / n).glob("*/metrics.json"))]
+    in_tables = [n for n in ABLATIONS if n in names or has_runs(results, n)]
     mds = []
     tables = {name: build_table(name, results, paper, preset) for name in in_tables}
     family = discussion.family_of(tables.values())  # every comparison, adjusted as one family of claims
@@ -220,8 +225,7 @@ def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = 
     scored = [t for t in tables.values() if confirmation_runs(t)]
     if scored:
         folders = draws.draw_folders(results, preset)
-        other_draws = {draw: {n: build_table(n, folder, paper, preset) for n in ABLATIONS
-                              if any((folder / n).glob("*/metrics.json"))}
+        other_draws = {draw: {n: build_table(n, folder, paper, preset) for n in ABLATIONS if has_runs(folder, n)}
                        for draw, folder in folders.items() if folder != results}
         write_confirmation(results, scored, f"`python -m lego collect` from "
                            f"`{results_dir}/<ablation>/<run>/{CONFIRMATION_FOLDER}/`", development=family,

@@ -32,7 +32,8 @@ def paired(development: discussion.Family, confirmation: discussion.Family) -> l
             if _key(a, c) in dev]
 
 
-def _counts(words: Iterable[str | None]) -> str:
+def counts(words: Iterable[str | None]) -> str:
+    """"reproduced / contradicted / undecided" counts of verdict words (None left out)."""
     words = [w for w in words if w is not None]
     return " / ".join(str(words.count(w)) for w in WORDS)
 
@@ -57,7 +58,7 @@ def verdict_lines(pairs) -> list[str]:
              "| test set | per claim | adjusted over the family |", "|---|---:|---:|"]
     for name, side in ((DEVELOPMENT, 1), (CONFIRMATION, 2)):
         comps = [p[side] for p in pairs]
-        lines.append(f"| {name} | {_counts(c.verdict for c in comps)} | {_counts(c.adjusted_verdict for c in comps)} |")
+        lines.append(f"| {name} | {counts(c.verdict for c in comps)} | {counts(c.adjusted_verdict for c in comps)} |")
     changed = [(a, d, c) for a, d, c in pairs if (d.verdict, d.adjusted_verdict) != (c.verdict, c.adjusted_verdict)]
     lines += ["", f"Verdicts that differ between the two ({len(changed)} of {len(pairs)}; the difference and its 95% "
               "interval, then the per-claim verdict and the family's):", ""]

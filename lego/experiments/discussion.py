@@ -234,35 +234,50 @@ def _measured(frames, ref_frames, metric: str, views: int, paper: float | None) 
     return out
 
 
-def comparisons(table, evaluation: str | None = None) -> list[Comparison]:
-    """Every setting against the reference setting, at each comparison view count, for IoU and F-score."""
+def claims(table) -> tuple[object | None, list[tuple[object, object, list[tuple[str, int, float | None]]]]]:
+    """What a table compares: (the reference setting's series, [(value, its series, [(metric, views, the paper's
+    difference or None)])]) for every other setting with a cell of each metric at each comparison view count on
+    both sides; (None, []) without the reference."""
     abl = ABLATIONS[table.ablation]
     ours = {s.setting: s for s in table.series if s.kind == "ours"}
     ref = ours.get(abl.setting(abl.reference))
-    groups = {abl.setting(v): g for v, g in table.groups.items()}
-    out = []
     if ref is None:
-        return out
-    ref_frames = per_object_by_seed(table, groups[ref.setting], evaluation)
-    if ref_frames is not None:
-        ref_frames = _with_derived_columns(ref_frames, groups[ref.setting].runs)
+        return None, []
+    out = []
     for value in abl.values:
         s = ours.get(abl.setting(value))
         if s is None or s is ref:
             continue
-        frames = per_object_by_seed(table, groups[s.setting], evaluation)
-        if frames is not None:
-            frames = _with_derived_columns(frames, groups[s.setting].runs)
+        cells = []
         for metric in ("iou", "fscore"):
             for k in abl.compare_views:
                 a, b = _cell(s, metric, k), _cell(ref, metric, k)
-                if a is None or b is None:
-                    continue
-                paper = a.paper - b.paper if a.paper is not None and b.paper is not None else None
-                measured = {"interval": None}
-                if frames is not None and ref_frames is not None:
-                    measured = _measured(frames, ref_frames, metric, k, paper)
-                out.append(Comparison(s.label, ref.label, metric, k, paper=paper, **measured))
+                if a is not None and b is not None:
+                    cells.append((metric, k, a.paper - b.paper if a.paper is not None and b.paper is not None else None))
+        out.append((value, s, cells))
+    return ref, out
+
+
+def comparisons(table, evaluation: str | None = None) -> list[Comparison]:
+    """Every setting against the reference setting, at each comparison view count, for IoU and F-score."""
+    ref, settings = claims(table)
+    if ref is None:
+        return []
+    abl = ABLATIONS[table.ablation]
+    ref_group = table.groups[abl.reference]
+    ref_frames = per_object_by_seed(table, ref_group, evaluation)
+    if ref_frames is not None:
+        ref_frames = _with_derived_columns(ref_frames, ref_group.runs)
+    out = []
+    for value, s, cells in settings:
+        frames = per_object_by_seed(table, table.groups[value], evaluation)
+        if frames is not None:
+            frames = _with_derived_columns(frames, table.groups[value].runs)
+        for metric, k, paper in cells:
+            measured = {"interval": None}
+            if frames is not None and ref_frames is not None:
+                measured = _measured(frames, ref_frames, metric, k, paper)
+            out.append(Comparison(s.label, ref.label, metric, k, paper=paper, **measured))
     return out
 
 

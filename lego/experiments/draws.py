@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from lego.data.synth import DEVELOPMENT_SEED
-from lego.experiments import intervals, multiplicity
+from lego.experiments import intervals
 from lego.experiments.ablations import ABLATIONS
-from lego.experiments.intervals import BOOTSTRAP_SEED, LEVEL, N_BOOTSTRAP, WORDS, Interval
+from lego.experiments.intervals import BOOTSTRAP_SEED, LEVEL, N_BOOTSTRAP, Interval
 
 SOURCES = ("draws", "seeds", "objects")  # what a pooled replicate resamples, outermost first
 
@@ -114,83 +114,50 @@ def spread(d: np.ndarray, strata: np.ndarray, draws: np.ndarray, *, n: int = N_B
 
 @dataclass(frozen=True)
 class Pooled:
-    """One comparison of the paper's family, on the confirmation set, per draw and pooled over the draws."""
+    """One comparison of the paper's family on the confirmation set: pooled over the draws (`comparison`, whose
+    interval is the pooled one and whose adjusted p-value is the family's), and per draw."""
     ablation: str
-    setting: str
-    reference: str
-    metric: str
-    views: int
-    paper: float | None
+    comparison: "Comparison"  # noqa: F821 (lego.experiments.discussion)
     by_draw: dict  # {draw: Interval | None} over that draw's seeds (objects and seeds resampled)
-    pooled: Interval | None
     spread: dict  # `spread`
-    adjusted_p: float | None = None
-
-    @property
-    def verdict(self) -> str:
-        return "no interval" if self.pooled is None else intervals.verdict(self.pooled, self.paper)
-
-    @property
-    def adjusted_verdict(self) -> str | None:
-        return None if self.adjusted_p is None else multiplicity.adjusted_verdict(self.verdict, self.adjusted_p)
 
 
 def pooled_comparisons(tables_by_draw: dict, evaluation: str, method: str = "holm") -> list[Pooled]:
-    """Every comparison of the first draw's tables (each setting against its ablation's reference, IoU and F-score
-    at each comparison view count) on `evaluation`'s per-object files, per draw and pooled; the pooled p-values
-    adjusted together by `method`."""
-    from dataclasses import replace
+    """Every comparison of the first draw's tables (`discussion.claims`: each setting against its ablation's
+    reference, IoU and F-score at each comparison view count) on `evaluation`'s per-object files, per draw and pooled;
+    the pooled p-values adjusted together by `method` (`discussion.adjusted`)."""
+    from lego.experiments.discussion import Comparison, adjusted, claims
 
-    from lego.experiments.discussion import _cell
-
-    first = tables_by_draw[min(tables_by_draw)]
     out = []
-    for name, table in first.items():
-        abl = ABLATIONS[name]
-        ours = {s.setting: s for s in table.series if s.kind == "ours"}
-        ref = ours.get(abl.setting(abl.reference))
+    for name, table in tables_by_draw[min(tables_by_draw)].items():
+        ref, settings = claims(table)
         if ref is None:
             continue
-        ref_cells = cells(tables_by_draw, name, abl.reference, evaluation)
-        for value in abl.values:
-            s = ours.get(abl.setting(value))
-            if s is None or s is ref:
-                continue
+        ref_cells = cells(tables_by_draw, name, ABLATIONS[name].reference, evaluation)
+        for value, s, claimed in settings:
             setting_cells = cells(tables_by_draw, name, value, evaluation)
             keys = sorted(set(setting_cells) & set(ref_cells))
-            for metric in ("iou", "fscore"):
-                for k in abl.compare_views:
-                    a, b = _cell(s, metric, k), _cell(ref, metric, k)
-                    if a is None or b is None:
-                        continue
-                    paper = a.paper - b.paper if a.paper is not None and b.paper is not None else None
-                    d, strata = intervals.paired_differences(setting_cells, ref_cells, metric, k)  # (cells, objects)
-                    draw_of = np.array([draw for draw, _ in keys]) if d.size else np.zeros(0, dtype=int)
-                    by_draw = {draw: intervals.stratified_bootstrap(d[draw_of == draw], strata)
-                               for draw in sorted(set(draw_of.tolist()))}
-                    out.append(Pooled(name, s.label, ref.label, metric, k, paper, by_draw,
-                                      pooled_interval(d, strata, draw_of),
-                                      spread(d, strata, draw_of) if d.size else {}))
-    judged = [i for i, c in enumerate(out) if c.pooled is not None]
-    for i, q in zip(judged, multiplicity.adjust([out[i].pooled.p_value for i in judged], method)):
-        out[i] = replace(out[i], adjusted_p=float(q))
-    return out
-
-
-def _counts(words) -> str:
-    words = [w for w in words if w is not None]
-    return " / ".join(str(words.count(w)) for w in WORDS)
+            for metric, k, paper in claimed:
+                d, strata = intervals.paired_differences(setting_cells, ref_cells, metric, k)  # (cells, objects)
+                draw_of = np.array([draw for draw, _ in keys]) if d.size else np.zeros(0, dtype=int)
+                by_draw = {draw: intervals.stratified_bootstrap(d[draw_of == draw], strata)
+                           for draw in sorted(set(draw_of.tolist()))}
+                comparison = Comparison(s.label, ref.label, metric, k, pooled_interval(d, strata, draw_of), paper)
+                out.append(Pooled(name, comparison, by_draw, spread(d, strata, draw_of) if d.size else {}))
+    family = adjusted([p.comparison for p in out], method)
+    return [Pooled(p.ablation, c, p.by_draw, p.spread) for p, c in zip(out, family)]
 
 
 def markdown_lines(pooled: list[Pooled], folders: dict[int, Path], root: Path) -> list[str]:
     """The section of results/confirmation.md on the draws: each draw's and the pooled verdict counts, then every
     comparison per draw and pooled, with the spread each source contributes."""
+    from lego.experiments.confirmation_report import counts
     from lego.experiments.discussion import LABELS
 
-    draws = sorted({draw for c in pooled for draw in c.by_draw})
+    draws = sorted({draw for p in pooled for draw in p.by_draw})
     if len(draws) < 2:
         return []
-    seeds = {draw: max((c.by_draw[draw].n_seeds for c in pooled if c.by_draw.get(draw)), default=0) for draw in draws}
+    seeds = {draw: max((p.by_draw[draw].n_seeds for p in pooled if p.by_draw.get(draw)), default=0) for draw in draws}
     where = ", ".join(f"draw {draw}: `{_relative(folders[draw], root)}/` ({seeds[draw]} seed{'s' * (seeds[draw] > 1)})"
                       for draw in draws)
     lines = ["## Pooled over draws of the training data", "",
@@ -201,24 +168,25 @@ def markdown_lines(pooled: list[Pooled], folders: dict[int, Path], root: Path) -
              "means: a finding survives only where every draw shows it.", "",
              "| verdicts from | per claim | Holm over the family |", "|---|---:|---:|"]
     for draw in draws:
-        words = [intervals.verdict(c.by_draw[draw], c.paper) if c.by_draw.get(draw) else None for c in pooled]
-        lines.append(f"| draw {draw} alone ({seeds[draw]} seed{'s' * (seeds[draw] > 1)}) | {_counts(words)} | — |")
-    lines.append(f"| pooled over the {len(draws)} draws | {_counts(c.verdict for c in pooled)} | "
-                 f"{_counts(c.adjusted_verdict for c in pooled)} |")
-    sd = {s: np.median([c.spread[s] for c in pooled if c.spread]) for s in (*SOURCES, "total")}
+        words = [intervals.verdict(p.by_draw[draw], p.comparison.paper) if p.by_draw.get(draw) else None for p in pooled]
+        lines.append(f"| draw {draw} alone ({seeds[draw]} seed{'s' * (seeds[draw] > 1)}) | {counts(words)} | — |")
+    lines.append(f"| pooled over the {len(draws)} draws | {counts(p.comparison.verdict for p in pooled)} | "
+                 f"{counts(p.comparison.adjusted_verdict for p in pooled)} |")
+    sd = {s: np.median([p.spread[s] for p in pooled if p.spread]) for s in (*SOURCES, "total")}
     lines += ["", "Where the spread comes from (the median over comparisons of the standard deviation of the pooled "
               "replicates when only that source is resampled): "
               + ", ".join(f"{s} {sd[s]:.4f}" for s in SOURCES) + f"; all together {sd['total']:.4f}.", "",
               "| comparison | paper | " + " | ".join(f"draw {draw}" for draw in draws)
               + " | pooled | verdict (Holm) | SD draws / seeds / objects |",
               "|---|---:|" + "---:|" * len(draws) + "---:|---|---:|"]
-    for c in pooled:
-        label = (f"{c.ablation}: {c.setting} − {c.reference}, {LABELS.get(c.metric, c.metric)} at {c.views} "
+    for p in pooled:
+        c = p.comparison
+        label = (f"{p.ablation}: {c.setting} − {c.reference}, {LABELS.get(c.metric, c.metric)} at {c.views} "
                  f"view{'s' * (c.views > 1)}")
         paper = "—" if c.paper is None else f"{c.paper:+.3f}"
-        per_draw = " | ".join(c.by_draw[draw].text() if c.by_draw.get(draw) else "—" for draw in draws)
-        pooled_text = c.pooled.text() if c.pooled else "—"
-        sources = " / ".join(f"{c.spread[s]:.4f}" for s in SOURCES) if c.spread else "—"
+        per_draw = " | ".join(p.by_draw[draw].text() if p.by_draw.get(draw) else "—" for draw in draws)
+        pooled_text = c.interval.text() if c.interval else "—"
+        sources = " / ".join(f"{p.spread[s]:.4f}" for s in SOURCES) if p.spread else "—"
         lines.append(f"| {label} | {paper} | {per_draw} | {pooled_text} | {c.verdict} ({c.adjusted_verdict}) | "
                      f"{sources} |")
     return lines + [""]
