@@ -9,7 +9,7 @@ from torch.optim.swa_utils import AveragedModel
 
 from lego.base.presets import resolve
 from lego.compute.losses import clipped_mse_loss, mse_loss
-from lego.engine.lit import EmaUpdate, LitLegoFormer, ema_update
+from lego.engine.lit import EmaUpdate, LitLegoFormer, ema_update, seed_step_generators, step_seed
 
 
 def features_batch(lit: LitLegoFormer, b: int = 4, v: int = 3, seed: int = 0) -> dict:
@@ -92,3 +92,20 @@ def test_ema_update_refuses_a_model_of_another_shape():
     other = LitLegoFormer(resolve("tiny", ["ema_decay=0.9", "n_dec_layers=1"])).model
     with pytest.raises(ValueError, match="differ"):
         EmaUpdate(lit.ema, 0.9)(other)
+
+
+def test_a_step_seeds_the_generator_as_torch_manual_seed_does():
+    """The per-step seed (`LitLegoFormer.on_train_batch_start`) skips torch.manual_seed's wrapper, not its effect: the
+    CPU generator's state, and the dropout mask a step draws from it, are torch.manual_seed's."""
+    lit = LitLegoFormer(resolve("tiny", ["dropout=0.5"]))
+    lit.train()
+    torch.manual_seed(123)  # another state first: the step's seed must replace it
+    seed = step_seed(lit.cfg.seed, 7, 0)
+    lit.on_train_batch_start(None, 0)  # global_step 0 outside a Trainer
+    ours = torch.get_rng_state(), torch.nn.functional.dropout(torch.ones(256), 0.5)
+    torch.manual_seed(step_seed(lit.cfg.seed, 0, 0))
+    theirs = torch.get_rng_state(), torch.nn.functional.dropout(torch.ones(256), 0.5)
+    assert torch.equal(ours[0], theirs[0]) and torch.equal(ours[1], theirs[1])
+    seed_step_generators(seed, torch.device("cpu"))
+    other = torch.nn.functional.dropout(torch.ones(256), 0.5)
+    assert not torch.equal(other, ours[1])  # another step, another mask

@@ -69,3 +69,26 @@ def test_verdict_words():
     assert verdict(across, 0.05) == verdict(across, -0.05) == verdict(across, None) == "undecided"
     assert verdict(up, None) == "a difference the paper does not report"
     assert set(intervals.WORDS) == {"reproduced", "contradicted", "undecided"}
+
+
+def _object_weights_by_add_at(rng, strata, n):
+    """The replicate weights as they were first written (np.add.at over each stratum's draws): the reference the
+    faster counting must equal draw for draw, so that every committed interval stays the same."""
+    weights = np.zeros((n, len(strata)))
+    rows = np.arange(n)[:, None]
+    for value in np.unique(strata):
+        members = np.flatnonzero(strata == value)
+        draws = members[rng.integers(0, len(members), size=(n, len(members)))]
+        np.add.at(weights, (rows, draws), 1.0)
+    return weights
+
+
+@pytest.mark.parametrize("order", ["by-category", "shuffled"])
+def test_object_weights_count_the_draws_of_np_add_at_exactly(order):
+    strata = np.array(["chair"] * 7 + ["lamp"] * 1 + ["car"] * 12 + ["sofa"] * 5, dtype=object)
+    if order == "shuffled":  # members not contiguous: the counts go to scattered columns
+        strata = np.random.default_rng(3).permutation(strata)
+    ours = intervals.object_weights(np.random.default_rng(7), strata, 300)
+    reference = _object_weights_by_add_at(np.random.default_rng(7), strata, 300)
+    assert np.array_equal(ours, reference)
+    assert (ours.sum(axis=1) == len(strata)).all()  # every replicate draws as many objects as there are

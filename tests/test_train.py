@@ -142,7 +142,7 @@ def test_fixed_train_views(data, tmp_path):
     assert [v for _, v, _, _ in rec.seen] == [3, 3]
 
 
-@pytest.mark.parametrize("extra", [[], ["ema_decay=0.5"]], ids=["plain", "weight-average"])
+@pytest.mark.parametrize("extra", [[], ["ema_decay=0.5"], ["dropout=0.3"]], ids=["plain", "weight-average", "dropout"])
 def test_resume_equals_uninterrupted(data, tmp_path, extra):
     cfg = resolve("tiny", BASE + extra + ["max_steps=8"])
     full = Recorder()

@@ -51,6 +51,20 @@ def step_seed(seed: int, step: int, rank: int) -> int:
     return int.from_bytes(digest[:8], "little") & 0x7FFF_FFFF_FFFF_FFFF
 
 
+def seed_step_generators(seed: int, device: torch.device) -> None:
+    """`torch.manual_seed(seed)` for the generators a training step on `device` draws from: the CPU's, and on a
+    CUDA device every CUDA device's; other accelerators through torch.manual_seed itself. The same generator
+    states, without torch.manual_seed's torch._dynamo wrapper and its seeding of every backend: 0.13 ms a call
+    on an idle core (1 s of a `small` training's 7,500 steps), about 0.8 ms a step under py-spy."""
+    if device.type == "cpu":
+        torch.default_generator.manual_seed(seed)
+    elif device.type == "cuda":
+        torch.default_generator.manual_seed(seed)
+        torch.cuda.manual_seed_all(seed)
+    else:
+        torch.manual_seed(seed)
+
+
 def ema_decay_at(decay: float, n_averaged: int) -> float:
     """The decay of the moving average's update after `n_averaged` updates: min(decay, (1 + n) / (10 + n)), the
     usual warm-up (TensorFlow's ExponentialMovingAverage with num_updates), so that a short run is not an
@@ -182,7 +196,7 @@ class LitLegoFormer(pl.LightningModule):
         return (self.global_step + 1) % max(1, self.cfg.log_every_steps) == 0
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
-        torch.manual_seed(step_seed(self.cfg.seed, self.global_step, self.global_rank))
+        seed_step_generators(step_seed(self.cfg.seed, self.global_step, self.global_rank), self.device)
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         loss, _, per_iou = self._shared_step(batch, "train")

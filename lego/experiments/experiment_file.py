@@ -12,11 +12,19 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
-import jsonschema
-import yaml
+# jsonschema loads its optional "iri" format checker, rfc3987_syntax (installed with jupyter-events), at import, and
+# that compiles Lark grammars: 1.3 s of CPU in every job and command that reads this file
+# (python-jsonschema/jsonschema#1428). Our schema declares no formats, so it is kept out of the process: without
+# it jsonschema leaves the "iri" formats unchecked, as it does wherever the package is not installed.
+if "jsonschema" not in sys.modules:
+    sys.modules.setdefault("rfc3987_syntax", None)  # `import rfc3987_syntax` now raises ImportError
+
+import jsonschema  # noqa: E402
+import yaml  # noqa: E402
 
 from lego.base import atomic
 from lego.base.errors import UsageError

@@ -113,11 +113,14 @@ def object_weights(rng: np.random.Generator, strata: np.ndarray, n: int, *,
     if "objects" not in resample:
         return np.ones((n, n_objects))
     weights = np.zeros((n, n_objects))  # (replicates, objects)
-    rows = np.arange(n)[:, None]
     for value in np.unique(strata):
         members = np.flatnonzero(strata == value)
-        draws = members[rng.integers(0, len(members), size=(n, len(members)))]  # (replicates, members)
-        np.add.at(weights, (rows, draws), 1.0)
+        k = len(members)
+        draws = rng.integers(0, k, size=(n, k))  # (replicates, k): the member each draw takes
+        cells = (np.arange(n)[:, None] * k + draws).ravel()  # (replicates * k,): replicate-major cell of each draw
+        contiguous = members[-1] - members[0] + 1 == k  # objects come sorted by category: a slice is 10x faster
+        columns = slice(members[0], members[-1] + 1) if contiguous else members
+        weights[:, columns] = np.bincount(cells, minlength=n * k).reshape(n, k)  # counts (np.add.at's, 10x faster)
     return weights
 
 

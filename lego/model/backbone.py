@@ -25,6 +25,8 @@ def conv_block(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int
 def init_conv_weights(module: nn.Module) -> None:
     """Pix2Vox/LegoFormer initialisation of the trained conv blocks: Kaiming-normal convs, BN = identity."""
     if isinstance(module, nn.Conv2d):
+        if module.weight.is_meta:  # shapes only (`meta_model`): a meta normal_ would import torch._dynamo (1.2 s)
+            return
         nn.init.kaiming_normal_(module.weight)
         if module.bias is not None:
             nn.init.zeros_(module.bias)

@@ -73,7 +73,8 @@ def meta_model(cfg: LegoConfig) -> LegoFormer:
     import dataclasses
 
     with torch.device("meta"):
-        return LegoFormer(dataclasses.replace(cfg, pretrained_backbone=False))
+        model = LegoFormer(dataclasses.replace(cfg, pretrained_backbone=False))
+    return model.to("meta")  # the fixed tables made on the CPU (positional.sincos_1d, the masks) too
 
 
 def weight_bytes(cfg: LegoConfig) -> int:

@@ -10,9 +10,11 @@ def sincos_1d(length: int, d_model: int) -> torch.Tensor:
     """(length, d_model): even channels sin(pos * w_k), odd channels cos(pos * w_k)."""
     if d_model % 2:
         raise ValueError(f"sin-cos encoding needs an even width, got d_model={d_model}")
-    position = torch.arange(length, dtype=torch.float32)[:, None]  # (t, 1)
-    freq = torch.exp(torch.arange(0, d_model, 2, dtype=torch.float32) * -(math.log(10000.0) / d_model))  # (d/2,)
-    enc = torch.zeros(length, d_model)
+    cpu = torch.device("cpu")  # a fixed table, made on the CPU even under `meta_model`'s meta device (whose exp and
+    # sin would import torch._dynamo: 1.2 s of every job); the module's .to() moves it with the weights
+    position = torch.arange(length, dtype=torch.float32, device=cpu)[:, None]  # (t, 1)
+    freq = torch.exp(torch.arange(0, d_model, 2, dtype=torch.float32, device=cpu) * -(math.log(10000.0) / d_model))  # (d/2,)
+    enc = torch.zeros(length, d_model, device=cpu)
     enc[:, 0::2] = torch.sin(position * freq)
     enc[:, 1::2] = torch.cos(position * freq)
     return enc

@@ -49,12 +49,12 @@ def volume_to_patches(volume: torch.Tensor, patch: int) -> torch.Tensor:
 
 def no_self_mask(n: int) -> torch.Tensor:
     """(n, n) boolean, True where query i may attend to query j: everywhere except j == i (§3.1)."""
-    return ~torch.eye(n, dtype=torch.bool)
+    return ~torch.eye(n, dtype=torch.bool, device="cpu")  # on the CPU under `meta_model` too (positional.sincos_1d)
 
 
 def causal_mask(n: int) -> torch.Tensor:
     """(n, n) boolean, True where position i may attend to position j <= i."""
-    return torch.ones(n, n, dtype=torch.bool).tril()
+    return torch.ones(n, n, dtype=torch.bool, device="cpu").tril()  # as no_self_mask
 
 
 class ParallelScheme(nn.Module):
