@@ -290,3 +290,35 @@ def test_a_sweep_on_another_draw_names_the_command_that_pools_it():
     assert "results/tiny-synthetic-tiny/" in pooling_hint(Settings(preset="tiny", data="data/synthetic-tiny-draw3"))
     assert pooling_hint(Settings(preset="small", data="data/synthetic-small")) is None
     assert pooling_hint(Settings(preset="small", data="/data/ShapeNet")) is None
+
+
+@pytest.mark.parametrize("made_after", [1, None], ids=["made-by-the-second-invocation", "never-made"])
+def test_a_status_0_without_the_tables_runs_snakemake_again_then_fails(tmp_path, monkeypatch, capsys, made_after):
+    """Snakemake's status 0 is not taken for done while the sweep's final outputs are missing (see
+    `workflow.unmade_final_outputs`): it runs again, and after ENGINE_RERUNS more invocations the sweep fails."""
+    from lego.commands import workflow
+
+    calls = []
+
+    def engine(cmd, env, front=None):
+        calls.append(cmd)
+        return 0, None, ([], "")
+
+    def unmade(settings):
+        return [] if made_after is not None and len(calls) > made_after else [tmp_path / "results" / "tables.md"]
+
+    monkeypatch.setattr(workflow, "_run_engine", engine)
+    monkeypatch.setattr(workflow, "unmade_final_outputs", unmade)
+    s = Settings("tiny", str(tmp_path / "no-data"), results=str(tmp_path / "results"))
+    rc = workflow._run_and_record(s, ["snakemake"], None, executor="local", cores=1, since=None,
+                                  informational=False)
+    err = capsys.readouterr().err
+    if made_after is not None:
+        assert (rc, len(calls)) == (0, 2) and "running it again" in err
+    else:
+        assert (rc, len(calls)) == (1, workflow.ENGINE_RERUNS + 1)
+        assert err.strip().splitlines()[-1].endswith("expected the sweep's outputs (see its log under .snakemake/log)")
+    # targets or options of the user's own (`-- ARGS`): Snakemake's status is taken as it is
+    calls.clear()
+    assert workflow._run_and_record(s, ["snakemake"], None, executor="local", cores=1, since=None,
+                                    informational=False, whole_sweep=False) == 0 and len(calls) == 1

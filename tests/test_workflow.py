@@ -18,12 +18,15 @@ import subprocess
 import sys
 import textwrap
 import time
+from base64 import urlsafe_b64encode
 from pathlib import Path
 
 import psutil
 import pytest
 from cli_helpers import sigint_as_default
 from data_fixtures import make_r2n2_dataset, write_fake_ablation_notebook
+
+from lego.base.paths import project_root
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals and /proc")
 
@@ -127,13 +130,37 @@ def test_a_stop_ends_the_sweep_its_jobs_kernel_and_workers_and_the_next_run_resu
     out, _ = again.communicate(timeout=300)
     assert again.returncode == 0, out
     runs = executions(setup["models"])
-    assert runs.count(str(stopped)) == 2 and len(runs) == 3, runs
+    assert runs.count(str(stopped)) == 2 and len(runs) == 3, (runs, out)
     assert sorted(p.name for p in setup["models"].glob("*/cache.json")) == ["cache.json", "cache.json"]
     assert (setup["results"] / "tables.md").is_file() and (setup["results"] / "RUN_RECORD.md").is_file()
     third = setup["start"](seconds=1)
     out, _ = third.communicate(timeout=120)
     assert third.returncode == 0 and "Nothing to be done" in out, out
     assert len(executions(setup["models"])) == 3
+
+
+def test_a_stop_that_came_as_a_job_wrote_its_output_resumes_all_the_way(setup):
+    """The state a stop leaves when it comes as a model job has just written its cache: Snakemake marks that existing
+    file incomplete, and the stopped report's metrics. Snakemake 9.27 then reruns the model's job alone and ends with
+    status 0 (every rule's inputs are `ancient`); the sweep notices the tables missing and runs it again. Seen under
+    load as a resumed sweep that returned 0 having run no report."""
+    first = setup["start"](seconds=1)
+    out, _ = first.communicate(timeout=300)
+    assert first.returncode == 0, out
+    models, results = setup["models"], setup["results"]
+    shared = next(models.glob("m-lego-q12-tv4-shared-*"))
+    for metrics in results.glob("weight_sharing/*/metrics.json"):
+        metrics.unlink()
+    (results / "tables.md").unlink()
+    (models / "executions.txt").unlink()
+    markers = project_root() / ".snakemake" / "incomplete"  # Snakemake's own record (its file persistence)
+    for output in (shared / "cache.json", results / "weight_sharing" / "vanilla-seed0" / "metrics.json"):
+        (markers / urlsafe_b64encode(str(output).encode()).decode()).write_text('{"external_jobid": null}')
+    again = setup["start"](seconds=1)
+    out, _ = again.communicate(timeout=300)
+    assert again.returncode == 0, out
+    assert (results / "tables.md").is_file(), out
+    assert sorted(Path(p).name for p in executions(models)) == ["shared-seed0", "vanilla-seed0"], out
 
 
 def test_a_failing_report_is_recorded_and_the_others_finish(setup):

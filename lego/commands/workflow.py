@@ -42,6 +42,7 @@ PROFILES = Path("workflow") / "profiles"
 EXECUTORS = ("local", "slurm")
 ENGINE_STOP_GRACE_S = 20.0  # a SLURM sweep's engine that has not ended this long after a stop is ended (SIGTERM)
 NODE_GRACE_S = 60.0  # how long a node may hold a SLURM sweep's jobs up before the sweep says so
+ENGINE_RERUNS = 2  # Snakemake invocations more when one ends with status 0 and the final outputs missing
 INFORMATIONAL = {"-n", "--dry-run", "--dag", "--rulegraph", "--filegraph", "--summary", "--detailed-summary",
                  "--list-changes", "--lc", "--list-rules", "-l"}  # Snakemake options that run nothing
 
@@ -96,11 +97,11 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
     front = SlurmFront(prefix, grace=slurm_node_grace) if executor == "slurm" and not informational else None
     with contextlib.nullcontext() if informational else sweep_lock.take(s.results):  # one sweep per results folder
         return _run_and_record(s, cmd, env, executor=executor, cores=cores, since=since, informational=informational,
-                               front=front)
+                               front=front, whole_sweep=not extra)
 
 
 def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: int | None, since: float | None,
-                    informational: bool, front: SlurmFront | None = None) -> int:
+                    informational: bool, front: SlurmFront | None = None, whole_sweep: bool = True) -> int:
     from lego.experiments.plan import Plan
     from lego.experiments.run_record import run_record, write_run_record
 
@@ -108,6 +109,20 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
     rc, stopped_by, (cancelled, not_cancelled) = _run_engine(cmd, env, front)
     if informational:  # nothing ran: no run record
         return rc
+    for attempt in range(ENGINE_RERUNS + 1):  # Snakemake's status 0 with the sweep's outputs missing: run it again
+        unmade = unmade_final_outputs(s) if rc == 0 and stopped_by is None and whole_sweep else []
+        if not unmade:
+            break
+        what = f"{unmade[0]}" + (f" and {len(unmade) - 1} more of the sweep's outputs" if len(unmade) > 1 else "")
+        if attempt == ENGINE_RERUNS:
+            print(f"python -m lego sweep: Snakemake ended with status 0 {attempt + 1} times without making {what}; "
+                  "expected the sweep's outputs (see its log under .snakemake/log)", file=sys.stderr)
+            rc = 1
+            break
+        print(f"python -m lego sweep: Snakemake ended with status 0 before making {what} (it reran only the jobs "
+              "a stop had marked incomplete): running it again", file=sys.stderr)
+        rc, stopped_by, (more, not_cancelled) = _run_engine(cmd, env, front)
+        cancelled = cancelled + more
     from lego.base.paths import project_path
 
     if project_path(s.data).exists():
@@ -125,6 +140,18 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
               + (f"cancelling them failed ({not_cancelled})" if not_cancelled else "they were cancelled"),
               file=sys.stderr)
     return rc
+
+
+def unmade_final_outputs(s: Settings) -> list[Path]:
+    """The sweep's final outputs (the tables; the tutorials' copies where it makes them) that are not there.
+
+    Snakemake 9.27 can end with status 0 before making them: when a stop left an output that exists marked
+    incomplete, `--rerun-incomplete` reruns that job alone (every rule's inputs are `ancient`) and stops there, and
+    the next invocation goes on normally (tests/test_workflow.py, the stop that came as a model job wrote its
+    cache). `_run_and_record` runs it again then, up to ENGINE_RERUNS times."""
+    from lego.experiments.graph import Graph
+
+    return [p for p in map(project_path, Graph(s.to_config()).final_outputs()) if not p.exists()]
 
 
 def _run_engine(cmd: list[str], env: dict[str, str] | None,
