@@ -56,13 +56,12 @@ def seed_step_generators(seed: int, device: torch.device) -> None:
     CUDA device every CUDA device's; other accelerators through torch.manual_seed itself. The same generator
     states, without torch.manual_seed's torch._dynamo wrapper and its seeding of every backend: 0.13 ms a call
     on an idle core (1 s of a `small` training's 7,500 steps), about 0.8 ms a step under py-spy."""
-    if device.type == "cpu":
-        torch.default_generator.manual_seed(seed)
-    elif device.type == "cuda":
-        torch.default_generator.manual_seed(seed)
-        torch.cuda.manual_seed_all(seed)
-    else:
+    if device.type not in ("cpu", "cuda"):
         torch.manual_seed(seed)
+        return
+    torch.default_generator.manual_seed(seed)
+    if device.type == "cuda":
+        torch.cuda.manual_seed_all(seed)
 
 
 def ema_decay_at(decay: float, n_averaged: int) -> float:
