@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
+from rounding import mean_tolerance, rounding_problems, truth_sizes
 
 from lego.base.presets import resolve
 from lego.base.views import parse_views
@@ -35,16 +36,22 @@ def test_feature_reuse_gives_the_same_volumes(preset):
     images = torch.randn(2, 6, 3, 32, 32)
     reused = volumes_for_views(model, images, [1, 2, 3, 6], reuse_features=True)
     scratch = volumes_for_views(model, images, [1, 2, 3, 6], reuse_features=False)
-    for k in reused:
-        torch.testing.assert_close(reused[k], scratch[k], atol=1e-6, rtol=0)
+    for k in reused:  # float32 rounding of the two batch shapes (torch's float32 tolerance), not bit for bit
+        torch.testing.assert_close(reused[k], scratch[k], atol=1e-5, rtol=1.3e-6)
     assert not torch.allclose(reused[1], reused[6])  # the view count matters
 
 
-def test_feature_reuse_gives_identical_metrics(data, tiny):
+def test_feature_reuse_gives_the_same_metrics_to_float_rounding(data, tiny):
+    """The same to float rounding, not bit for bit: the CNN runs on all views at once in one path and on each prefix
+    in the other, which another CPU rounds differently; a voxel at tau may then cross it (tests/rounding.py)."""
     model, cfg, _ = tiny
-    a = evaluate(model, cfg, data, [1, 2, 3, 5], reuse_features=True, device="cpu")
-    b = evaluate(model, cfg, data, [1, 2, 3, 5], reuse_features=False, device="cpu")
-    assert a["overall"] == b["overall"] and a["per_category"] == b["per_category"]
+    a = evaluate(model, cfg, data, [1, 2, 3, 5], reuse_features=True, device="cpu", per_object=True)
+    b = evaluate(model, cfg, data, [1, 2, 3, 5], reuse_features=False, device="cpu", per_object=True)
+    sizes = truth_sizes(data)
+    assert rounding_problems(a["per_object"], b["per_object"], sizes, surface=("fscore",)) == []
+    for k in a["overall"]:
+        assert a["overall"][k]["iou"] == pytest.approx(b["overall"][k]["iou"], abs=mean_tolerance(sizes))
+        assert a["overall"][k]["n"] == b["overall"][k]["n"] and set(a["per_category"][k]) == set(b["per_category"][k])
     assert a["meta"]["n_objects"] == 6 and set(a["per_category"]["1"]) == {"chair", "airplane", "table"}
     o = a["overall"]["2"]
     cats = a["per_category"]["2"]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from data_fixtures import make_r2n2_dataset
+from rounding import mean_tolerance, rounding_problems, truth_sizes
 from torch.testing import assert_close
 
 from lego.base.errors import ConfigError, DataError
@@ -177,10 +178,11 @@ def test_evaluating_on_cached_test_features_equals_the_images(trained, stem, cfg
     on_features = evaluate_features(model, got, features, [1, 3], data_root=data, per_object=True)
     assert on_features["meta"]["inputs"] == "cached stem features" and "inputs" not in on_images["meta"]
     assert [r["model_id"] for r in on_features["per_object"]] == [r["model_id"] for r in on_images["per_object"]]
-    for a, b in zip(on_images["per_object"], on_features["per_object"]):
-        for metric in ("iou", "fscore", "block_coverage"):
-            assert a[metric] == pytest.approx(b[metric], abs=1e-5), (metric, a["model_id"])
-    assert on_features["overall"]["3"]["iou"] == pytest.approx(on_images["overall"]["3"]["iou"], abs=1e-5)
+    # the same to float rounding, not bit for bit: stored features against the stem run now (tests/rounding.py)
+    sizes = truth_sizes(data)
+    assert rounding_problems(on_images["per_object"], on_features["per_object"], sizes,
+                             surface=("fscore", "block_coverage")) == []
+    assert on_features["overall"]["3"]["iou"] == pytest.approx(on_images["overall"]["3"]["iou"], abs=mean_tolerance(sizes))
 
     other, _ = load_model(trained)  # a model whose stem is not the cached one is evaluated on the images
     with torch.no_grad():
@@ -195,7 +197,7 @@ def test_evaluating_on_cached_test_features_equals_the_images(trained, stem, cfg
     shutil.copytree(stem.folder, tmp_path / "stems" / stem.key)
     cached = evaluate_model(model, got, data, [1, 3])
     assert cached["meta"]["inputs"] == "cached stem features"
-    assert cached["overall"]["3"]["iou"] == pytest.approx(on_images["overall"]["3"]["iou"], abs=1e-5)
+    assert cached["overall"]["3"]["iou"] == pytest.approx(on_images["overall"]["3"]["iou"], abs=mean_tolerance(sizes))
 
 
 def test_resume_on_features(trained, cfg, data, cache):
