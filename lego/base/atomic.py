@@ -20,6 +20,7 @@ from lego.base.errors import WriteError
 # errors that mean "no room for this file", and how a message says them
 NO_ROOM = {errno.ENOSPC: "no space left on the device", errno.EFBIG: "larger than the file-size limit (ulimit -f)",
            errno.EDQUOT: "the disk quota is exceeded"}
+REFUSED = (errno.EROFS, errno.EACCES, errno.EPERM)  # a folder that refuses the write: read-only, or another user's
 # torch.save reports a failed write of its zip container as a RuntimeError without an errno
 TORCH_WRITE_FAILED = ("PytorchStreamWriter failed", "inline_container", "file write failed", "unexpected pos")
 
@@ -46,13 +47,22 @@ def write_failure(path: str | os.PathLike, err: BaseException) -> WriteError | N
                       "quota or `ulimit -f`, then run the command again (nothing half-written was left)")
 
 
+def refused_failure(path: str | os.PathLike, err: BaseException) -> WriteError | None:
+    """The one-line WriteError for a write of `path` that its folder refused (read-only, another user's), else None."""
+    if not (isinstance(err, OSError) and err.errno in REFUSED):
+        return None
+    return WriteError(f"{path}: cannot be written ({err.strerror or os.strerror(err.errno)}); expected a folder this "
+                      "user may write (nothing half-written was left)")
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path to write to; it replaces `path` when the block succeeds, else is removed.
 
     The temporary name keeps the suffix (so e.g. matplotlib infers the format) and is unique per
     process and thread, so concurrent writers never share one. A write that fails for want of room (a full
-    disk, a quota, the file-size limit) becomes one WriteError line naming `path`.
+    disk, a quota, the file-size limit) or that its folder refuses (read-only) becomes one WriteError line naming
+    `path`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -61,12 +71,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         yield tmp
         os.replace(tmp, path)
     except (OSError, RuntimeError) as err:
-        failure = write_failure(path, err)
+        failure = write_failure(path, err) or refused_failure(path, err)
         if failure is None:
             raise
         raise failure from None
     finally:
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # a read-only folder refuses the unlink too: keep the write's own error
+            tmp.unlink(missing_ok=True)
 
 
 def torch_save(obj: Any, path: str | os.PathLike) -> Path:

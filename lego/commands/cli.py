@@ -10,10 +10,11 @@ usage errors exit with 2 as well.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 
-from lego.base.errors import LegoError
+from lego.base.errors import DataError, LegoError
 
 COMMAND_MODULES = (
     "lego.commands.info",
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:  # a write that found no room outside lego.base.atomic (which names its file itself)
         from lego.base.atomic import write_failure
 
-        failure = write_failure(err.filename or "a file", err)
+        failure = write_failure(err.filename or "a file", err) or permission_failure(err)
         if failure is None:
             raise
         print(f"python -m lego {args.command}: error: {failure}", file=sys.stderr)
@@ -92,6 +93,15 @@ def main(argv: list[str] | None = None) -> int:
     except (ImportError, MemoryError) as err:  # e.g. torch's libraries under `ulimit -v`: one line, not 17
         print(f"python -m lego {args.command}: error: {startup_failure(err)}", file=sys.stderr)
         return 1
+
+
+def permission_failure(err: OSError) -> LegoError | None:
+    """One line for a file or folder this process may not use (a read-only mount, a folder of another user), which
+    a check before the work did not catch (it became read-only while the command ran); None for any other error."""
+    if err.errno not in (errno.EROFS, errno.EACCES, errno.EPERM) or not err.filename:
+        return None
+    return DataError(f"{err.filename}: {err.strerror or err}; expected a file or folder this user may write (nothing "
+                     "half-written was left in its place)")
 
 
 def startup_failure(err: ImportError | MemoryError) -> str:

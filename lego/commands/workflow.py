@@ -29,13 +29,13 @@ from lego.base import processes
 from lego.base.atomic import read_json
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
-from lego.commands import snakemake_args, sweep_lock
+from lego.commands import preflight, snakemake_args, sweep_lock
 from lego.commands.slurm_front import SlurmFront, job_name_prefix
 from lego.compute.fingerprint import describe_key_mismatch
 from lego.experiments import experiment_file, outputs
 from lego.experiments.ablations import ABLATIONS
 from lego.experiments.graph import notebook_digests
-from lego.experiments.plan import Settings
+from lego.experiments.plan import Settings, synthetic_size
 
 SNAKEFILE = Path("workflow") / "Snakefile"
 PROFILES = Path("workflow") / "profiles"
@@ -55,15 +55,16 @@ def config_args(s: Settings) -> list[str]:
 
 def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
                       dry_run: bool = False, extra: Sequence[str] = (), slurm_partition: str | None = None,
-                      slurm_account: str | None = None, slurm_job_prefix: Sequence[str] = ()) -> list[str]:
+                      slurm_account: str | None = None, slurm_job_prefix: Sequence[str] = (),
+                      config: Sequence[str] | None = None) -> list[str]:
     """The Snakemake command line of a sweep with these settings (slurm_job_prefix: the options that name its SLURM
-    jobs, `slurm_front.job_name_prefix`)."""
+    jobs, `slurm_front.job_name_prefix`; config: instead of `config_args`, which writes the experiment file)."""
     if executor not in EXECUTORS:
         raise UsageError(f"--executor {executor}: expected one of {', '.join(EXECUTORS)}")
     root = project_root()
     engine = "snakemake" if executor == "local" else "lego.commands.slurm_engine"
     cmd = [sys.executable, "-m", engine, "--snakefile", str(root / SNAKEFILE), "--directory", str(root),
-           *config_args(s)]  # the rerun triggers: workflow/profiles/default (plain `snakemake` reads it too)
+           *(config_args(s) if config is None else config)]  # the rerun triggers: workflow/profiles/default (plain `snakemake` reads it too)
     if executor == "local":
         # one GPU training at a time: it takes every visible GPU through Lightning's DDP (devices="auto")
         cmd += ["--resources", "gpu=1", "--cores", str(cores or os.cpu_count() or 1)]
@@ -89,15 +90,31 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
         slurm_node_grace: float = NODE_GRACE_S) -> int:
     """Run the sweep's workflow; afterwards (not after a dry run) write results/RUN_RECORD.{json,md}.
     -> Snakemake's exit status."""
-    prefix, prefix_args = job_name_prefix(extra) if executor == "slurm" else ("", [])
-    cmd = snakemake_command(s, cores=cores, executor=executor, dry_run=dry_run, extra=extra,
-                            slurm_partition=slurm_partition, slurm_account=slurm_account, slurm_job_prefix=prefix_args)
-    snakemake_args.check(cmd[3:], extra)  # after `python -m snakemake`: one line for an option it refuses
     informational = dry_run or bool(INFORMATIONAL.intersection(extra))
+    if not informational:
+        check_folders(s)  # before any work: one line naming a folder the sweep could not write
+    prefix, prefix_args = job_name_prefix(extra) if executor == "slurm" else ("", [])
+    options = dict(cores=cores, executor=executor, dry_run=dry_run, extra=extra, slurm_partition=slurm_partition,
+                   slurm_account=slurm_account, slurm_job_prefix=prefix_args)
+    # after `python -m snakemake`: one line for an option it refuses, before anything is written
+    snakemake_args.check(snakemake_command(s, **options, config=["--configfile", "FILE"])[3:], extra)
+    cmd = snakemake_command(s, **options)
     front = SlurmFront(prefix, grace=slurm_node_grace) if executor == "slurm" and not informational else None
     with contextlib.nullcontext() if informational else sweep_lock.take(s.results):  # one sweep per results folder
         return _run_and_record(s, cmd, env, executor=executor, cores=cores, since=since, informational=informational,
                                front=front, whole_sweep=not extra)
+
+
+def check_folders(s: Settings) -> None:
+    """UsageError (one line naming the folder) for the first folder the sweep writes that it could not: the results
+    folder (its runs, tables, run record, and the jobs' logs in <results>/.sweep), the models and stems folders, the
+    tutorials' folder, and a synthetic dataset's folder when the sweep makes it. Checked before Snakemake starts: a
+    read-only results folder with every run done ended in a traceback from the run record."""
+    folders = [("--results", s.results), ("--models", s.models), ("--stems", s.stems)]
+    folders += [("--tutorials", s.tutorials)] if s.tutorials else []
+    folders += [("--data", d) for d in (s.data, s.confirmation_data) if d and synthetic_size(d) and not project_path(d).exists()]
+    for option, folder in folders:
+        preflight.writable_folder(project_path(folder), option)
 
 
 def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: int | None, since: float | None,
