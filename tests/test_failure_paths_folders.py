@@ -136,3 +136,27 @@ def test_a_permission_error_the_checks_did_not_catch_is_one_line(capsys, tmp_pat
     code, err, _ = run(capsys, "info", "--preset", "tiny")
     assert code == 1
     assert_one_line(err, str(tmp_path / "RUN_RECORD.json"), "Read-only file system", "expected")
+
+
+def test_relative_folders_that_start_with_a_dash_reach_every_program_as_paths(tmp_path):
+    """Issue 42, item 2: `--results=-dash/results` reached Snakemake as an option (`--configfile -dash/...`: 119 lines
+    of usage, exit 2) and `--data=-dash/synthetic-tiny` the dataset job (`data synth --out -dash/...`: "--out: expected
+    one argument"). A sweep from the project root (where relative paths stay relative) with all four folders so named
+    runs to its tables."""
+    from lego.base.paths import project_root
+
+    root = project_root()
+    dash = f"-lego-test-{os.getpid()}"
+    env = {**os.environ, "LEGO_TINY": "", "OMP_NUM_THREADS": "1"}
+    try:
+        argv = [sys.executable, "-m", "lego", "sweep", "--preset", "tiny", f"--data={dash}/data/synthetic-tiny",
+                f"--results={dash}/results", f"--models={dash}/models", f"--stems={dash}/stems", "--only",
+                "weight_sharing", "--max-steps", "2", "--eval-views", "1", "--cores", "2"]
+        done = subprocess.run(argv, cwd=root, env=env, capture_output=True, text=True, timeout=400)
+        out = done.stdout + done.stderr
+        assert done.returncode == 0, out[-3000:]
+        assert "expected one argument" not in out and "expected at least one argument" not in out
+        assert (root / dash / "results" / "tables.md").is_file(), out[-3000:]
+        assert (root / dash / "data" / "synthetic-tiny").is_dir() and list((root / dash / "models").glob("*/cache.json"))
+    finally:
+        shutil.rmtree(root / dash, ignore_errors=True)

@@ -217,7 +217,10 @@ class Settings:
 
     def __post_init__(self):
         for name in ("data", "confirmation", "results", "models", "stems", "tutorials"):  # paths: the strings given
-            object.__setattr__(self, name, str(getattr(self, name)))
+            value = str(getattr(self, name))
+            if value.startswith("-"):  # a relative path every program would read as an option: made absolute
+                value = str(project_path(value))
+            object.__setattr__(self, name, value)
         if not self.results:
             object.__setattr__(self, "results", default_results(self.preset, self.data))
         object.__setattr__(self, "only", tuple(self.only))
