@@ -174,7 +174,7 @@ def _sweep(folder: Path, *extra: str) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory) -> Path:
     """One tiny run swept through the workflow, its results folder a path with a space, its models (and so the jobs'
-    experiment file and logs beside them, which every job's shell line names) under one with `$(touch X)`."""
+    experiment file and logs in it, which every job's shell line names), its models under one with `$(touch X)`."""
     if not sys.platform.startswith("linux"):
         pytest.skip("Snakemake's local executor")
     folder = tmp_path_factory.mktemp("sweep")
@@ -190,7 +190,8 @@ def test_a_path_with_a_space_and_a_command_substitution_is_quoted(swept):
         assert not (where / "X").exists(), where  # no shell ran `touch X`
     runs = swept / "runs $(touch X)"
     assert len(list((runs / "models").glob("*/cache.json"))) == 1 and len(list((runs / "models").glob("*/model.pt"))) == 1
-    assert list((runs / "logs").glob("model-*.log")) and list((runs / "experiments").glob("*.json"))
+    sweep = swept / "my results" / ".sweep"  # the jobs' experiment file and logs live with their results folder
+    assert list((sweep / "logs").glob("model-*.log")) and (sweep / "experiment.json").is_file()
     assert (swept / "my results" / "decoder_depth" / "dec1-seed0" / "metrics.json").is_file()
     assert "## Decoder depth" in (swept / "my results" / "tables.md").read_text()
 

@@ -502,7 +502,7 @@ def test_cli(fake_data, tmp_path, capsys):
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--results", str(tmp_path / "r"),
                  "--models", str(tmp_path / "m"), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "19 runs (0 finished but made again), 16 distinct models (16 to train)" in out and "pending" in out
+    assert "19 runs (0 finished but made again), 16 distinct models" in out and "pending" in out
     assert main(["sweep", "--preset", "tiny", "--data", str(tmp_path / "nope")]) == 1
     assert "ShapeNet.json is missing" in capsys.readouterr().err
     assert main(["sweep", "--preset", "tiny", "--data", str(fake_data), "--only", "bogus", "--dry-run"]) == 2
@@ -606,26 +606,30 @@ def test_collector_leaves_out_runs_of_another_training_recipe(fake_data, tmp_pat
     assert "Left out" not in (results / "query_count.md").read_text()
 
 
-def test_a_dry_run_counts_to_train_only_the_models_an_unfinished_run_needs(tmp_path, monkeypatch):
-    """A fresh clone: every run reported and scored, no model in the cache -> nothing to train (as Snakemake says);
-    a run not yet scored on the confirmation set needs its model again."""
-    from types import SimpleNamespace
-
+def test_a_dry_run_forces_exactly_what_a_real_run_moves_aside(fake_data, tmp_path, monkeypatch):
+    """A dry run hands Snakemake, as --forcerun, what a real run moves aside and remakes, so the plan it prints is the
+    real run's: a damaged report and the tables; a damaged model only where a run that needs it is made (a present
+    report does not remake a missing model: a fresh clone trains nothing), and our own lines count no models."""
     from lego.commands import workflow
-    from lego.experiments import outputs
+    from lego.experiments import experiment_file, outputs
+    from lego.experiments.graph import Graph
 
-    monkeypatch.setattr(workflow, "notebook_digests", lambda: {"query_count": "d"})
-    monkeypatch.setattr(outputs, "report_problem", lambda run, digest: None)  # every report is complete
-    runs = []
-    for seed in (0, 1):
-        run_dir = tmp_path / f"q12-seed{seed}"
-        (run_dir / outputs.CONFIRMATION_FOLDER).mkdir(parents=True)
-        (run_dir / "metrics.json").write_text("{}")
-        (run_dir / outputs.CONFIRMATION_FOLDER / outputs.CONFIRMATION_DONE).write_text("{}")
-        runs.append(SimpleNamespace(name=f"query_count/q12-seed{seed}", ablation="query_count", model_key=f"m{seed}",
-                                    run_dir=run_dir, metrics_path=run_dir / "metrics.json"))
-    models = {r.model_key: SimpleNamespace(done_path=tmp_path / "models" / r.model_key / "cache.json") for r in runs}
-    p = SimpleNamespace(runs=runs, models=models, stems={}, settings=SimpleNamespace(confirmation_data="data/c"))
-    assert "2 distinct models (0 to train)" in workflow.status_lines(p)[-1]
-    (runs[1].run_dir / outputs.CONFIRMATION_FOLDER / outputs.CONFIRMATION_DONE).unlink()
-    assert "2 distinct models (1 to train)" in workflow.status_lines(p)[-1]
+    config = experiment_file.load(None, preset="tiny", data=str(fake_data), results=str(tmp_path / "r"),
+                                  models=str(tmp_path / "m"), only=["query_count"], confirmation="")
+    g = Graph(config)
+    p = g.plan()
+    done, damaged = p.runs[0], p.runs[1]
+    for r in p.runs:
+        r.metrics_path.parent.mkdir(parents=True)
+        r.metrics_path.write_text("{}")
+    (tmp_path / "r" / "baselines").mkdir(parents=True)
+    Path(g.baselines_output()).write_bytes(b"x")
+    for key in (done.model_key, damaged.model_key):
+        (tmp_path / "m" / key).mkdir(parents=True)
+        (tmp_path / "m" / key / "cache.json").write_text("not json")
+    monkeypatch.setattr(outputs, "report_problem", lambda run, digest: "truncated" if run.name == damaged.name else None)
+    forced = Graph(config).forced_targets()
+    assert g.run_path(damaged) in forced and g.run_path(done) not in forced
+    assert g.model_path(damaged.model_key) in forced  # its run is made again: so is its damaged model
+    assert g.model_path(done.model_key) not in forced  # its run is done: the damaged model is left alone
+    assert "to train" not in workflow.status_lines(p)[-1]

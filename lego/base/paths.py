@@ -29,3 +29,13 @@ def data_dir() -> Path:
 
 def runs_dir() -> Path:
     return Path(os.environ.get("LEGO_RUNS_DIR") or project_root() / "runs")
+
+
+def cli_path(text: str) -> str:
+    """A path given on a command line: a relative one means the working directory, as in every command. From the
+    project root it is left as given (the strings the project's own files use, `results/...`); from anywhere else it
+    is made absolute (else `project_path` would take it from the root)."""
+    text = os.path.expanduser(text) if text else text
+    if not text or os.path.isabs(text) or Path.cwd().resolve() == project_root().resolve():
+        return text
+    return str(Path.cwd() / text)

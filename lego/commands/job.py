@@ -19,10 +19,10 @@ import os
 from typing import Any
 
 from lego.base import processes
-from lego.base.paths import project_path
+from lego.base.paths import cli_path, project_path
 from lego.experiments import experiment_file
 from lego.experiments import tasks as jobs
-from lego.experiments.plan import Plan, Settings
+from lego.experiments.plan import CONFIRMATION_AUTO, PATH_SETTINGS, Plan, Settings
 from lego.jobs.model_cache import default_data_dir
 
 _TYPES = {"integer": int, "string": str}
@@ -60,9 +60,13 @@ def settings_from_args(args: argparse.Namespace):
             continue
         if _kind(prop) == "array":
             value = [s.strip() for s in str(value).split(",") if s.strip()]
+        if name in PATH_SETTINGS and value not in (CONFIRMATION_AUTO, ""):
+            value = cli_path(value)  # relative to the working directory
         overrides[name] = value
     if overrides.get("preset") and "data" not in overrides and getattr(args, "experiment", None) is None:
         overrides["data"] = default_data_dir(overrides["preset"])  # --preset tiny: data/synthetic-tiny
+    if getattr(args, "experiment", None):
+        args.experiment = cli_path(args.experiment)
     config = experiment_file.load(args.experiment, **overrides)
     return Settings.from_config(config)
 

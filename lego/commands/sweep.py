@@ -17,10 +17,11 @@ Snakemake as it is (e.g. `-- --forcerun model` or `-- --dag`).
 from __future__ import annotations
 
 from lego.base.errors import UsageError
-from lego.base.paths import project_path
+from lego.base.paths import cli_path, project_path
 from lego.commands import workflow
 from lego.commands.job import add_plan_args, settings_from_args
 from lego.compute.fingerprint import data_fingerprint
+from lego.experiments import experiment_file
 from lego.experiments.plan import Plan, check_confirmation, default_results, synthetic_seed, synthetic_size
 
 
@@ -85,10 +86,12 @@ def run_tutorials(args) -> int:
 def run_collect(args) -> int:
     from lego.experiments.collect import collect  # matplotlib, pandas: only when collecting
 
+    args.results = cli_path(args.results)  # relative to the working directory
     if not project_path(args.results).is_dir():
         raise UsageError(f"--results {args.results}: no such folder (expected the folder of a sweep's run folders)")
+    experiment_file.check_results_owner(args.results, getattr(args, "experiment", None))
     if getattr(args, "experiment", None):
-        from lego.experiments import ablations, experiment_file
+        from lego.experiments import ablations
 
         ablations.use(experiment_file.load(args.experiment))
     written = collect(args.results, preset=args.preset, only=_only(args.only))
@@ -99,6 +102,7 @@ def run_collect(args) -> int:
 
 def run_sweep(args) -> int:
     settings = settings_from_args(args)
+    experiment_file.check_results_owner(settings.results, args.experiment)
     if args.collect_only:
         args.results = settings.results
         return run_collect(args)

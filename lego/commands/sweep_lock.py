@@ -11,10 +11,11 @@ one and are removed (Snakemake's own `--unlock` removes every lock, those of swe
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 from pathlib import Path
-from typing import IO
+from typing import IO, Iterator
 
 from lego.base import atomic
 from lego.base.errors import Busy
@@ -30,24 +31,42 @@ def lock_path(results: str | os.PathLike) -> Path:
     return project_root() / LOCKS / f"{hashlib.sha256(target.encode()).hexdigest()[:16]}.lock"
 
 
-def take(results: str | os.PathLike) -> IO:
+def take(results: str | os.PathLike, option: str = "--results") -> IO:
     """The lock of the sweep of `results` (the open file: closing it, or this process's death, releases it), after
     removing the engine locks a killed sweep of `results` left; Busy (one line: the holder's pid, what to do)
-    when a running sweep holds it."""
+    when a running sweep holds it. `option`: how the folder was given (--models for a models folder)."""
     path = lock_path(results)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle = atomic.try_lock(path)
     if handle is None:
         holder = atomic.lock_holder(path)
         stop = f"kill -INT {holder.split()[-1]}" if holder.startswith("pid ") else "stop it"
-        raise Busy(f"--results {results}: another sweep ({holder}, running) writes this folder (lock {path}); "
-                   f"expected one sweep per results folder: wait for it to end, or stop it ({stop}), then run the "
+        raise Busy(f"{option} {results}: another sweep ({holder}, running) writes this folder (lock {path}); "
+                   f"expected one sweep per folder: wait for it to end, or stop it ({stop}), then run the "
                    "command again")
     for stale in stale_engine_locks(results):
         stale.unlink(missing_ok=True)
-        print(f"--results {results}: removed {stale}, a lock that a stopped sweep of this folder left "
+        print(f"{option} {results}: removed {stale}, a lock that a stopped sweep of this folder left "
               "(no sweep of it is running)")
     return handle
+
+
+@contextlib.contextmanager
+def take_all(settings) -> Iterator[list[IO]]:
+    """The locks of every folder a sweep writes that another sweep could write too: its results, models and stems
+    folders (two sweeps into two results folders over one models folder would train the same model twice)."""
+    held: list[IO] = []
+    try:
+        seen: set[Path] = set()
+        for option, folder in (("--results", settings.results), ("--models", settings.models),
+                               ("--stems", settings.stems)):
+            if project_path(folder).resolve() not in seen:
+                seen.add(project_path(folder).resolve())
+                held.append(take(folder, option))
+        yield held
+    finally:
+        for handle in held:
+            handle.close()
 
 
 def stale_engine_locks(results: str | os.PathLike) -> list[Path]:

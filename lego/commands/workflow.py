@@ -78,10 +78,19 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
         cmd += list(slurm_job_prefix)
     # flags last: an option of several values (--config, --resources, ...) ends at the next option, so the
     # targets in `extra` are never taken for its values
+    if dry_run:  # what a real run moves aside and remakes (lego.experiments.outputs), so the plan shown is the real one
+        forced = _forced_targets(s)
+        cmd += ["--forcerun", *forced] if forced else []
     cmd += ["--rerun-incomplete", "--keep-going", "--show-failed-logs"]
     if dry_run:
         cmd += ["--dry-run"]
     return cmd + list(extra)
+
+
+def _forced_targets(s: Settings) -> list[str]:
+    from lego.experiments.graph import Graph
+
+    return Graph(s.to_config()).forced_targets()
 
 
 def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_run: bool = False,
@@ -100,7 +109,7 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
     snakemake_args.check(snakemake_command(s, **options, config=["--configfile", "FILE"])[3:], extra)
     cmd = snakemake_command(s, **options)
     front = SlurmFront(prefix, grace=slurm_node_grace) if executor == "slurm" and not informational else None
-    with contextlib.nullcontext() if informational else sweep_lock.take(s.results):  # one sweep per results folder
+    with contextlib.nullcontext() if informational else sweep_lock.take_all(s):  # one sweep per results, models, stems folder
         return _run_and_record(s, cmd, env, executor=executor, cores=cores, since=since, informational=informational,
                                front=front, whole_sweep=not extra)
 
@@ -235,26 +244,21 @@ def _wait_engine(proc: subprocess.Popen, stopped_at: list[float] | None) -> int:
 
 
 def status_lines(plan) -> list[str]:
-    """One line per run of the plan (its state and model) and a summary: what a dry run shows of ours. A finished
-    run that this checkout would make again says why (e.g. its model was keyed by another TRAINING_VERSION)."""
+    """One line per run of the plan (its report's state and its model) and a count: what a dry run shows of ours
+    before Snakemake's own plan (its jobs, and their counts, are what will run: nothing here counts them a second
+    time). A finished run that this checkout would make again says why (e.g. its model was keyed by another
+    TRAINING_VERSION)."""
     digests = notebook_digests()
     lines, why_lines = [], []
-    trained, needed = {}, set()  # needed: the models a run that is not done (or not yet scored) still needs
-    scored = bool(plan.settings.confirmation_data)
     for r in plan.runs:
-        m = plan.models[r.model_key]
-        trained.setdefault(r.model_key, m.done_path.is_file())
         why = outputs.report_problem(r, digests[r.ablation]) if r.metrics_path.exists() else "not run yet"
         state = "done" if why is None else ("pending" if why == "not run yet" else "redo")
-        if why is not None or (scored and not (r.run_dir / outputs.CONFIRMATION_FOLDER / outputs.CONFIRMATION_DONE).is_file()):
-            needed.add(r.model_key)
         lines.append(f"{state:8s} {r.name:40s} model {r.model_key}")
         if state == "redo":
             why_lines.append(f"  {r.name}: {why}")
-    todo = sum(not done and key in needed for key, done in trained.items())
     redo = len(why_lines)
-    lines.append(f"{len(plan.runs)} runs ({redo} finished but made again), {len(trained)} distinct models "
-                 f"({todo} to train), {len(plan.stems)} pretrained stem(s)")
+    lines.append(f"{len(plan.runs)} runs ({redo} finished but made again), {len(plan.models)} distinct models, "
+                 f"{len(plan.stems)} pretrained stem(s); what runs is Snakemake's plan below")
     if why_lines:
         lines += ["why the finished runs are made again:", *why_lines[:5]]
         if redo > 5:

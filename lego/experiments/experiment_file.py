@@ -10,8 +10,11 @@ settings' properties (`setting_options`), and `lego.experiments.ablations` build
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import json
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -27,6 +30,7 @@ import jsonschema  # noqa: E402
 import yaml  # noqa: E402
 
 from lego.base import atomic
+from lego.base.config import LegoConfig
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
 from lego.compute.fingerprint import canonical_json
@@ -35,6 +39,8 @@ CONFIG_FILE = Path("config") / "config.yaml"
 SCHEMA_FILE = Path("workflow") / "schemas" / "config.schema.yaml"
 ENV_VAR = "LEGO_EXPERIMENT"  # another experiment file for every reader (tests; `lego job --experiment` sets it)
 ABLATIONS_KEY = "ablations"
+SWEEP_FOLDER = ".sweep"  # in a results folder: its sweeps' experiment file, logs and benchmarks (not committed)
+EFFECTIVE_NAME = "experiment.json"  # a sweep's validated config, in <results>/.sweep/ (`effective_file`)
 
 
 def schema() -> dict[str, Any]:
@@ -101,7 +107,49 @@ def validate(config: dict[str, Any], source: str = str(CONFIG_FILE), options: fr
         if path and path[0] in options:
             raise UsageError(f"--{path[0].replace('_', '-')} {config[path[0]]}: {message}")
         raise UsageError(f"{source}: {where}: {message}")
+    for name, entry in config.get(ABLATIONS_KEY, {}).items():
+        check_entry(name, entry, source)
     return config
+
+
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")  # an ablation's name: its results folder, its table's file name
+
+
+def check_entry(name: str, entry: dict[str, Any], source: str) -> None:
+    """What the schema cannot say of one ablation entry, checked before anything runs (one line naming the file and
+    the entry): its name is a folder name, `field` and every override are config fields, its values are unique, and
+    `reference` is one of them (when not given: the first arm, written into the entry)."""
+    where = f"{source}: {ABLATIONS_KEY}.{name}"
+    if not NAME.fullmatch(name):
+        raise UsageError(f"{source}: {ABLATIONS_KEY}: {name!r} is not an ablation name (expected a letter, then "
+                         "letters, digits or _: it names the entry's results folder and table files)")
+    known = [f.name for f in dataclasses.fields(LegoConfig)]
+
+    def check_field(key: str, what: str) -> None:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise UsageError(f"{where}.{what}: {key!r} is not a config field (lego.base.config.LegoConfig){hint}")
+
+    if entry.get("field"):
+        check_field(entry["field"], "field")
+    arms = entry.get("arms") or [{"value": v} for v in entry.get("values", [])]
+    for key in entry.get("overrides", {}):
+        check_field(key, "overrides")
+    for i, arm in enumerate(arms):
+        for key in arm.get("overrides", {}):
+            check_field(key, f"arms[{i}].overrides")
+    values = [a["value"] for a in arms]
+    seen: list[Any] = []
+    for v in values:
+        if any(type(v) is type(w) and v == w for w in seen):
+            raise UsageError(f"{where}: the value {v!r} is listed twice (expected each value once; it names one arm)")
+        seen.append(v)
+    if "reference" not in entry:
+        entry["reference"] = values[0]  # the first arm: what every other is compared with
+    elif not any(str(entry["reference"]) == str(v) for v in values):
+        raise UsageError(f"{where}.reference: {entry['reference']!r} is not one of its values "
+                         f"({', '.join(map(repr, values))}); expected the arm the others are compared with")
 
 
 def load(path: str | os.PathLike | None = None, **overrides: Any) -> dict[str, Any]:
@@ -114,7 +162,43 @@ def load(path: str | os.PathLike | None = None, **overrides: Any) -> dict[str, A
         config, source = merge(config, read(path)), str(path)
     given = {k: v for k, v in overrides.items() if v is not None}
     config.update(given)
-    return validate(config, source, frozenset(given))
+    config = validate(config, source, frozenset(given))
+    own = users_file(path)
+    if own is not None and not config["results"]:  # a user's experiment never writes into the committed results/
+        config["results"] = own_results(own, config["preset"], config["data"])
+    return config
+
+
+def users_file(path: str | os.PathLike | None = None) -> Path | None:
+    """The experiment file in use when it is a user's own (`path`, else $LEGO_EXPERIMENT), not the committed
+    config/config.yaml nor a sweep's effective file; else None."""
+    chosen = path if path is not None else os.environ.get(ENV_VAR)
+    if not chosen or is_effective(chosen):
+        return None
+    p = project_path(chosen)
+    return None if p.resolve() == (project_root() / CONFIG_FILE).resolve() else p
+
+
+def own_results(experiment: str | os.PathLike, preset: str, data: str) -> str:
+    """The default results folder of a user's experiment file FILE.yaml: results/experiments/FILE (on the `small`
+    preset and data/synthetic-small), else results/experiments/FILE-<preset>-<dataset folder>."""
+    name = Path(experiment).stem
+    dataset = Path(os.path.normpath(str(data))).name
+    suffix = "" if (preset, dataset) == ("small", "synthetic-small") else f"-{preset}-{dataset}"
+    return str(Path("results") / "experiments" / f"{name}{suffix}")
+
+
+COMMITTED_RESULTS = Path("results")  # written only by the committed experiment (config/config.yaml)
+
+
+def check_results_owner(results: str | os.PathLike, path: str | os.PathLike | None) -> None:
+    """A UsageError (one line) when a user's own experiment file would write into the committed results/."""
+    own = users_file(path)
+    if own is not None and project_path(results).resolve() == (project_root() / COMMITTED_RESULTS).resolve():
+        raise UsageError(f"--results {results}: the committed results are written only by {CONFIG_FILE}'s "
+                         f"experiment, not by {own.name}; expected another folder (by default "
+                         f"{own_results(own, 'small', 'data/synthetic-small')}/ and the like), or the entry added to "
+                         f"{CONFIG_FILE} itself")
 
 
 def setting_properties() -> dict[str, dict[str, Any]]:
@@ -123,13 +207,19 @@ def setting_properties() -> dict[str, dict[str, Any]]:
 
 
 def effective_file(config: dict[str, Any], settings) -> str:
-    """The validated config as JSON in runs/experiments/<results folder>.json, which the workflow's jobs read with
-    `--experiment`. One file per results folder: a sweep of it holds Snakemake's lock, and a change of the config
-    (more seeds) keeps the path, so Snakemake's params trigger does not re-run every job for it."""
-    slug = os.path.normpath(settings.results).strip(os.sep).replace(os.sep, "_").replace(".", "_") or "results"
-    path = Path(settings.models).parent / "experiments" / f"{slug}.json"
+    """The validated config as JSON in <results>/.sweep/experiment.json, which the workflow's jobs read with
+    `--experiment`. One file per results folder, inside it (two folders never share one, whatever their names): a
+    sweep of it holds the sweep's lock, and a change of the config (more seeds) keeps the path. No rule's params
+    name it (workflow/rules/common.smk): a job's identity is its key or run, never the folder it was asked from."""
+    path = Path(settings.sweep_dir) / EFFECTIVE_NAME
     text = canonical_json(config)
     target = project_path(path)
     if not target.is_file() or target.read_text() != text:
         atomic.write_text(target, text)
     return str(path)
+
+
+def is_effective(path: str | os.PathLike) -> bool:
+    """Whether `path` is a sweep's effective file (<results>/.sweep/experiment.json), not a user's experiment file."""
+    p = Path(path)
+    return p.name == EFFECTIVE_NAME and p.parent.name == SWEEP_FOLDER

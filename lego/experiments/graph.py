@@ -57,6 +57,7 @@ class Graph:
         self.experiment_file = experiment_file.effective_file(self.config, self.settings)
         self._plan: Plan | None = None
         self._checked = False
+        self._incomplete: list[tuple[Path, str]] | None = None
 
     # ---------------------------------------------------------------------------------------- the data
     @property
@@ -117,16 +118,24 @@ class Graph:
             self.check_outputs()
         return self._plan
 
+    def incomplete(self) -> list[tuple[Path, str]]:
+        """[(path, why)] of every output of the plan that is present but not complete (`lego.experiments.outputs`),
+        worked out once; the one decision of "done" beside Snakemake's own "present"."""
+        if self._incomplete is None:
+            tutorials = self.tutorial_digests() if self.settings.tutorials else {}  # only where this run makes them
+            self._incomplete = outputs.incomplete_outputs(
+                self.plan(), self.notebook_digests(), tutorials, project_path(self.tutorials_dir),
+                project_path(self.baselines_output()), self.confirmation_fingerprint())
+        return self._incomplete
+
     def check_outputs(self) -> list[tuple[Path, str]]:
         """Move aside every output of the plan that is present but not complete (a real run, main process only);
-        a dry run lists them. -> [(path, why)]."""
+        a dry run lists them (and `lego sweep --dry-run` hands them to Snakemake as --forcerun, `forced_targets`,
+        so that its plan is the real run's). -> [(path, why)]."""
         if self._checked or self._plan is None:
             return []
         self._checked = True
-        tutorials = self.tutorial_digests() if self.settings.tutorials else {}  # only where this run makes them
-        found = outputs.incomplete_outputs(self._plan, self.notebook_digests(), tutorials,
-                                           project_path(self.tutorials_dir), project_path(self.baselines_output()),
-                                           self.confirmation_fingerprint())
+        found = self.incomplete()
         for path, why in found:
             if self.executes():
                 where = outputs.move_aside(path)
@@ -135,6 +144,38 @@ class Graph:
                 print(f"lego: {path} is not complete ({why}): a run moves it aside and makes it again",
                       file=sys.stderr)
         return found
+
+    def forced_targets(self) -> list[str]:
+        """The rule outputs (as the rules name them) of what a real run would move aside and remake: what a dry run
+        passes to Snakemake as `--forcerun`, so that Snakemake's plan of the dry run is the real run's. A model (or
+        stem) moved aside is remade only where a run that needs it is made (a present report does not remake a
+        missing model: the committed results need none), so only such a one is forced."""
+        if not self.data_exists():
+            return []
+        self._checked = True  # listed by Snakemake's own parse of the dry run, not twice
+        p = self.plan()
+        named = {project_path(o): o for o in self.rule_outputs()}
+        forced = [named[f] for path, _ in self.incomplete() if (f := outputs.output_of(path)) in named]
+        remade = set(forced)
+        needed = {r.model_key for r in p.runs
+                  if self.run_path(r) in remade or not project_path(self.run_path(r)).is_file()
+                  or (self.confirmation_data and (self.confirm_path(r) in remade
+                                                  or not project_path(self.confirm_path(r)).is_file()))}
+        stems = {p.models[k].stem_key for k in needed if not project_path(self.model_path(k)).is_file()
+                 or self.model_path(k) in remade}
+        keep = {self.model_path(k) for k in needed} | {self.stem_path(k) for k in stems if k}
+        return [f for f in forced if f not in self._upstream() or f in keep]
+
+    def _upstream(self) -> set[str]:
+        p = self.plan()
+        return {self.model_path(k) for k in p.models} | {self.stem_path(k) for k in p.stems}
+
+    def rule_outputs(self) -> list[str]:
+        """Every output of the plan, as the rules name it."""
+        p = self.plan()
+        out = [self.run_path(r) for r in p.runs] + [self.confirm_path(r) for r in p.runs] + [self.tables_path()]
+        out += [self.model_path(k) for k in p.models] + [self.stem_path(k) for k in p.stems]
+        return out + [_join(self.tutorials_dir, f"{n}.ipynb") for n in self.tutorial_names()]
 
     def executes(self) -> bool:
         """Whether this is Snakemake's main process about to run jobs (not a dry run, a --summary, a --rulegraph

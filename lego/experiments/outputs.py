@@ -116,6 +116,16 @@ def tutorial_problem(notebook: Path, digest: str) -> str | None:
     return None
 
 
+RULE_OUTPUTS = ("metrics.json", CONFIRMATION_DONE, "cache.json", "stem.json")  # in a folder `incomplete_outputs` names
+
+
+def output_of(path: Path) -> Path:
+    """The rule output that `path` (a file or a folder `incomplete_outputs` names) stands for."""
+    if path.is_dir():
+        return next((path / n for n in RULE_OUTPUTS if (path / n).exists()), path)
+    return path
+
+
 def move_aside(path: Path) -> Path:
     """Move `path` (a file or folder) into <its folder>/.replaced/<name>.<time>; -> where it went."""
     target = path.parent / REPLACED / f"{path.name}.{time.strftime('%Y%m%d-%H%M%S')}"

@@ -37,6 +37,7 @@ from lego.data.synth import CONFIRMATION_SEED, DEVELOPMENT_SEED
 from lego.data.taxonomy import N_RENDERINGS, TAXONOMY_FILE
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
+from lego.experiments.experiment_file import SWEEP_FOLDER
 
 TINY_VIEWS = 4  # LEGO_TINY=1: evaluate at most this many views
 TINY_MAX_STEPS = 5  # LEGO_TINY=1: train at most this many steps
@@ -187,6 +188,7 @@ def baselines_per_object_path(results: str | os.PathLike, data_dir: str | os.Pat
 # ------------------------------------------------------------------------------------ the plan
 SETTING_NAMES = ("preset", "data", "confirmation", "results", "models", "stems", "seeds", "only", "eval_views", "max_steps",
                  "tutorials")
+PATH_SETTINGS = ("data", "confirmation", "results", "models", "stems", "tutorials")  # the settings that are paths
 CONFIRMATION_AUTO = "auto"  # the confirmation setting's default: <data>-confirm for a synthetic dataset, else none
 
 
@@ -216,7 +218,7 @@ class Settings:
     experiment: dict[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
 
     def __post_init__(self):
-        for name in ("data", "confirmation", "results", "models", "stems", "tutorials"):  # paths: the strings given
+        for name in PATH_SETTINGS:  # paths: the strings given
             value = str(getattr(self, name))
             if value.startswith("-"):  # a relative path every program would read as an option: made absolute
                 value = str(project_path(value))
@@ -264,14 +266,21 @@ class Settings:
         return self.confirmation or None
 
     @property
+    def sweep_dir(self) -> Path:
+        """<results>/.sweep: what belongs to the sweeps of this results folder and to no other (the experiment file its
+        jobs read, a log and a benchmark per job). Inside the results folder, so two results folders never share one,
+        whichever models folder they train into."""
+        return Path(self.results) / SWEEP_FOLDER
+
+    @property
     def logs_dir(self) -> Path:
-        """runs/logs beside the model cache: one log per job of the workflow."""
-        return Path(self.models).parent / "logs"
+        """<results>/.sweep/logs: one log per job of the workflow."""
+        return self.sweep_dir / "logs"
 
     @property
     def benchmarks_dir(self) -> Path:
-        """runs/benchmarks beside the model cache: Snakemake's wall time and memory of each job."""
-        return Path(self.models).parent / "benchmarks"
+        """<results>/.sweep/benchmarks: Snakemake's wall time and memory of each job (the run record reads them)."""
+        return self.sweep_dir / "benchmarks"
 
 
 @dataclass

@@ -9,8 +9,10 @@ validate(config, schema="../schemas/config.schema.yaml")
 
 G = graph.Graph(config, checkpoints=checkpoints, workflow=workflow)
 S = G.settings
-LEGO = G.lego_command  # this Python's `-m lego`, quoted
-EXPERIMENT = str(G.experiment_file)  # the validated config as the jobs read it
+LEGO = G.lego_command  # this Python's `-m lego`, quoted (in the shell lines: a moved .venv is no change of params)
+EXPERIMENT = str(G.experiment_file)  # the validated config as the jobs read it: <results>/.sweep/experiment.json
+# The rules name it in their shell lines, never in `params:` (Snakemake reruns a job whose params changed): a job is
+# its model or stem key, or its run in its results folder, whichever results folder it was asked from.
 LOGS = str(S.logs_dir)  # one log per job
 BENCH = str(S.benchmarks_dir)  # one Snakemake benchmark (wall time, memory) per job: the run record reads them
 RESULTS = S.results

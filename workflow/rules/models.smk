@@ -7,7 +7,6 @@ if G.synthetic_size:
         output:
             G.data_marker_path,
         params:
-            lego=LEGO,
             data=lambda w, output: os.path.dirname(output[0]),
             size=G.synthetic_size,
             seed=G.synthetic_seed,
@@ -18,7 +17,7 @@ if G.synthetic_size:
         log:
             f"{LOGS}/dataset.log",
         shell:
-            "{params.lego} data synth --out {params.data:q} --preset {params.size} --seed {params.seed} > {log:q} 2>&1"
+            "{LEGO} data synth --out {params.data:q} --preset {params.size} --seed {params.seed} > {log:q} 2>&1"
 
 
 if G.confirmation_size:
@@ -27,7 +26,6 @@ if G.confirmation_size:
         output:
             G.confirmation_marker_path,
         params:
-            lego=LEGO,
             data=lambda w, output: os.path.dirname(output[0]),
             size=G.confirmation_size,
         threads: workflow.cores
@@ -37,7 +35,7 @@ if G.confirmation_size:
         log:
             f"{LOGS}/confirmation-dataset.log",
         shell:
-            "{params.lego} data synth --confirmation --out {params.data:q} --preset {params.size} > {log:q} 2>&1"
+            "{LEGO} data synth --confirmation --out {params.data:q} --preset {params.size} > {log:q} 2>&1"
 
 
 rule stem:
@@ -45,9 +43,6 @@ rule stem:
         ancient(G.data_marker_path),
     output:
         f"{STEMS}/{{stem}}/stem.json",
-    params:
-        lego=LEGO,
-        experiment=EXPERIMENT,
     priority: graph.FIRST  # every training of its setup waits for it (else the trainings of other setups always win)
     threads: graph.STEM_THREADS
     resources:
@@ -58,7 +53,7 @@ rule stem:
     benchmark:
         f"{BENCH}/stem-{{stem}}.tsv"
     shell:
-        "{params.lego} job stem {wildcards.stem:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+        "{LEGO} job stem {wildcards.stem:q} --experiment {EXPERIMENT:q} > {log:q} 2>&1"
 
 
 rule model:
@@ -66,9 +61,6 @@ rule model:
         lambda w: [ancient(p) for p in G.model_inputs(w)],
     output:
         f"{MODELS}/{{key}}/cache.json",
-    params:
-        lego=LEGO,
-        experiment=EXPERIMENT,
     threads: lambda w: G.model_resources(w.key)["threads"]
     priority: lambda w: G.model_resources(w.key)["priority"]  # seed by seed, the longest trainings first
     resources:
@@ -80,7 +72,7 @@ rule model:
     benchmark:
         f"{BENCH}/model-{{key}}.tsv"
     shell:
-        "{params.lego} job model {wildcards.key:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+        "{LEGO} job model {wildcards.key:q} --experiment {EXPERIMENT:q} > {log:q} 2>&1"
 
 
 rule baselines:
@@ -88,9 +80,6 @@ rule baselines:
         ancient(G.data_marker_path),
     output:
         G.baselines_output(),  # the baselines' per-object scores (committed with the results); the job caches the rest
-    params:
-        lego=LEGO,
-        experiment=EXPERIMENT,
     priority: graph.FIRST  # every report waits for it
     threads: graph.TRAIN_THREADS
     resources:
@@ -99,4 +88,4 @@ rule baselines:
     log:
         f"{LOGS}/baselines.log",
     shell:
-        "{params.lego} job baselines --experiment {params.experiment:q} > {log:q} 2>&1"
+        "{LEGO} job baselines --experiment {EXPERIMENT:q} > {log:q} 2>&1"

@@ -8,8 +8,6 @@ rule report:
     output:
         f"{RESULTS}/{{ablation}}/{{setting}}-seed{{seed}}/metrics.json",
     params:
-        lego=LEGO,
-        experiment=EXPERIMENT,
         run=lambda w: f"{w.ablation}/{w.setting}-seed{w.seed}",
     priority: lambda w: G.report_priority(w.ablation, w.setting, w.seed)  # just above its model's
     threads: graph.TRAIN_THREADS
@@ -21,7 +19,7 @@ rule report:
     benchmark:
         f"{BENCH}/report-{{ablation}}-{{setting}}-seed{{seed}}.tsv"
     shell:
-        "{params.lego} job report {params.run:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+        "{LEGO} job report {params.run:q} --experiment {EXPERIMENT:q} > {log:q} 2>&1"
 
 
 rule confirm:
@@ -30,8 +28,6 @@ rule confirm:
     output:
         f"{RESULTS}/{{ablation}}/{{setting}}-seed{{seed}}/confirmation/evaluation.json",
     params:
-        lego=LEGO,
-        experiment=EXPERIMENT,
         run=lambda w: f"{w.ablation}/{w.setting}-seed{w.seed}",
     priority: lambda w: G.report_priority(w.ablation, w.setting, w.seed)
     threads: graph.TRAIN_THREADS
@@ -43,7 +39,7 @@ rule confirm:
     benchmark:
         f"{BENCH}/confirm-{{ablation}}-{{setting}}-seed{{seed}}.tsv"
     shell:
-        "{params.lego} job confirm {params.run:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+        "{LEGO} job confirm {params.run:q} --experiment {EXPERIMENT:q} > {log:q} 2>&1"
 
 
 rule tables:
@@ -52,15 +48,13 @@ rule tables:
     output:
         f"{RESULTS}/tables.md",
     params:
-        lego=LEGO,
         results=lambda w, output: os.path.dirname(output[0]),
         preset=S.preset,
         only=["--only", ",".join(S.only)] if S.only else [],  # a list: `:q` of "" is nothing, and --only took the next option
-        experiment=EXPERIMENT,
     resources:
         mem_mb=3000,
         runtime=30,
     log:
         f"{LOGS}/tables.log",
     shell:
-        "{params.lego} collect --results {params.results:q} --preset {params.preset:q} {params.only:q} --experiment {params.experiment:q} > {log:q} 2>&1"
+        "{LEGO} collect --results {params.results:q} --preset {params.preset:q} {params.only:q} --experiment {EXPERIMENT:q} > {log:q} 2>&1"

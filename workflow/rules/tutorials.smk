@@ -10,7 +10,6 @@ rule tutorial:
         notebook=f"{TUTORIALS}/{{name}}.ipynb",
         html=f"{TUTORIALS}/{{name}}.html",
     params:
-        lego=LEGO,
         out=lambda w, output: os.path.dirname(output.notebook),
     threads: graph.TRAIN_THREADS
     resources:
@@ -21,4 +20,4 @@ rule tutorial:
     benchmark:
         f"{BENCH}/tutorial-{{name}}.tsv"
     shell:
-        "{params.lego} job tutorial {wildcards.name:q} --out {params.out:q} > {log:q} 2>&1"
+        "{LEGO} job tutorial {wildcards.name:q} --out {params.out:q} > {log:q} 2>&1"

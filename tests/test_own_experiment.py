@@ -1,0 +1,184 @@
+"""A researcher's own experiment, one step off the tested path: the entry checked before anything runs, its results
+kept apart from the committed ones, relative paths taken from the working directory, and the same entry swept into a
+second results folder over one models folder training nothing again (issue "Your own experiment, off the tested
+path")."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from data_fixtures import make_r2n2_dataset
+
+from lego.base.errors import Busy, UsageError
+from lego.base.paths import cli_path, project_root
+from lego.commands import sweep_lock
+from lego.experiments import experiment_file
+from lego.experiments.plan import Settings
+
+ROOT = Path(__file__).resolve().parents[1]
+ENTRY = """
+ablations:
+  enc_depth:
+    title: Encoder depth
+    notebook: notebooks/ablations/ablation.ipynb
+    param: N_ENC_LAYERS
+    field: n_enc_layers
+    values: [1, 2]
+    setting: "enc{value}"
+    label: "{value} encoder layers"
+"""
+
+
+def _load(tmp_path: Path, text: str, name: str = "mine.yaml", **overrides) -> dict:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return experiment_file.load(path, **overrides)
+
+
+def _error(tmp_path: Path, text: str) -> str:
+    with pytest.raises(UsageError) as err:
+        _load(tmp_path, text)
+    message = str(err.value)
+    assert "\n" not in message and "mine.yaml" in message, message  # one line, naming the file
+    return message
+
+
+# ------------------------------------------------------------------------------------ the entry, checked first
+@pytest.mark.parametrize("name", ["..", "-rf", "$(touch X)", '""', "x(y", "a/b", "1st"])
+def test_an_ablation_name_that_is_no_folder_name_is_refused(tmp_path, name):
+    message = _error(tmp_path, ENTRY.replace("enc_depth:", f"'{name}':" if name != '""' else '"":'))
+    assert "not an ablation name" in message
+
+
+def test_a_misspelt_field_names_the_entry_and_the_closest_field(tmp_path):
+    message = _error(tmp_path, ENTRY.replace("field: n_enc_layers", "field: n_enc_layer"))
+    assert "ablations.enc_depth.field" in message and "'n_enc_layers'" in message and "--set" not in message
+    assert "overrides" in _error(tmp_path, ENTRY + "    overrides: {lrr: 0.1}\n")
+
+
+def test_a_value_listed_twice_is_refused_not_collapsed(tmp_path):
+    assert "listed twice" in _error(tmp_path, ENTRY.replace("values: [1, 2]", "values: [1, 2, 1]"))
+
+
+def test_the_reference_is_the_first_arm_unless_given_and_must_be_a_value(tmp_path):
+    assert _load(tmp_path, ENTRY)["ablations"]["enc_depth"]["reference"] == 1
+    assert _load(tmp_path, ENTRY + "    reference: 2\n")["ablations"]["enc_depth"]["reference"] == 2
+    assert "reference: 3 is not one of its values" in _error(tmp_path, ENTRY + "    reference: 3\n")
+    # the shipped opt-in entry had none: every report failed ("SCHEME=None is not one of its values")
+    assert experiment_file.load()["ablations"]["decoding_patches"]["reference"] == "naive"
+
+
+# ------------------------------------------------------------------------------------ results that stay apart
+def test_a_users_experiment_writes_to_its_own_results_folder(tmp_path):
+    assert _load(tmp_path, ENTRY)["results"] == "results/experiments/mine"
+    assert _load(tmp_path, ENTRY, preset="tiny", data="data/synthetic-tiny")["results"] \
+        == "results/experiments/mine-tiny-synthetic-tiny"
+    assert experiment_file.load()["results"] == ""  # the committed experiment: results/ (lego.experiments.plan)
+    assert Settings.from_config(experiment_file.load()).results == "results"
+
+
+def test_the_committed_results_are_refused_to_a_users_experiment(tmp_path):
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(ENTRY)
+    with pytest.raises(UsageError, match="committed results are written only by config/config.yaml"):
+        experiment_file.check_results_owner("results", mine)
+    experiment_file.check_results_owner("results", None)  # the committed experiment: allowed
+    experiment_file.check_results_owner(tmp_path / "r", mine)  # another folder: allowed
+    experiment_file.check_results_owner("results", "results/.sweep/experiment.json")  # a sweep's own file
+
+
+def test_a_relative_path_on_the_command_line_means_the_working_directory(tmp_path, monkeypatch):
+    assert cli_path("results/x") == "results/x" or Path.cwd() != project_root()  # from the root: as given
+    monkeypatch.chdir(tmp_path)
+    assert cli_path("x y/models") == str(tmp_path / "x y" / "models")
+    assert cli_path("/abs/path") == "/abs/path"
+    monkeypatch.chdir(project_root())
+    assert cli_path("results/x") == "results/x"
+
+
+def test_two_sweeps_over_one_models_folder_are_refused_in_one_line(tmp_path):
+    one = Settings(preset="tiny", data="data/synthetic-tiny", results=str(tmp_path / "A"), models=str(tmp_path / "m"),
+                   stems=str(tmp_path / "s"))
+    other = Settings(preset="tiny", data="data/synthetic-tiny", results=str(tmp_path / "B"), models=str(tmp_path / "m"),
+                     stems=str(tmp_path / "s2"))
+    with sweep_lock.take_all(one):
+        with pytest.raises(Busy) as err:
+            with sweep_lock.take_all(other):
+                pass
+        assert str(err.value).startswith(f"--models {tmp_path / 'm'}: another sweep") and "\n" not in str(err.value)
+        with pytest.raises(Busy):  # and nothing of the refused one is left held
+            with sweep_lock.take_all(other):
+                pass
+    with sweep_lock.take_all(other):  # released with the first
+        pass
+
+
+# ------------------------------------------------------------------------------------ two results folders, one models
+def _sweep(folder: Path, results: str, *extra: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "lego", "sweep", "--experiment", str(folder / "depth.yaml"), "--only", "enc_depth",
+         "--preset", "tiny", "--data", str(folder / "boxes"), "--results", results,
+         "--models", str(folder / "models"), "--stems", str(folder / "stems"), "--max-steps", "3",
+         "--eval-views", "1", "--cores", "2", *extra],
+        cwd=cwd, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def _jobs(text: str) -> dict[str, int]:
+    """Snakemake's "Job stats" table: {rule: count} of the jobs it planned (a dry run) or ran."""
+    lines = text.splitlines()
+    if "Job stats:" not in lines:
+        return {}
+    counts = {}
+    for line in lines[lines.index("Job stats:") + 3:]:
+        parts = line.split()
+        if len(parts) != 2 or parts[0] == "total":
+            break
+        counts[parts[0]] = int(parts[1])
+    return counts
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory) -> Path:
+    if not sys.platform.startswith("linux"):
+        pytest.skip("Snakemake's local executor")
+    folder = tmp_path_factory.mktemp("own")
+    make_r2n2_dataset(folder / "boxes")
+    (folder / "depth.yaml").write_text(textwrap.dedent(ENTRY))
+    proc = _sweep(folder, str(folder / "r.1"))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert {"model": 2, "report": 2}.items() <= _jobs(proc.stdout + proc.stderr).items()
+    return folder
+
+
+def test_a_second_results_folder_over_the_same_models_trains_nothing(folder):
+    """`r.1` and `r_1` once shared one experiment file (and so wrote into each other's folder) and every model of the
+    second was trained again ("Params have changed ... before: runs/experiments/..._1.json")."""
+    dry = _sweep(folder, str(folder / "r_1"), "--dry-run")
+    assert dry.returncode == 0, dry.stdout[-3000:] + dry.stderr[-3000:]
+    planned = _jobs(dry.stdout + dry.stderr)
+    assert "model" not in planned and "stem" not in planned and planned.get("report") == 2, planned
+    real = _sweep(folder, str(folder / "r_1"))
+    assert real.returncode == 0, real.stdout[-3000:] + real.stderr[-3000:]
+    ran = _jobs(real.stdout + real.stderr)
+    assert ran == planned, (ran, planned)  # the dry run's plan is Snakemake's, and the real run's
+    assert "Params have changed" not in real.stdout + real.stderr
+    for results in ("r.1", "r_1"):  # each folder its own experiment file and job logs
+        sweep = folder / results / ".sweep"
+        assert (sweep / "experiment.json").is_file()
+        assert experiment_file.read(sweep / "experiment.json")["results"] == str(folder / results)
+        assert list((sweep / "logs").glob("report-*.log"))
+    assert not list((folder / "r_1" / ".sweep" / "logs").glob("model-*.log"))  # trained once, in r.1's sweep
+
+
+def test_a_sweep_from_another_working_directory_writes_where_its_paths_say(folder, tmp_path):
+    """`--results 'x y/results'` from elsewhere once made a folder inside the checkout."""
+    proc = _sweep(folder, "x y/results", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert (tmp_path / "x y" / "results" / "tables.md").is_file()
+    assert not (ROOT / "x y").exists()
+    assert "model" not in _jobs(proc.stdout + proc.stderr)  # the same models folder: nothing trained again
