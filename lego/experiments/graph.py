@@ -36,6 +36,7 @@ from lego.experiments.plan import (  # noqa: F401 (rules read them)
     synthetic_size,
     tutorial_notebooks,
 )
+from lego.experiments.tutorial import tutorial_weight_files
 
 WEIGHTS_DIR = Path("weights")  # what the tutorials load besides their notebook and the data
 DEFAULT_RESOURCES = {"threads": TRAIN_THREADS, "gpu": 0, "mem_mb": 3_000, "runtime": 120, "priority": 0}
@@ -310,9 +311,10 @@ def notebook_digests() -> dict[str, str]:
 
 
 def tutorial_digest(name: str) -> str:
-    """The identity of what tutorial `name` loads: its notebook, every file under weights/, the synthetic data's
-    format version (its data is made from that, deterministically)."""
-    weights = sorted((project_root() / WEIGHTS_DIR).glob("*"))
+    """The identity of what tutorial `name` loads: its notebook, the files of weights/ it reads (declared once,
+    `lego.experiments.tutorial.TUTORIAL_WEIGHTS`), the synthetic data's format version (its data is made from that,
+    deterministically)."""
+    weights = tutorial_weight_files(name)
     return outputs.file_digest([project_root() / "notebooks" / f"{name}.ipynb", *weights]) + f"-data{FORMAT_VERSION}"
 
 

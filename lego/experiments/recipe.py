@@ -61,7 +61,8 @@ PAPER = {
     "queries": "12",
     "image size": "224",
     "stem": "VGG16, ImageNet, frozen",
-    "-M MaxPool kernel": "2 (24x24 -> 12x12, yet it states 8x8x64 features)",
+    "-M MaxPool kernel": "2 (and 8x8x64 features; no other layer size, so the 24x24 -> 12x12 a 2 would give is the "
+                         "public code's arithmetic)",
 }
 ITEMS = tuple(PUBLIC)
 

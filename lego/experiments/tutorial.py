@@ -130,6 +130,32 @@ def export_html(notebook: str | os.PathLike) -> Path:
 SHIPPED_NAME = "small-shared-seed0"
 
 
+# The shipped models each tutorial may load (weights/<name>.pt, with its <name>.json and <name>.metrics.csv): the one
+# declaration the tutorials' digest reads (lego.experiments.graph.tutorial_digest), so a change to another file of
+# weights/ executes no tutorial again. Each notebook names these in its calls (`checkpoint_for(..., shipped=NAME)`,
+# `shipped_checkpoint(..., name=NAME)`); tests/test_tutorial_weights.py checks that the two agree.
+TUTORIAL_WEIGHTS: dict[str, tuple[str, ...]] = {
+    "01_quickstart": ("small-shared-seed0",),
+    "02_blocks": (),
+    "03_data": (),
+    "04_legoformer_m": ("small-shared-seed0",),
+    "05_legoformer_s": ("small-s-seed0", "small-shared-seed0"),  # exercise 2 compares with tutorial 4's -M
+    "06_inside_the_model": ("small-shared-seed0", "small-s-seed0", "small-q6-seed0"),
+    "07_the_authors_model": (),
+}
+SHIPPED_SUFFIXES = (".pt", ".json", ".metrics.csv")  # what a tutorial reads of one shipped model
+
+
+def tutorial_weight_files(tutorial: str) -> list[Path]:
+    """The files under weights/ that tutorial `tutorial` reads (TUTORIAL_WEIGHTS), those present, sorted; every file
+    under weights/ for a tutorial the declaration does not list (the safe side: its digest then moves with any)."""
+    folder = weights_dir()
+    if tutorial not in TUTORIAL_WEIGHTS:
+        return sorted(p for p in folder.glob("*") if p.is_file()) if folder.is_dir() else []
+    return sorted(p for name in TUTORIAL_WEIGHTS[tutorial] for p in (folder / f"{name}{s}" for s in SHIPPED_SUFFIXES)
+                  if p.is_file())
+
+
 def weights_dir() -> Path:
     from lego.base.paths import project_root
 
@@ -216,11 +242,13 @@ def tutorial_data(data: str | os.PathLike = "", dataset: str = "small", per_cate
 
 
 def checkpoint_for(name: str, cfg: LegoConfig, eval_data: str | os.PathLike, *, data: str | os.PathLike = "",
-                   dataset: str = "small", preset: str = "custom", progress: bool = True) -> Path:
-    """The shipped weights when they are this model (`shipped_checkpoint` on `eval_data`), else `ensure_checkpoint`
-    on the training data: `data` when given, else the whole synthetic dataset `dataset` (made if missing): the model
-    cache loads it if it was trained before, else it trains."""
-    shipped = shipped_checkpoint(cfg, eval_data)
+                   dataset: str = "small", preset: str = "custom", progress: bool = True,
+                   shipped: str | None = None) -> Path:
+    """The shipped weights when they are this model (`shipped_checkpoint` on `eval_data`; `shipped` names the one
+    weights/<shipped>.pt to consider, as the tutorials do: TUTORIAL_WEIGHTS), else `ensure_checkpoint` on the training
+    data: `data` when given, else the whole synthetic dataset `dataset` (made if missing): the model cache loads it
+    if it was trained before, else it trains."""
+    shipped = shipped_checkpoint(cfg, eval_data, shipped)
     if shipped is not None:
         record = shipped_record(shipped.stem)
         print(f"{name}: loading the shipped weights {display_path(shipped)} ({record['model_key']}: stem pretrained with "
@@ -331,6 +359,80 @@ def categories_sentence(model: dict[str, float], prior: dict[str, float], what: 
         return f"Every category beats the category prior ({what})."
     listed = ", ".join(f"{c} ({model[c]:.3f} against {prior[c]:.3f})" for c in bad)
     return (f"{len(bad)} of {len(model)} categories do **not** beat the category prior ({what}): {listed}.")
+
+
+def prior_comparison(scores, model: str = "iou", prior: str = "prior_iou", z: float = 2.0):
+    """pandas DataFrame, one row per category of `scores` (one row per object: "category", `model`, `prior`): n, the
+    mean of each, the paired mean difference model - prior, its standard error over the category's objects, and
+    "verdict": "beats" when the difference is more than `z` standard errors above 0, "below" when more than `z` below,
+    "level" otherwise (a category of one object: by the sign of its difference, there is no noise estimate)."""
+    import numpy as np
+
+    rows = {}
+    for category, group in scores.groupby("category", sort=False):
+        d = (group[model] - group[prior]).to_numpy(dtype=float)
+        se = float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+        mean = float(d.mean())
+        margin = z * se if np.isfinite(se) else 0.0  # one object: its sign alone
+        verdict = "beats" if mean - margin > 0 else "below" if mean + margin < 0 else "level"
+        rows[category] = {"n": len(d), model: float(group[model].mean()), prior: float(group[prior].mean()),
+                          "difference": mean, "standard error": se, "verdict": verdict}
+    import pandas as pd
+
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
+def prior_sentence(scores, model: str = "iou", prior: str = "prior_iou", what: str = "IoU", z: float = 2.0) -> str:
+    """One sentence on the categories that do not clearly beat the category prior, paired over each category's
+    objects (`prior_comparison`): those below it and those level with it within `z` standard errors, with numbers."""
+    table = prior_comparison(scores, model, prior, z)
+
+    def listed(rows):
+        return ", ".join(f"{c} ({r[model]:.3f} against {r[prior]:.3f}, {r['difference']:+.3f}"
+                         + (f" ± {z * r['standard error']:.3f})" if r["standard error"] == r["standard error"] else ")")
+                         for c, r in rows.iterrows())
+
+    below, level = table[table["verdict"] == "below"], table[table["verdict"] == "level"]
+    n_objects = table["n"].min()
+    noise = (f"paired over each category's {n_objects}{'+' if table['n'].nunique() > 1 else ''} test objects, ± {z:g} "
+             "standard errors" if n_objects > 1 else "one object per category: no noise estimate, a single object decides")
+    if below.empty and level.empty:
+        return f"Every category beats the category prior ({what}; {noise})."
+    parts = []
+    if len(below):
+        parts.append(f"{len(below)} of {len(table)} categories {'falls' if len(below) == 1 else 'fall'} **below** it: "
+                     f"{listed(below)}")
+    if len(level):
+        parts.append(f"{len(level)} {'is' if len(level) == 1 else 'are'} **level** with it within the noise: {listed(level)}")
+    return f"Against the category prior ({what}; {noise}): " + "; ".join(parts) + "."
+
+
+def per_category_indices(objects, per_category: int = 1) -> list[int]:
+    """Indices of the first `per_category` objects of each category (objects with a `.category`), in the split's
+    order: an exercise set that spans the categories instead of the first objects of the split (one category)."""
+    taken: dict[str, int] = {}
+    out = []
+    for i, o in enumerate(objects):
+        if taken.get(o.category, 0) < per_category:
+            taken[o.category] = taken.get(o.category, 0) + 1
+            out.append(i)
+    return out
+
+
+def shift_grids(grids, axis: int = 1, step: int = 1):
+    """Boolean grids (n, 32, 32, 32) moved by `step` voxels along `axis` (1: the first grid axis) WITHOUT wrapping
+    (torch.roll would bring what leaves one face back in at the other): what leaves the grid is lost, the vacated
+    layer is empty. Returns (shifted, voxels lost per grid)."""
+    import torch
+
+    shifted = torch.zeros_like(grids)
+    n = grids.shape[axis]
+    src = [slice(None)] * grids.dim()
+    dst = [slice(None)] * grids.dim()
+    src[axis], dst[axis] = (slice(0, n - step), slice(step, n)) if step >= 0 else (slice(-step, n), slice(0, n + step))
+    shifted[tuple(dst)] = grids[tuple(src)]
+    lost = grids.flatten(1).sum(1) - shifted.flatten(1).sum(1)
+    return shifted, lost
 
 
 def object_scores(results: dict, views: int | str, baselines: dict | None = None, prior: str = "category_mean"):

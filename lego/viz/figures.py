@@ -386,11 +386,13 @@ def plot_query_attention(attention: dict, index: int = 0, layer=-1, size: float 
 
 
 def plot_patch_attention(attention: dict, images, queries=None, index: int = 0, layer=-1, view: int = 0,
-                         ncols: int = 6, size: float = 2.0, alpha: float = 0.55) -> Figure:
+                         ncols: int = 6, size: float = 2.0, alpha: float = 0.55, colorbar: bool = False) -> Figure:
     """-S: each query's cross-attention over the patch grid of one view, overlaid on that view.
 
     The memory has v * p tokens (views major, patches row-major, as lego.model embeds them); the
-    p = s*s weights of `view` are reshaped to the s x s patch grid (7x7 in the paper).
+    p = s*s weights of `view` are reshaped to the s x s patch grid (7x7 in the paper). Every panel shares one
+    colour scale, from 0 to the largest weight shown, so panels compare; `colorbar` draws it (and marks the
+    uniform weight 1/p).
     """
     (i, a), = _layers(attention["decoder_cross"], layer)
     m = _head_mean(a, index)  # (q, v*p)
@@ -409,15 +411,22 @@ def plot_patch_attention(attention: dict, images, queries=None, index: int = 0, 
     ncols = min(ncols, len(queries))
     fig, axes = _grid(math.ceil(len(queries) / ncols), ncols, size)
     h, w = img.shape[:2]
+    vmax = float(grids[queries].max()) if queries else 1.0  # one scale for every panel
+    shown = None
     for ax, qi in zip(axes, queries + [None] * (len(axes) - len(queries))):
         ax.axis("off")
         if qi is None:
             continue
         ax.imshow(img)
-        ax.imshow(grids[qi], cmap="inferno", alpha=alpha, extent=(0, w, h, 0), interpolation="nearest")
+        shown = ax.imshow(grids[qi], cmap="inferno", alpha=alpha, extent=(0, w, h, 0), interpolation="nearest",
+                          vmin=0.0, vmax=vmax)
         ax.set_title(f"query {qi + 1}", fontsize=9)
     fig.suptitle(f"decoder layer {i + 1}: cross-attention over the {s}x{s} patches of view {view + 1}", fontsize=9)
     fig.tight_layout()
+    if colorbar and shown is not None:
+        bar = fig.colorbar(shown, ax=list(axes), fraction=0.025, pad=0.02)
+        bar.set_label(f"attention weight (white line: uniform, 1/{m.shape[1]})", fontsize=8)
+        bar.ax.axhline(1 / m.shape[1], color="w", lw=1.5)  # the uniform weight
     return fig
 
 
