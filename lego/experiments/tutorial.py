@@ -35,6 +35,25 @@ def is_tiny() -> bool:
     return os.environ.get("LEGO_TINY", "").strip().lower() in _TRUE
 
 
+def set_threads() -> str:
+    """Apply LEGO_THREADS (torch's intra-op thread count) when it is set, and return a line for a tutorial's setup
+    print: the count in use, where it came from, and the advice (on a machine busy with other work one thread is
+    often faster than torch's default of one per core: the README's "Threads" measures it)."""
+    import torch
+
+    from lego.base.errors import UsageError
+
+    wanted = os.environ.get("LEGO_THREADS", "").strip()
+    if wanted:
+        if not wanted.isdigit() or int(wanted) < 1:
+            raise UsageError(f"LEGO_THREADS={wanted!r}: expected a whole number of threads, at least 1")
+        torch.set_num_threads(int(wanted))
+    n = torch.get_num_threads()
+    source = "LEGO_THREADS" if wanted else "OMP_NUM_THREADS" if os.environ.get("OMP_NUM_THREADS") else "torch's default"
+    return (f"{n} torch thread{'s' if n != 1 else ''} ({source}"
+            + ("" if wanted else "; on a busy machine LEGO_THREADS=1 is often faster, README 'Threads'") + ")")
+
+
 def ensure_dataset(preset: str, seed: int = 0) -> Path:
     """The synthetic dataset `preset` ("tiny" or "small") under data_dir()/synthetic-<preset>, generated
     on first use (`python -m lego data synth`; later calls find it and return at once)."""
