@@ -1,7 +1,7 @@
 """What a workflow job costs when its work is already done (its fixed cost), old code beside new, alternating.
 
     .venv/bin/python benchmarks/bench_job_costs.py --worktree DIR --old REV --new REV \
-        --experiment runs/experiments/results_small-synthetic-small-draw2.json \
+        --experiment results/small-synthetic-small-draw2/.sweep/experiment.json \
         --model m-lego-q2-tv4-seed0-778295b3ff40 --run query_count/q2-seed0 [--rounds 3]
 
 DIR is a git worktree of this repository with a finished sweep in it (its .venv, data, runs/ and results/): the

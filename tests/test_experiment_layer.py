@@ -275,7 +275,7 @@ def test_a_scoring_stands_while_its_confirmation_set_is_not_there(tmp_path):
     folder = run.run_dir / outputs.CONFIRMATION_FOLDER
     folder.mkdir(parents=True)
     (folder / outputs.CONFIRMATION_DONE).write_text(json.dumps({"model_key": "m-key", "data_fingerprint": "5d4eaa25e9e4"}))
-    (folder / "per_object.csv.gz").write_bytes(b"")
+    (folder / "per_object.csv.gz").write_bytes(__import__("gzip").compress(b"object,iou\nchair/a,0.5\n"))
     assert outputs.confirmation_problem(run, "") is None  # the set is not there (yet)
     assert outputs.confirmation_problem(run, "5d4eaa25e9e4") is None
     assert "another confirmation set" in outputs.confirmation_problem(run, "000000000000")

@@ -182,3 +182,69 @@ def test_a_sweep_from_another_working_directory_writes_where_its_paths_say(folde
     assert (tmp_path / "x y" / "results" / "tables.md").is_file()
     assert not (ROOT / "x y").exists()
     assert "model" not in _jobs(proc.stdout + proc.stderr)  # the same models folder: nothing trained again
+
+
+# ------------------------------------------------------------------------------------ sweep-wide settings, paper scale
+def _plan(tmp_path: Path, **overrides):
+    from lego.experiments.plan import Plan
+
+    data = tmp_path / "data"
+    data.mkdir(exist_ok=True)
+    (data / "ShapeNet.json").write_text('[{"taxonomy_id": "03001627", "train": ["a"], "test": ["b"]}]')
+    config = experiment_file.load(None, data=str(data), results=str(tmp_path / "r"), confirmation="", **overrides)
+    return Plan.build(Settings.from_config(config))
+
+
+def test_a_sweep_wide_set_reaches_every_run_and_a_varied_field_is_refused(tmp_path):
+    from lego.experiments import ablations
+
+    try:
+        plan = _plan(tmp_path, preset="tiny", only=["query_count"], set={"lr": 0.005})
+        assert {r.config.lr for r in plan.runs} == {0.005}
+        assert {r.config.n_queries for r in plan.runs} == {2, 3, 4, 6, 8, 12, 16}  # the arms still vary theirs
+        with pytest.raises(UsageError, match=r"--set n_queries: every ablation arm sets it"):
+            experiment_file.load(None, set={"n_queries": 6})
+        with pytest.raises(UsageError, match=r"set.lrr: not a config field.*'lr'"):
+            _load(tmp_path, "set: {lrr: 0.1}\n")
+    finally:
+        ablations.use(experiment_file.load())  # the committed experiment for the other tests
+
+
+def test_the_paper_scale_sweep_trains_on_the_imagenet_vgg16_or_says_where_its_weights_go(tmp_path, monkeypatch):
+    """The documented cluster sweep once planned a frozen, randomly initialised VGG16, which nothing could change."""
+    from lego.base.errors import DataError
+    from lego.commands import sweep
+    from lego.experiments import ablations
+    from lego.model import backbone
+
+    try:
+        plan = _plan(tmp_path, preset="paper-m", only=["query_count", "main_results"])
+        assert all(r.config.backbone == "vgg16" and r.config.pretrained_backbone and r.config.freeze_backbone
+                   for r in plan.runs)  # -M and -S alike, as in the paper (§3.1)
+        weights = tmp_path / "hub" / "vgg16-397923af.pth"
+        monkeypatch.setattr(backbone, "vgg16_weights_location", lambda: ("https://x/vgg16-397923af.pth", weights))
+        with pytest.raises(DataError) as err:
+            sweep.check_pretrained_backbone(plan.settings)
+        assert str(weights) in str(err.value) and "pretrained_backbone=false" in str(err.value)
+        weights.parent.mkdir()
+        weights.write_bytes(b"weights")
+        sweep.check_pretrained_backbone(plan.settings)  # there: no complaint
+        random_stem = _plan(tmp_path, preset="paper-m", only=["query_count"], set={"pretrained_backbone": False})
+        assert not any(r.config.pretrained_backbone for r in random_stem.runs)  # asked for explicitly
+        assert _plan(tmp_path, preset="small", only=["query_count"]).runs[0].config.backbone == "cnn"
+    finally:
+        ablations.use(experiment_file.load())
+
+
+def test_only_the_trainings_of_a_gpu_preset_go_to_the_gpu_partition():
+    from lego.commands import workflow
+
+    def command(preset: str) -> list[str]:
+        s = Settings(preset=preset, data="data/ShapeNet")
+        return workflow.snakemake_command(s, executor="slurm", slurm_partition="cpu", slurm_gpu_partition="gpu",
+                                          config=["--configfile", "F"])
+
+    paper = command("paper-m")
+    assert paper[paper.index("--default-resources") + 1] == "slurm_partition=cpu"  # reports, tables, baselines
+    assert paper[paper.index("--set-resources") + 1] == "model:slurm_partition=gpu"
+    assert "--set-resources" not in command("small")  # a CPU preset's trainings need no GPU

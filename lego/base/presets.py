@@ -113,13 +113,10 @@ def _coerce(key: str, value: Any, expected: str) -> Any:
     return value
 
 
-def apply_overrides(cfg: LegoConfig, items: Iterable[str] | dict[str, Any]) -> LegoConfig:
-    """Return a copy of `cfg` with `key=value` overrides applied and validated.
-
-    Keys are field names; a value is parsed by its field's type (bool: true/false; int; float,
-    which also takes an int; str: the text as given). Anything else is a one-line UsageError
-    naming the key or value; a value the model cannot use is a ConfigError naming the field.
-    """
+def parse_overrides(items: Iterable[str] | dict[str, Any]) -> dict[str, Any]:
+    """`key=value` overrides (or a mapping) as {field: value}, each value typed by its field (bool: true/false; int;
+    float, which also takes an int; str: the text as given). Anything else is a one-line UsageError naming the key
+    or value."""
     types = {f.name: f.type for f in fields(LegoConfig)}
     if isinstance(items, dict):
         pairs = list(items.items())
@@ -135,7 +132,13 @@ def apply_overrides(cfg: LegoConfig, items: Iterable[str] | dict[str, Any]) -> L
         if key not in types:
             raise UsageError(f"--set {key}: unknown config field (see `python -m lego info --preset tiny`)")
         changes[key] = _coerce(key, value, types[key])
-    return dataclasses.replace(cfg, **changes).validate()
+    return changes
+
+
+def apply_overrides(cfg: LegoConfig, items: Iterable[str] | dict[str, Any]) -> LegoConfig:
+    """Return a copy of `cfg` with `key=value` overrides applied (`parse_overrides`) and validated: a value the
+    model cannot use is a ConfigError naming the field."""
+    return dataclasses.replace(cfg, **parse_overrides(items)).validate()
 
 
 def resolve(preset: str, overrides: Iterable[str] | dict[str, Any] = ()) -> LegoConfig:

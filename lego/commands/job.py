@@ -20,6 +20,7 @@ from typing import Any
 
 from lego.base import processes
 from lego.base.paths import cli_path, project_path
+from lego.base.presets import parse_overrides
 from lego.experiments import experiment_file
 from lego.experiments import tasks as jobs
 from lego.experiments.plan import CONFIRMATION_AUTO, PATH_SETTINGS, Plan, Settings
@@ -33,10 +34,16 @@ def _option(name: str) -> str:
 
 
 def _kind(prop: dict[str, Any]) -> str:
-    """A setting's JSON type as an option reads it: "array" (a comma-separated list), "integer" or "string"."""
+    """A setting's JSON type as an option reads it: "array" (a comma-separated list), "integer", "object"
+    (`--set key=value`, repeated) or "string"."""
     kinds = prop.get("type")
     kinds = kinds if isinstance(kinds, list) else [kinds]
-    return next((k for k in ("array", "integer") if k in kinds), "string")
+    return next((k for k in ("array", "integer", "object") if k in kinds), "string")
+
+
+def parsed_set(items: list[str]) -> dict[str, Any]:
+    """`--set key=value` items as {field: value}, each typed by its config field (one line for a bad one)."""
+    return parse_overrides(items)
 
 
 def add_plan_args(p: argparse.ArgumentParser) -> None:
@@ -46,6 +53,10 @@ def add_plan_args(p: argparse.ArgumentParser) -> None:
                    help=f"the experiment file (default {experiment_file.CONFIG_FILE}, or ${experiment_file.ENV_VAR})")
     for name, prop in experiment_file.setting_properties().items():
         kind = _kind(prop)
+        if kind == "object":  # `set`: --set key=value, repeated
+            p.add_argument(_option(name), dest=name, action="append", default=None, metavar="KEY=VALUE",
+                           help=f"{prop.get('description', '')} (over the experiment file's)")
+            continue
         metavar = "N" if kind == "integer" else ("A,B,..." if kind == "array" else name.upper())
         p.add_argument(_option(name), dest=name, default=None, type=_TYPES.get(kind, str), metavar=metavar,
                        help=f"{prop.get('description', '')} (default: the experiment file's)")
@@ -60,6 +71,8 @@ def settings_from_args(args: argparse.Namespace):
             continue
         if _kind(prop) == "array":
             value = [s.strip() for s in str(value).split(",") if s.strip()]
+        if _kind(prop) == "object":  # --set key=value ...: typed by the config field, over the file's `set:`
+            value = parsed_set(value)
         if name in PATH_SETTINGS and value not in (CONFIRMATION_AUTO, ""):
             value = cli_path(value)  # relative to the working directory
         overrides[name] = value
@@ -67,6 +80,9 @@ def settings_from_args(args: argparse.Namespace):
         overrides["data"] = default_data_dir(overrides["preset"])  # --preset tiny: data/synthetic-tiny
     if getattr(args, "experiment", None):
         args.experiment = cli_path(args.experiment)
+    if "set" in overrides:
+        config = experiment_file.load(args.experiment)
+        overrides["set"] = {**(config.get("set") or {}), **overrides["set"]}
     config = experiment_file.load(args.experiment, **overrides)
     return Settings.from_config(config)
 

@@ -1,7 +1,7 @@
 """`python -m lego sweep` (the main job on its engine), `collect` (tables), `tutorials` (executed copies).
 
     python -m lego sweep [--experiment FILE] [--preset small] [--only query_count,train_views] [--seeds N]
-                         [--cores K] [--executor local|slurm] [--slurm-partition P] [--slurm-account A]
+                         [--cores K] [--executor local|slurm] [--slurm-partition P] [--slurm-gpu-partition G] [--slurm-account A]
                          [--slurm-node-grace SECONDS] [--tutorials DIR] [--data DIR] [--results DIR]
                          [--dry-run] [-- SNAKEMAKE-ARGS...]
 
@@ -38,7 +38,12 @@ def register(sub) -> None:
     p.add_argument("--executor", default="local", choices=workflow.EXECUTORS,
                    help="local (this machine) or slurm (sbatch, profile workflow/profiles/slurm)")
     p.add_argument("--slurm-partition", default=None, metavar="NAME",
-                   help="slurm executor: the partition of every job (default $LEGO_SLURM_PARTITION, else SLURM's)")
+                   help="slurm executor: the partition of every job that uses no GPU, and of the trainings too unless "
+                        "--slurm-gpu-partition says otherwise (default $LEGO_SLURM_PARTITION, else SLURM's)")
+    p.add_argument("--slurm-gpu-partition", default=None, metavar="NAME",
+                   help="slurm executor: the partition of the trainings of a GPU preset (paper-m, paper-s); the "
+                        "reports, tables, baselines and scorings stay on --slurm-partition "
+                        "(default $LEGO_SLURM_GPU_PARTITION, else --slurm-partition)")
     p.add_argument("--slurm-account", default=None, metavar="NAME",
                    help="slurm executor: the account of every job (default $LEGO_SLURM_ACCOUNT)")
     p.add_argument("--slurm-node-grace", type=float, default=workflow.NODE_GRACE_S, metavar="SECONDS",
@@ -115,6 +120,7 @@ def run_sweep(args) -> int:
     if project_path(settings.data).exists() or not synthetic_size(settings.data):
         data_fingerprint(settings.data)  # a one-line DataError unless it is a dataset (a synthetic one is made)
     check_confirmation(settings)  # the same for a confirmation set of the user's
+    check_pretrained_backbone(settings)
     if args.dry_run:
         if project_path(settings.data).exists():
             print("\n".join(workflow.status_lines(Plan.build(settings))))
@@ -122,11 +128,32 @@ def run_sweep(args) -> int:
             print("\n".join(workflow.committed_lines(settings)))
     code = workflow.run(settings, cores=args.cores, executor=args.executor, dry_run=args.dry_run, since=args.since,
                         extra=args.snakemake_args, slurm_partition=args.slurm_partition,
+                        slurm_gpu_partition=args.slurm_gpu_partition,
                         slurm_account=args.slurm_account, slurm_node_grace=args.slurm_node_grace)
     hint = pooling_hint(settings)
     if code == 0 and not args.dry_run and hint:
         print(hint)
     return code
+
+
+def check_pretrained_backbone(settings) -> None:
+    """A paper-preset sweep trains on the ImageNet VGG16 (`lego.experiments.plan.paper_defaults`); where its weights
+    are not in the torch hub cache it is refused before anything runs, in one line saying where to put them (a sweep
+    downloads nothing)."""
+    from lego.base.errors import DataError
+    from lego.experiments.ablations import SWEEP_SET
+    from lego.experiments.plan import paper_defaults, variant_preset
+
+    presets = {variant_preset(settings.preset, v) for v in ("m", "s")}
+    if not any({**paper_defaults(p), **SWEEP_SET}.get("pretrained_backbone") for p in presets):
+        return
+    from lego.model.backbone import vgg16_weights_location  # torch: only for a paper preset
+
+    url, path = vgg16_weights_location()
+    if not path.is_file():
+        raise DataError(f"preset {settings.preset}: the paper's ImageNet VGG16 weights are not at {path} (the torch "
+                        f"hub cache; TORCH_HOME moves it); expected that file, from {url}, or `--set "
+                        "pretrained_backbone=false` for a random frozen VGG16")
 
 
 def pooling_hint(settings) -> str | None:

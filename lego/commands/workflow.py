@@ -40,6 +40,7 @@ from lego.experiments.plan import Settings, synthetic_size
 SNAKEFILE = Path("workflow") / "Snakefile"
 PROFILES = Path("workflow") / "profiles"
 EXECUTORS = ("local", "slurm")
+ENGINE_JOBS_GRACE_S = 10.0  # a job of a killed engine still there this long after its SIGTERM gets SIGKILL
 ENGINE_STOP_GRACE_S = 20.0  # a SLURM sweep's engine that has not ended this long after a stop is ended (SIGTERM)
 NODE_GRACE_S = 60.0  # how long a node may hold a SLURM sweep's jobs up before the sweep says so
 ENGINE_RERUNS = 2  # Snakemake invocations more when one ends with status 0 and the final outputs missing
@@ -56,7 +57,7 @@ def config_args(s: Settings) -> list[str]:
 def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
                       dry_run: bool = False, extra: Sequence[str] = (), slurm_partition: str | None = None,
                       slurm_account: str | None = None, slurm_job_prefix: Sequence[str] = (),
-                      config: Sequence[str] | None = None) -> list[str]:
+                      config: Sequence[str] | None = None, slurm_gpu_partition: str | None = None) -> list[str]:
     """The Snakemake command line of a sweep with these settings (slurm_job_prefix: the options that name its SLURM
     jobs, `slurm_front.job_name_prefix`; config: instead of `config_args`, which writes the experiment file)."""
     if executor not in EXECUTORS:
@@ -75,6 +76,9 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
         defaults = ([f"slurm_partition={partition}"] if partition else []) + ([f"slurm_account={account}"] if account else [])
         if defaults:
             cmd += ["--default-resources", *defaults]
+        gpu_partition = slurm_gpu_partition or os.environ.get("LEGO_SLURM_GPU_PARTITION")
+        if gpu_partition and trains_on_gpu(s):  # only the trainings use a GPU: reports, tables, baselines do not
+            cmd += ["--set-resources", f"model:slurm_partition={gpu_partition}"]
         cmd += list(slurm_job_prefix)
     # flags last: an option of several values (--config, --resources, ...) ends at the next option, so the
     # targets in `extra` are never taken for its values
@@ -87,6 +91,14 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
     return cmd + list(extra)
 
 
+def trains_on_gpu(s: Settings) -> bool:
+    """Whether the sweep's preset trains on a GPU (its model jobs ask for one: `plan.training_resources`)."""
+    from lego.base.presets import get_preset
+    from lego.experiments.plan import training_resources
+
+    return bool(training_resources(get_preset(s.preset))["gpu"])
+
+
 def _forced_targets(s: Settings) -> list[str]:
     from lego.experiments.graph import Graph
 
@@ -96,7 +108,7 @@ def _forced_targets(s: Settings) -> list[str]:
 def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_run: bool = False,
         since: float | None = None, extra: Sequence[str] = (), env: dict[str, str] | None = None,
         slurm_partition: str | None = None, slurm_account: str | None = None,
-        slurm_node_grace: float = NODE_GRACE_S) -> int:
+        slurm_node_grace: float = NODE_GRACE_S, slurm_gpu_partition: str | None = None) -> int:
     """Run the sweep's workflow; afterwards (not after a dry run) write results/RUN_RECORD.{json,md}.
     -> Snakemake's exit status."""
     informational = dry_run or bool(INFORMATIONAL.intersection(extra))
@@ -104,7 +116,7 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
         check_folders(s)  # before any work: one line naming a folder the sweep could not write
     prefix, prefix_args = job_name_prefix(extra) if executor == "slurm" else ("", [])
     options = dict(cores=cores, executor=executor, dry_run=dry_run, extra=extra, slurm_partition=slurm_partition,
-                   slurm_account=slurm_account, slurm_job_prefix=prefix_args)
+                   slurm_account=slurm_account, slurm_job_prefix=prefix_args, slurm_gpu_partition=slurm_gpu_partition)
     # after `python -m snakemake`: one line for an option it refuses, before anything is written
     snakemake_args.check(snakemake_command(s, **options, config=["--configfile", "FILE"])[3:], extra)
     cmd = snakemake_command(s, **options)
@@ -214,6 +226,8 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None,
         if front is not None:
             front.start()
         rc = _wait_engine(proc, stopped_at if front is not None else None)
+        if rc < 0 and not received:  # killed from outside (kill -9, the OOM killer): its jobs are orphans now
+            rc = _engine_killed(proc.pid, -rc)
     finally:
         if front is not None:
             front.stop()
@@ -221,6 +235,41 @@ def _run_engine(cmd: list[str], env: dict[str, str] | None,
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return rc, (received[0] if received else None), cancelled
+
+
+def _engine_killed(pgid: int, signum: int, grace: float = ENGINE_JOBS_GRACE_S) -> int:
+    """Snakemake (the leader of process group `pgid`) was killed by `signum`, which it could not pass on: end what is
+    left of its group, its local jobs, at once (SIGTERM: a training stops after its batch, a report ends its
+    notebook's kernel; SIGKILL to whatever is still there `grace` s later), and say so in one line.
+    -> 128 + signum, the status of the sweep."""
+    for sig, wait in ((signal.SIGTERM, grace), (signal.SIGKILL, 2.0)):
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(pgid, sig)
+        end = time.monotonic() + wait
+        while _group_alive(pgid) and time.monotonic() < end:
+            time.sleep(0.1)
+        if not _group_alive(pgid):
+            break
+    try:
+        name = f" ({signal.Signals(signum).name})"
+    except ValueError:
+        name = ""
+    print(f"python -m lego sweep: Snakemake (pid {pgid}) was killed by signal {signum}{name} from outside this "
+          "sweep (another process, or the kernel's out-of-memory killer); the jobs it was running were ended and "
+          "are not done; the same command resumes", file=sys.stderr, flush=True)
+    return 128 + signum
+
+
+def _group_alive(pgid: int) -> bool:
+    """Whether a process of group `pgid` is still there (zombies, which the init process may never reap, do not
+    count)."""
+    import psutil
+
+    for p in psutil.process_iter(["status"]):
+        with contextlib.suppress(psutil.Error, OSError):
+            if p.info["status"] != psutil.STATUS_ZOMBIE and os.getpgid(p.pid) == pgid:
+                return True
+    return False
 
 
 def _wait_engine(proc: subprocess.Popen, stopped_at: list[float] | None) -> int:

@@ -61,6 +61,18 @@ def model_key(cfg, data_dir: str | os.PathLike) -> str:
     return f"{cfg.variant}-{cfg.scheme}-q{cfg.n_queries}-{tv}{'-shared' if cfg.share_layers else ''}-seed{cfg.seed}-{digest}"
 
 
+WEIGHTS_CHECKSUM = "model_sha256"  # a model cache's cache.json: the SHA-256 of its model.pt as its training wrote it
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes (hex), read in 4 MiB pieces."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 22):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def eval_identity() -> dict[str, int]:
     """What an evaluation's cached results depend on beyond the model and the request: EVAL_VERSION."""
     return {"eval_version": EVAL_VERSION}

@@ -128,13 +128,20 @@ def from_config(config: dict[str, Any]) -> dict[str, Ablation]:
     return {name: from_entry(name, entry) for name, entry in config["ablations"].items()}
 
 
-ABLATIONS: dict[str, Ablation] = from_config(experiment_file.load())
+_CONFIG = experiment_file.load()
+ABLATIONS: dict[str, Ablation] = from_config(_CONFIG)
+
+
+SWEEP_SET: dict[str, Any] = dict(_CONFIG.get(experiment_file.SET_KEY) or {})  # the sweep-wide `set:`
 
 
 def use(config: dict[str, Any]) -> None:
-    """Make `config`'s ablations the ones every reader sees (a job started with `--experiment FILE`)."""
+    """Make `config`'s ablations (and its sweep-wide `set:`) the ones every reader sees (a job started with
+    `--experiment FILE`)."""
     ABLATIONS.clear()
     ABLATIONS.update(from_config(config))
+    SWEEP_SET.clear()
+    SWEEP_SET.update(config.get(experiment_file.SET_KEY) or {})
 
 
 def get_ablation(name: str) -> Ablation:

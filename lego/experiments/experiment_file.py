@@ -30,7 +30,7 @@ import jsonschema  # noqa: E402
 import yaml  # noqa: E402
 
 from lego.base import atomic
-from lego.base.config import LegoConfig
+from lego.base.config import ABLATION_BASE, LegoConfig
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
 from lego.compute.fingerprint import canonical_json
@@ -109,7 +109,26 @@ def validate(config: dict[str, Any], source: str = str(CONFIG_FILE), options: fr
         raise UsageError(f"{source}: {where}: {message}")
     for name, entry in config.get(ABLATIONS_KEY, {}).items():
         check_entry(name, entry, source)
+    check_set(config.get(SET_KEY) or {}, f"--{SET_KEY} " if SET_KEY in options else f"{source}: {SET_KEY}.")
     return config
+
+
+SET_KEY = "set"  # the sweep-wide config overrides
+VARIED = tuple(ABLATION_BASE)  # every arm sets these: a sweep-wide `set` of one would be overridden, silently
+
+
+def check_set(overrides: dict[str, Any], where: str) -> None:
+    """The sweep-wide overrides name config fields the ablations leave alone (one line otherwise)."""
+    known = [f.name for f in dataclasses.fields(LegoConfig)]
+    for key in overrides:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            raise UsageError(f"{where}{key}: not a config field (lego.base.config.LegoConfig)"
+                             + (f"; did you mean {close[0]!r}?" if close else ""))
+        if key in VARIED:
+            raise UsageError(f"{where}{key}: every ablation arm sets it (the shared setup, "
+                             "lego.base.config.ABLATION_BASE); expected a field the ablations leave alone, or an "
+                             "entry's `overrides`")
 
 
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")  # an ablation's name: its results folder, its table's file name

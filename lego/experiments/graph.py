@@ -50,7 +50,12 @@ class Graph:
     """The plan of one workflow invocation, built once the dataset exists (before that its keys cannot be known)."""
 
     def __init__(self, config: dict[str, Any], *, checkpoints=None, workflow=None):
-        self.settings = Settings.from_config(experiment_file.validate(config, "the workflow's config"))
+        config = experiment_file.validate(config, "the workflow's config")
+        own = next((f for f in reversed(list(getattr(workflow, "overwrite_configfiles", None) or []))
+                    if experiment_file.users_file(f) is not None), None)  # `snakemake --configfile mine.yaml`
+        if own is not None and not config["results"]:  # a user's experiment never writes into the committed results/
+            config["results"] = experiment_file.own_results(own, config["preset"], config["data"])
+        self.settings = Settings.from_config(config)
         self.config = self.settings.to_config()
         self.checkpoints = checkpoints
         self.workflow = workflow  # Snakemake's; None outside Snakemake (tests, `lego sweep --dry-run`)
@@ -132,18 +137,22 @@ class Graph:
     def check_outputs(self) -> list[tuple[Path, str]]:
         """Move aside every output of the plan that is present but not complete (a real run, main process only);
         a dry run lists them (and `lego sweep --dry-run` hands them to Snakemake as --forcerun, `forced_targets`,
-        so that its plan is the real run's). -> [(path, why)]."""
+        so that its plan is the real one). A job's own process checks nothing. -> [(path, why)]."""
         if self._checked or self._plan is None:
             return []
         self._checked = True
+        if self.workflow is not None and not self.workflow.is_main_process:
+            return []
         found = self.incomplete()
+        later = self._not_needed_now()
         for path, why in found:
+            remade = ("it is made again when a run needs it (none does now)" if str(outputs.output_of(path)) in later
+                      else "it is made again")
             if self.executes():
                 where = outputs.move_aside(path)
-                print(f"lego: {path} is not complete ({why}): moved to {where}; it is made again", file=sys.stderr)
+                print(f"lego: {path} is not complete ({why}): moved to {where}; {remade}", file=sys.stderr)
             else:
-                print(f"lego: {path} is not complete ({why}): a run moves it aside and makes it again",
-                      file=sys.stderr)
+                print(f"lego: {path} is not complete ({why}): a run moves it aside; {remade}", file=sys.stderr)
         return found
 
     def forced_targets(self) -> list[str]:
@@ -154,22 +163,26 @@ class Graph:
         if not self.data_exists():
             return []
         self._checked = True  # listed by Snakemake's own parse of the dry run, not twice
-        p = self.plan()
         named = {project_path(o): o for o in self.rule_outputs()}
-        forced = [named[f] for path, _ in self.incomplete() if (f := outputs.output_of(path)) in named]
-        remade = set(forced)
-        needed = {r.model_key for r in p.runs
-                  if self.run_path(r) in remade or not project_path(self.run_path(r)).is_file()
-                  or (self.confirmation_data and (self.confirm_path(r) in remade
-                                                  or not project_path(self.confirm_path(r)).is_file()))}
-        stems = {p.models[k].stem_key for k in needed if not project_path(self.model_path(k)).is_file()
-                 or self.model_path(k) in remade}
-        keep = {self.model_path(k) for k in needed} | {self.stem_path(k) for k in stems if k}
-        return [f for f in forced if f not in self._upstream() or f in keep]
+        later = self._not_needed_now()
+        return [named[f] for path, _ in self.incomplete()
+                if (f := outputs.output_of(path)) in named and str(project_path(named[f])) not in later]
 
-    def _upstream(self) -> set[str]:
+    def _not_needed_now(self) -> set[str]:
+        """The models' and stems' outputs (absolute) that no run made by this invocation needs: one of them that is
+        moved aside is made again only when a run needs it."""
         p = self.plan()
-        return {self.model_path(k) for k in p.models} | {self.stem_path(k) for k in p.stems}
+        remade = {outputs.output_of(path) for path, _ in self.incomplete()}
+
+        def missing(path: str) -> bool:
+            return project_path(path) in remade or not project_path(path).is_file()
+
+        needed = {r.model_key for r in p.runs if missing(self.run_path(r))
+                  or (self.confirmation_data and missing(self.confirm_path(r)))}
+        stems = {p.models[k].stem_key for k in needed if missing(self.model_path(k))}
+        upstream = {self.model_path(k) for k in p.models if k not in needed}
+        upstream |= {self.stem_path(k) for k in p.stems if k not in stems}
+        return {str(project_path(u)) for u in upstream}
 
     def rule_outputs(self) -> list[str]:
         """Every output of the plan, as the rules name it."""

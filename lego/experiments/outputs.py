@@ -15,18 +15,21 @@ remakes it. A dry run moves nothing and lists them instead.
 
 from __future__ import annotations
 
+import csv
+import gzip
 import hashlib
 import json
 import os
 import shutil
 import time
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any, Iterable
 
 from lego.base import atomic
 from lego.base.atomic import read_json
-from lego.compute.fingerprint import describe_key_mismatch
+from lego.compute.fingerprint import WEIGHTS_CHECKSUM, describe_key_mismatch, file_sha256
 
 REPLACED = ".replaced"  # where an output that is not complete goes
 CONFIRMATION_FOLDER = "confirmation"  # a run folder's subfolder: its model scored on the confirmation test set
@@ -47,6 +50,68 @@ def file_digest(paths: Iterable[str | os.PathLike]) -> str:
     return h.hexdigest()[:16]
 
 
+PNG_END = b"IEND\xaeB`\x82"  # a PNG's last chunk: a file cut short lacks it
+
+
+def file_problem(path: Path) -> str | None:
+    """Why the file at `path` is not a complete one of its kind (by its name's ending), or None: JSON and notebooks
+    parse, a .csv.gz decompresses to the end and has a header, a .csv has one, a PNG ends with its IEND chunk, an HTML
+    page with </html>, a Markdown or LaTeX file is not empty."""
+    name = path.name
+    try:
+        if not path.is_file():
+            return f"{name} is missing"
+        if name.endswith((".json", ".ipynb")):
+            data = read_json(path)
+            if data is None or (name.endswith(".ipynb") and not isinstance(data.get("cells"), list)):
+                return f"{name} is not readable JSON (truncated?)"
+        elif name.endswith(".csv.gz"):
+            with gzip.open(path, "rt", newline="") as f:
+                header = f.readline()
+                while f.read(1 << 20):  # to the end: a cut stream raises EOFError there
+                    pass
+            if "," not in header:
+                return f"{name} has no CSV header"
+        elif name.endswith(".csv"):
+            with path.open(newline="") as f:
+                rows = list(csv.reader(f))
+            if not rows or len(rows[0]) < 2 or any(len(r) != len(rows[0]) for r in rows):
+                return f"{name} is not a whole CSV table (a row of another width: truncated?)"
+        elif name.endswith(".png"):
+            data = path.read_bytes()
+            if not data.startswith(b"\x89PNG\r\n\x1a\n") or not data.endswith(PNG_END):
+                return f"{name} is not a whole PNG image (truncated?)"
+        elif name.endswith(".html"):
+            with path.open("rb") as f:
+                f.seek(max(0, path.stat().st_size - 4096))
+                if b"</html>" not in f.read().lower():
+                    return f"{name} is not a whole HTML page (truncated?)"
+        elif path.stat().st_size == 0:
+            return f"{name} is empty"
+        if name.endswith((".csv", ".md", ".tex")) and not path.read_bytes().endswith(b"\n"):
+            return f"{name} does not end its last line (truncated?)"  # every one the collector writes does
+    except (OSError, EOFError, ValueError, zlib.error, UnicodeDecodeError) as err:
+        return f"{name} is not readable ({err.__class__.__name__}: truncated?)"
+    return None
+
+
+RUN_FILES = ("status.json", "config.json", "notebook.ipynb", PER_OBJECT_FILE)  # what a finished report leaves beside
+# its metrics.json (lego.experiments.tasks.report, lego.experiments.measure); its figures and 3D scenes are checked
+# where present
+
+
+def run_folder_problem(run_dir: Path) -> str | None:
+    """Why a report's run folder is not whole: a file it must hold missing or damaged, or a figure or scene cut short."""
+    for name in RUN_FILES:
+        if why := file_problem(run_dir / name):
+            return why + (" (its report was stopped before it ended)" if name == "status.json" and "missing" in why
+                          else "")
+    for extra in [*sorted(run_dir.glob("figures/*.png")), *sorted(run_dir.glob("*.html"))]:
+        if why := file_problem(extra):
+            return why
+    return None
+
+
 def report_problem(run, notebook_digest: str) -> str | None:
     """Why the run's metrics.json is not a complete output of this plan (None: it is)."""
     m = read_json(run.metrics_path)
@@ -58,6 +123,8 @@ def report_problem(run, notebook_digest: str) -> str | None:
         return "made with other parameters"
     if (m.get("model") or {}).get("key") != run.model_key:
         return describe_key_mismatch(m) or f"made by model {(m.get('model') or {}).get('key')}, this plan trains {run.model_key}"
+    if why := run_folder_problem(run.run_dir):
+        return why
     status = read_json(run.run_dir / "status.json") or {}
     if status.get("notebook_digest") != notebook_digest:
         return "made by another version of its notebook"
@@ -77,9 +144,7 @@ def confirmation_problem(run, fingerprint: str) -> str | None:
         return f"scores model {done.get('model_key')}, this plan trains {run.model_key}"
     if fingerprint and done.get("data_fingerprint") != fingerprint:
         return f"scored on another confirmation set (fingerprint {done.get('data_fingerprint')}, now {fingerprint})"
-    if not (folder / PER_OBJECT_FILE).is_file():
-        return f"{PER_OBJECT_FILE} is missing"
-    return None
+    return file_problem(folder / PER_OBJECT_FILE)
 
 
 def model_problem(folder: Path, key: str) -> str | None:
@@ -93,7 +158,11 @@ def model_problem(folder: Path, key: str) -> str | None:
             z.namelist()
     except (OSError, zipfile.BadZipFile) as err:
         return f"model.pt is not a readable checkpoint ({err})"
+    recorded = record.get(WEIGHTS_CHECKSUM)
+    if recorded is not None and file_sha256(folder / "model.pt") != recorded:  # (older caches recorded none)
+        return f"model.pt does not match the checksum cache.json recorded ({str(recorded)[:12]}...): damaged"
     return None
+
 
 
 def stem_problem(folder: Path, key: str) -> str | None:
@@ -113,6 +182,27 @@ def tutorial_problem(notebook: Path, digest: str) -> str | None:
     html = notebook.with_suffix(".html")
     if not html.is_file() or html.stat().st_size == 0:
         return "its .html export is missing"
+    if why := file_problem(html):
+        return f"its .html export: {why}"
+    return None
+
+
+def tables_problem(results: Path, ablations: list[str], written: dict[str, str] | None = None) -> str | None:
+    """Why the tables of a results folder are not whole: tables.md empty or cut short, a table file (.md, .csv, .tex)
+    or figure of an ablation in the plan missing or damaged. (A file a user edited by hand is `collect`'s to keep.)"""
+    if why := file_problem(results / "tables.md"):
+        return why
+    if not (results / "tables.md").read_text(errors="replace").startswith("# Tables"):
+        return "tables.md is not the collector's (no '# Tables' heading)"
+    for name in ablations:
+        for ext in ("md", "csv", "tex"):
+            if why := file_problem(results / f"{name}.{ext}"):
+                return why
+        if why := file_problem(results / "figures" / f"{name}.png"):
+            return f"figures/{why}"
+    for png in sorted((results / "figures").glob("*.png")):
+        if why := file_problem(png):
+            return f"figures/{why}"
     return None
 
 
@@ -163,9 +253,14 @@ def incomplete_outputs(plan, notebook_digests: dict[str, str], tutorial_digests:
                     runs_missing = True
             else:
                 runs_missing = True
+    if baselines.exists() and (why := file_problem(baselines)):
+        found.append((baselines, why))
+        runs_missing = True
     tables = plan.tables_path()
     if tables.exists() and runs_missing:
         found.append((tables, "a run or the baselines it is made from is missing or made again"))
+    elif tables.exists() and (why := tables_problem(tables.parent, sorted({r.ablation for r in plan.runs}))):
+        found.append((tables, why))
     for m in plan.models.values():
         if m.done_path.exists():
             why = model_problem(m.folder, m.key)

@@ -29,13 +29,13 @@ from lego.base.atomic import read_json
 from lego.base.config import LegoConfig
 from lego.base.errors import DataError, UsageError
 from lego.base.paths import project_path
-from lego.base.presets import PRESETS, resolve
+from lego.base.presets import PRESETS, get_preset, resolve
 from lego.base.views import parse_views
 from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
 from lego.compute.versions import STEM_THREADS, TRAIN_THREADS  # noqa: F401 (the jobs' threads; re-exported)
 from lego.data.synth import CONFIRMATION_SEED, DEVELOPMENT_SEED
 from lego.data.taxonomy import N_RENDERINGS, TAXONOMY_FILE
-from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, get_ablation, notebook_path, parse_names
+from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, SWEEP_SET, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
 from lego.experiments.experiment_file import SWEEP_FOLDER
 
@@ -57,12 +57,18 @@ def variant_preset(preset: str, variant: str) -> str:
 def ablation_config(ablation: str, preset: str, value: Any, *, seed: int = 0, max_steps: int = -1) -> LegoConfig:
     """The LegoConfig of one run: `preset` (its -S sibling for VARIANT="s"), the ablation's overrides,
     the seed, and max_steps when positive (smoke tests)."""
-    overrides = dict(get_ablation(ablation).overrides(value))
-    name = variant_preset(preset, overrides["variant"])
-    overrides["seed"] = int(seed)
+    arm = get_ablation(ablation).overrides(value)
+    name = variant_preset(preset, arm["variant"])
+    overrides = {**paper_defaults(name), **SWEEP_SET, **arm, "seed": int(seed)}
     if max_steps is not None and int(max_steps) > 0:
         overrides["max_steps"] = int(max_steps)
     return resolve(name, overrides)
+
+
+def paper_defaults(preset: str) -> dict[str, Any]:
+    """What a sweep sets on a paper preset: its VGG16 is the ImageNet one, frozen, as in the paper (§3.1; the preset itself
+    leaves it random, so that tests and `info` fetch nothing). `set: {pretrained_backbone: false}` undoes it."""
+    return {"pretrained_backbone": True} if get_preset(preset).backbone == "vgg16" else {}
 
 
 def params_config(ablation: str, params: dict[str, Any]) -> LegoConfig:

@@ -22,7 +22,15 @@ from lego.base import atomic
 from lego.base.atomic import file_lock, read_json
 from lego.base.errors import DataError, UsageError
 from lego.base.paths import project_path
-from lego.compute.fingerprint import baseline_identity, data_fingerprint, eval_identity, model_key, short_hash
+from lego.compute.fingerprint import (
+    WEIGHTS_CHECKSUM,
+    baseline_identity,
+    data_fingerprint,
+    eval_identity,
+    file_sha256,
+    model_key,
+    short_hash,
+)
 from lego.compute.versions import TRAIN_THREADS, TRAINING_VERSION
 
 
@@ -77,7 +85,8 @@ def train_or_load(cfg, data_dir: str | os.PathLike, cache_dir: str | os.PathLike
                       "data_fingerprint": data_fingerprint(data_dir), "training_version": TRAINING_VERSION,
                       "resumed": resume,
                       "train_seconds": round(time.perf_counter() - start, 2),
-                      "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+                      "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                      WEIGHTS_CHECKSUM: file_sha256(folder / "model.pt")}  # a damaged model.pt is not done
             atomic.write_json(folder / "cache.json", record)
     try:
         model, _ = load_model(folder / "model.pt", cfg)

@@ -10,11 +10,15 @@ Every conv block is conv + BatchNorm + ReLU.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import torch
 from einops import rearrange
 from torch import nn
 
 from lego.base.config import LegoConfig
+from lego.base.errors import DataError
 from lego.model.positional import patch_encoding, patch_tokens
 
 
@@ -35,20 +39,19 @@ def init_conv_weights(module: nn.Module) -> None:
         nn.init.zeros_(module.bias)
 
 
+def vgg16_weights_location() -> tuple[str, Path]:
+    """(url, path): where torchvision's ImageNet VGG16 weights come from, and where the torch hub cache keeps them."""
+    import torchvision  # (its import is 0.5 s: only where a VGG16 is asked for)
+
+    url = torchvision.models.VGG16_Weights.IMAGENET1K_V1.url
+    return url, Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(url)
+
+
 def fetch_vgg16_weights():
     """The path of torchvision's ImageNet VGG16 weights in the torch hub cache, downloaded there first if missing.
     DataError (one line) when they cannot be fetched (offline, a proxy, a truncated download), saying where to
     put the file by hand."""
-    import os
-    from pathlib import Path
-
-    import torch
-    import torchvision
-
-    from lego.base.errors import DataError
-
-    url = torchvision.models.VGG16_Weights.IMAGENET1K_V1.url
-    cached = Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(url)
+    url, cached = vgg16_weights_location()
     if cached.is_file():
         return cached
     cached.parent.mkdir(parents=True, exist_ok=True)

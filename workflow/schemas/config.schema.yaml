@@ -57,6 +57,14 @@ properties:
     type: string
     description: also execute the tutorials at their defaults into this folder ("" = none)
     default: ""
+  set:
+    type: object
+    description: >-
+      config fields (lego.base.config.LegoConfig) set on every run of the sweep, over the preset and under each
+      entry's own overrides (not the five the ablations vary); `--set key=value` on the command line. On a paper
+      preset the sweep sets pretrained_backbone true (the paper's ImageNet VGG16); `set: {pretrained_backbone: false}`
+      asks for a random frozen one
+    default: {}
   ablations:
     type: object
     description: one entry per ablation (docs/add-an-ablation.md)
