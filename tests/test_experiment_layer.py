@@ -293,10 +293,9 @@ def test_a_sweep_on_another_draw_names_the_command_that_pools_it():
     assert pooling_hint(Settings(preset="small", data="/data/ShapeNet")) is None
 
 
-@pytest.mark.parametrize("made_after", [1, None], ids=["made-by-the-second-invocation", "never-made"])
-def test_a_status_0_without_the_tables_runs_snakemake_again_then_fails(tmp_path, monkeypatch, capsys, made_after):
-    """Snakemake's status 0 is not taken for done while the sweep's final outputs are missing (see
-    `workflow.unmade_final_outputs`): it runs again, and after ENGINE_RERUNS more invocations the sweep fails."""
+def test_a_status_0_without_the_tables_is_one_line_and_a_failure_not_a_second_run(tmp_path, monkeypatch, capsys):
+    """Snakemake decides what runs, once: its status 0 with the sweep's final outputs missing is said in one line and
+    fails the sweep (it once ran Snakemake again, a second decider of "done")."""
     from lego.commands import workflow
 
     calls = []
@@ -305,20 +304,14 @@ def test_a_status_0_without_the_tables_runs_snakemake_again_then_fails(tmp_path,
         calls.append(cmd)
         return 0, None, ([], "")
 
-    def unmade(settings):
-        return [] if made_after is not None and len(calls) > made_after else [tmp_path / "results" / "tables.md"]
-
     monkeypatch.setattr(workflow, "_run_engine", engine)
-    monkeypatch.setattr(workflow, "unmade_final_outputs", unmade)
+    monkeypatch.setattr(workflow, "unmade_final_outputs", lambda settings: [tmp_path / "results" / "tables.md"])
     s = Settings("tiny", str(tmp_path / "no-data"), results=str(tmp_path / "results"))
     rc = workflow._run_and_record(s, ["snakemake"], None, executor="local", cores=1, since=None,
                                   informational=False)
-    err = capsys.readouterr().err
-    if made_after is not None:
-        assert (rc, len(calls)) == (0, 2) and "running it again" in err
-    else:
-        assert (rc, len(calls)) == (1, workflow.ENGINE_RERUNS + 1)
-        assert err.strip().splitlines()[-1].endswith("expected the sweep's outputs (see its log under .snakemake/log)")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (rc, len(calls)) == (1, 1) and len(err) == 1
+    assert err[0].endswith("expected the sweep's outputs (see its log under .snakemake/log)")
     # targets or options of the user's own (`-- ARGS`): Snakemake's status is taken as it is
     calls.clear()
     assert workflow._run_and_record(s, ["snakemake"], None, executor="local", cores=1, since=None,

@@ -43,7 +43,6 @@ EXECUTORS = ("local", "slurm")
 ENGINE_JOBS_GRACE_S = 10.0  # a job of a killed engine still there this long after its SIGTERM gets SIGKILL
 ENGINE_STOP_GRACE_S = 20.0  # a SLURM sweep's engine that has not ended this long after a stop is ended (SIGTERM)
 NODE_GRACE_S = 60.0  # how long a node may hold a SLURM sweep's jobs up before the sweep says so
-ENGINE_RERUNS = 2  # Snakemake invocations more when one ends with status 0 and the final outputs missing
 INFORMATIONAL = {"-n", "--dry-run", "--dag", "--rulegraph", "--filegraph", "--summary", "--detailed-summary",
                  "--list-changes", "--lc", "--list-rules", "-l"}  # Snakemake options that run nothing
 
@@ -147,20 +146,12 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
     rc, stopped_by, (cancelled, not_cancelled) = _run_engine(cmd, env, front)
     if informational:  # nothing ran: no run record
         return rc
-    for attempt in range(ENGINE_RERUNS + 1):  # Snakemake's status 0 with the sweep's outputs missing: run it again
-        unmade = unmade_final_outputs(s) if rc == 0 and stopped_by is None and whole_sweep else []
-        if not unmade:
-            break
+    unmade = unmade_final_outputs(s) if rc == 0 and stopped_by is None and whole_sweep else []
+    if unmade:  # not a decider of "done" (the workflow's check is: lego.experiments.graph), a guard that says so
         what = f"{unmade[0]}" + (f" and {len(unmade) - 1} more of the sweep's outputs" if len(unmade) > 1 else "")
-        if attempt == ENGINE_RERUNS:
-            print(f"python -m lego sweep: Snakemake ended with status 0 {attempt + 1} times without making {what}; "
-                  "expected the sweep's outputs (see its log under .snakemake/log)", file=sys.stderr)
-            rc = 1
-            break
-        print(f"python -m lego sweep: Snakemake ended with status 0 before making {what} (it reran only the jobs "
-              "a stop had marked incomplete): running it again", file=sys.stderr)
-        rc, stopped_by, (more, not_cancelled) = _run_engine(cmd, env, front)
-        cancelled = cancelled + more
+        print(f"python -m lego sweep: Snakemake ended with status 0 without making {what}; expected the sweep's "
+              "outputs (see its log under .snakemake/log)", file=sys.stderr)
+        rc = 1
     from lego.base.paths import project_path
 
     if project_path(s.data).exists():
@@ -181,12 +172,10 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
 
 
 def unmade_final_outputs(s: Settings) -> list[Path]:
-    """The sweep's final outputs (the tables; the tutorials' copies where it makes them) that are not there.
-
-    Snakemake 9.27 can end with status 0 before making them: when a stop left an output that exists marked
-    incomplete, `--rerun-incomplete` reruns that job alone (every rule's inputs are `ancient`) and stops there, and
-    the next invocation goes on normally (tests/test_workflow.py, the stop that came as a model job wrote its
-    cache). `_run_and_record` runs it again then, up to ENGINE_RERUNS times."""
+    """The sweep's final outputs (the tables; the tutorials' copies where it makes them) that are not there after
+    Snakemake ended with status 0: none, unless Snakemake and the workflow's check of its outputs disagree (a stop
+    that came as a job wrote its output once left Snakemake 9.27 rerunning that job alone; the workflow now clears
+    such a mark where the output is complete, `lego.experiments.graph.Graph.clear_stale_engine_marks`)."""
     from lego.experiments.graph import Graph
 
     return [p for p in map(project_path, Graph(s.to_config()).final_outputs()) if not p.exists()]

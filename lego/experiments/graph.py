@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import shlex
 import sys
+from base64 import urlsafe_b64encode
 from pathlib import Path
 from typing import Any
 
@@ -144,6 +145,8 @@ class Graph:
         if self.workflow is not None and not self.workflow.is_main_process:
             return []
         found = self.incomplete()
+        if self.executes():
+            self.clear_stale_engine_marks({str(outputs.output_of(path)) for path, _ in found})
         later = self._not_needed_now()
         for path, why in found:
             remade = ("it is made again when a run needs it (none does now)" if str(outputs.output_of(path)) in later
@@ -154,6 +157,23 @@ class Graph:
             else:
                 print(f"lego: {path} is not complete ({why}): a run moves it aside; {remade}", file=sys.stderr)
         return found
+
+    def clear_stale_engine_marks(self, remade: set[str]) -> list[str]:
+        """Snakemake's own "incomplete" marks on outputs our check found complete: removed, so that it does not run
+        those jobs again. A stop that comes as a job has just written its output leaves that output marked; Snakemake
+        9.27 then reruns that job alone (`--rerun-incomplete`, every input `ancient`) and ends with status 0 having
+        made nothing downstream. Whether an output is done is decided here, by its content (a model's weights against
+        their checksum, a report's files), once: an output that is not complete is moved aside instead.
+        -> the outputs whose marks were removed."""
+        cleared = []
+        for output in self.rule_outputs():
+            mark = engine_incomplete_mark(output)
+            if mark.is_file() and project_path(output).is_file() and str(project_path(output)) not in remade:
+                mark.unlink(missing_ok=True)
+                cleared.append(output)
+                print(f"lego: {output} is complete (checked by its content); Snakemake's mark of it as incomplete, "
+                      "left by a stop as its job ended, is removed", file=sys.stderr)
+        return cleared
 
     def forced_targets(self) -> list[str]:
         """The rule outputs (as the rules name them) of what a real run would move aside and remake: what a dry run
@@ -296,6 +316,22 @@ class Graph:
             return 0
         run = self.plan().run(f"{ablation}/{setting}-seed{seed}")
         return self.model_resources(run.model_key)["priority"] + 1
+
+
+ENGINE_INCOMPLETE = Path(".snakemake") / "incomplete"  # Snakemake's file persistence: one mark per output
+
+
+def engine_incomplete_mark(output: str) -> Path:
+    """Where Snakemake (9, file persistence) marks `output` (as the rule names it) incomplete: the URL-safe base64 of
+    the name, cut into pieces a file name can hold, all but the last prefixed "@"."""
+    folder = project_root() / ENGINE_INCOMPLETE
+    b64 = urlsafe_b64encode(output.encode()).decode()
+    try:
+        room = os.pathconf(folder if folder.is_dir() else project_root(), "PC_NAME_MAX") or 255
+    except OSError:
+        room = 255
+    pieces = [b64[i:i + room - 1] for i in range(0, len(b64), room - 1)]
+    return folder.joinpath(*["@" + p for p in pieces[:-1]], pieces[-1])
 
 
 INFORMATIONAL = {"--dry-run", "--dryrun", "--summary", "--detailed-summary", "--list-changes", "--lc", "--rulegraph",
