@@ -248,3 +248,12 @@ def test_only_the_trainings_of_a_gpu_preset_go_to_the_gpu_partition():
     assert paper[paper.index("--default-resources") + 1] == "slurm_partition=cpu"  # reports, tables, baselines
     assert paper[paper.index("--set-resources") + 1] == "model:slurm_partition=gpu"
     assert "--set-resources" not in command("small")  # a CPU preset's trainings need no GPU
+
+
+def test_a_users_table_is_written_for_its_own_entry_not_for_the_papers(folder):
+    """A user's table was headed "training views", cited `paper_tables/.csv` and compared with "the paper's choice"."""
+    table = (folder / "r.1" / "enc_depth.md").read_text()
+    assert "| n_enc_layers |" in table and "| training views |" not in table  # the header from the entry
+    assert "paper_tables/.csv" not in table and "this ablation has no paper table" in table
+    assert "against the reference, 1 encoder layers" in table and "the paper's choice" not in table
+    assert "Only 3 test objects" in table  # tiny: one test object per category, and the table says what that means

@@ -63,7 +63,7 @@ class Ablation:
     reference: Any = None  # the value the others are compared with in the discussion (the paper's choice)
     compare_views: tuple[int, ...] = (1, 4)  # view counts at which the discussion compares settings
     views_as_rows: bool = False  # the paper's layout: evaluation views as rows (else as columns)
-    row_header: str = "training views"  # the first column's name when the series are rows
+    row_header: str = "arm"  # the first column's name when the series are rows (default: the entry's field)
     figure: str = "views"  # "views": metrics against evaluation views; "grid": against the value at a few views
     extras: tuple[str, ...] = field(default_factory=tuple)  # lego.experiments.extras by name
     seeds: int | None = None  # its own seed count (seeds 0..seeds-1 of every arm), else the sweep's
@@ -120,7 +120,7 @@ def from_entry(name: str, entry: dict[str, Any]) -> Ablation:
     return Ablation(name=name, title=entry["title"], notebook=Path(entry["notebook"]), param=entry["param"],
                     arms=tuple(arms), paper_table=paper["table"], enabled=entry["enabled"],
                     reference=entry.get("reference"), compare_views=tuple(entry["compare_views"]),
-                    views_as_rows=entry["layout"] == "views_as_rows", row_header=entry["row_header"],
+                    views_as_rows=entry["layout"] == "views_as_rows", row_header=entry.get("row_header") or entry.get("field") or "arm",
                     figure=entry["figure"], extras=tuple(entry["extras"]), seeds=entry.get("seeds"))
 
 

@@ -42,6 +42,7 @@ from lego.experiments.paper import (  # noqa: F401
 from lego.experiments.table_formats import to_csv, to_markdown, to_tex
 from lego.experiments.table_model import Cell, Group, Series, Table, baseline_series, difference_series, mean_std  # noqa: F401 (re-exported)
 
+TOO_FEW_TEST_OBJECTS = 30  # below this many test objects a table says its intervals mean nothing (tiny: 1 a category)
 RUN_FOLDER = "_folder"  # the key under which a scanned metrics.json keeps the folder it was read from
 
 # ------------------------------------------------------------------------------------ our runs
@@ -170,6 +171,11 @@ def build_table(ablation: str, results_dir: Path, paper: list[dict], preset: str
         t.notes.insert(0, f"Preset `{any_run.get('params', {}).get('PRESET')}`, data "
                           f"`{any_run.get('params', {}).get('DATA_DIR')}`, {any_run.get('n_test_objects')} test objects, "
                           f"seeds per setting: {', '.join(map(str, seeds))}, IoU at τ = {any_run.get('threshold')}.")
+        n = any_run.get("n_test_objects")
+        if isinstance(n, int) and n < TOO_FEW_TEST_OBJECTS:
+            t.notes.insert(1, f"Only {n} test objects: the intervals below are those of these few objects (zero width "
+                              "where every seed agrees) and mean nothing beyond them; this is a check that the sweep "
+                              "runs, not a finding.")
     else:
         t.notes.insert(0, "No finished runs yet: every cell of ours is missing.")
     if stale:

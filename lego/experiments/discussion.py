@@ -372,15 +372,18 @@ def markdown(table, family: Family | None = None, evaluation: str | None = None)
     lines = [f"### What this sweep shows: {abl.title.lower()}", ""]
     seeds = sorted({len(g.runs) if evaluation is None else len(per_object_by_seed(table, g, evaluation) or ())
                     for g in table.groups.values() if g.runs})
+    against = "the paper's choice" if abl.paper_table else "the reference"
+    words = ("**reproduced** when the interval excludes zero with the paper's sign, **contradicted** when it "
+             "excludes zero with the other sign (or the paper shows no difference), **undecided** when it "
+             "includes zero." if abl.paper_table else
+             "with no paper table to compare with, **a difference the paper does not report** when the interval "
+             "excludes zero, **undecided** when it includes zero.")
     lines.append(f"Seeds per setting: {', '.join(map(str, seeds)) or 'none finished yet'}. "
-                 "Each difference is against the paper's choice, "
+                 f"Each difference is against {against}, "
                  f"{ABLATIONS[table.ablation].label(abl.reference)}, on the same objects of "
                  f"{EVALUATED_ON.get(evaluation, f'the {evaluation} evaluation')} and the same "
                  "seeds, with its 95% "
-                 "stratified-bootstrap interval (objects resampled within their category, and seeds): "
-                 "**reproduced** when the interval excludes zero with the paper's sign, **contradicted** when it "
-                 "excludes zero with the other sign (or the paper shows no difference), **undecided** when it "
-                 "includes zero.")
+                 "stratified-bootstrap interval (objects resampled within their category, and seeds): " + words)
     if seeds == [1]:
         lines[-1] += " With one seed the intervals cover the test objects only, not seed-to-seed variation."
     lines.append("")

@@ -83,7 +83,9 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 def to_markdown(t, family=None) -> str:
     """The table, its discussion (comparisons adjusted within `family`, `discussion.family_of`) and figures."""
     lines = [f"## {t.title}", "", *t.notes, "",
-             f"Each cell: ours (paper, `lego/experiments/paper_tables/{ABLATIONS[t.ablation].paper_table}.csv`); ± is the standard "
+             ("Each cell: ours (paper, `lego/experiments/paper_tables/"
+              f"{ABLATIONS[t.ablation].paper_table}.csv`); " if ABLATIONS[t.ablation].paper_table else
+              "Each cell: ours (this ablation has no paper table); ") + "± is the standard "
              "deviation over seeds; `missing` = no finished run, `failed` = its run failed (see its status.json). "
              "Baselines use the threshold that scores best on the training split.", ""]
     for metric, label in METRICS:

@@ -123,7 +123,7 @@ $defs:
         minimum: 1
         description: "this ablation's own seed count (seeds 0..N-1 of every arm), whatever the sweep's `seeds`: more seeds where fewer leave its verdicts undecided"
       layout: {enum: [views_as_rows, views_as_columns], default: views_as_columns}
-      row_header: {type: string, default: training views, description: "first column's name (views_as_columns)"}
+      row_header: {type: string, description: "first column's name (views_as_columns; default the entry's field)"}
       figure: {enum: [views, grid], default: views, description: "metrics against views, or against the grid value"}
       extras:
         type: array
