@@ -257,3 +257,60 @@ def test_a_users_table_is_written_for_its_own_entry_not_for_the_papers(folder):
     assert "paper_tables/.csv" not in table and "this ablation has no paper table" in table
     assert "against the reference, 1 encoder layers" in table and "the paper's choice" not in table
     assert "Only 3 test objects" in table  # tiny: one test object per category, and the table says what that means
+
+
+# ------------------------------------------------------------------------------------ grids, per-entry views
+GRID = """
+ablations:
+  scheme_by_queries:
+    title: Scheme by query count
+    notebook: notebooks/ablations/ablation.ipynb
+    param: ARM
+    grid: {scheme: [lego, naive_nar], n_queries: [6, 12]}
+    setting: "{scheme}-q{n_queries}"
+    eval_views: "1,2"
+"""
+
+
+def test_a_grid_is_one_entry_and_a_field_a_scheme_does_not_read_makes_no_second_model(tmp_path):
+    from lego.experiments import ablations
+
+    try:
+        config = _load(tmp_path, GRID, preset="tiny", only=["scheme_by_queries"])
+        abl = ablations.from_entry("scheme_by_queries", config["ablations"]["scheme_by_queries"])
+        assert [a.setting for a in abl.arms] == ["lego-q6", "lego-q12", "naive_nar-q6", "naive_nar-q12"]
+        assert abl.arms[2].label == "scheme=naive_nar, n_queries=6" and abl.row_header == "scheme × n_queries"
+        assert abl.reference == "lego-6"  # the first arm
+        plan = _plan(tmp_path, preset="tiny", only=["scheme_by_queries"],
+                     **{k: v for k, v in config.items() if k == "ablations"})
+        assert {r.params["EVAL_VIEWS"] for r in plan.runs} == {"1,2"}  # its own view counts, not the sweep's nine
+        keys = {r.run_id: r.model_key for r in plan.runs}
+        assert keys["naive_nar-q6-seed0"] == keys["naive_nar-q12-seed0"]  # Naive-nAR reads no query count: one training
+        assert keys["naive_nar-q6-seed0"].startswith("m-naive_nar-tv4-seed0-")  # and its key names none
+        assert keys["lego-q6-seed0"] != keys["lego-q12-seed0"]
+        assert len(plan.models) == 3
+        assert "is not one of the grid's fields" in _error(tmp_path, GRID.replace("{scheme}-q{n_queries}", "{x}"))
+        assert "'n_querie' is not a config field" in _error(tmp_path, GRID.replace("n_queries: [6", "n_querie: [6"))
+    finally:
+        ablations.use(experiment_file.load())
+
+
+def test_a_key_recorded_before_the_prefix_named_only_what_is_read_is_the_same_model():
+    from lego.compute.fingerprint import same_model
+
+    assert same_model("m-naive_nar-q12-tv4-seed0-42bdbe3b45a1", "m-naive_nar-tv4-seed0-42bdbe3b45a1")
+    assert not same_model("m-naive_nar-q12-tv4-seed0-42bdbe3b45a1", "m-naive_nar-tv4-seed0-42bdbe3b45a2")
+    assert not same_model(None, "m-lego-q12-tv4-seed0-x") and not same_model("another", "m-lego-q12-tv4-seed0-x")
+
+
+def test_the_opt_in_decoding_patches_entry_regenerates_end_to_end(folder, tmp_path):
+    """It had no `reference`, and every report failed ("SCHEME=None is not one of its values")."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "lego", "sweep", "--only", "decoding_patches", "--preset", "tiny",
+         "--data", str(folder / "boxes"), "--results", str(tmp_path / "r"), "--models", str(tmp_path / "models"),
+         "--stems", str(tmp_path / "stems"), "--max-steps", "3", "--eval-views", "1", "--cores", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    table = (tmp_path / "r" / "decoding_patches.md").read_text()
+    assert "Naive-nAR (4³ patches)" in table and "| failed" not in table
+    assert "against the paper's choice, Naive (4³ patches)" in table  # the first arm, the reference

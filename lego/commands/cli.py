@@ -12,7 +12,10 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import os
+import signal
 import sys
+import threading
 
 from lego.base.errors import DataError, LegoError
 
@@ -71,9 +74,53 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Stops:
+    """SIGINT and SIGTERM while a command starts (its modules load: a job's imports take a second or more, torch,
+    Lightning, ...) end the process with one line and 128 + the signal, not a KeyboardInterrupt traceback of whichever
+    import it interrupted. Once the command runs, SIGINT is Python's KeyboardInterrupt again (`main` makes it one
+    line), and a SIGTERM that no handler of the command's takes (a training installs its own) ends it with one line
+    naming the command, where it used to end it in silence. A signal this process ignores (a sweep started with `&`)
+    stays ignored. Only in the main thread; the handlers are restored when `main` returns."""
+
+    def __init__(self):
+        self.command: str | None = None
+        self.previous: dict[int, object] = {}
+
+    def __enter__(self) -> "_Stops":
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(signum) is not signal.SIG_IGN:
+                    self.previous[signum] = signal.signal(signum, self.stop)
+        return self
+
+    def started(self, command: str) -> None:
+        self.command = command
+        if signal.SIGINT in self.previous:
+            signal.signal(signal.SIGINT, self.previous.pop(signal.SIGINT))
+
+    def stop(self, signum, frame) -> None:
+        if self.command is None:
+            line = f"python -m lego: stopped by signal {signum} while starting (loading its modules); nothing was done"
+        else:
+            line = (f"python -m lego {self.command}: stopped by signal {signum} ({signal.Signals(signum).name}); what it "
+                    "was doing is not done")
+        os.write(2, (line + "\n").encode())
+        os._exit(128 + signum)
+
+    def __exit__(self, *exc) -> None:
+        for signum, handler in self.previous.items():
+            signal.signal(signum, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    with _Stops() as stops:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        stops.started(args.command)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
     except LegoError as err:

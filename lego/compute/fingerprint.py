@@ -15,7 +15,7 @@ import json
 import os
 from typing import Any
 
-from lego.base.config import ABLATION_BASE, LegoConfig, model_identity
+from lego.base.config import ABLATION_BASE, LegoConfig, model_identity, read_fields
 from lego.base.errors import DataError
 from lego.base.paths import project_path
 from lego.compute.versions import BASELINE_VERSION, EVAL_VERSION, KEY_ERAS, STEM_VERSION, TRAINING_VERSION
@@ -55,10 +55,25 @@ def model_digest(cfg, data_dir: str | os.PathLike, n: int = 12) -> str:
 
 
 def model_key(cfg, data_dir: str | os.PathLike) -> str:
-    """Folder name of a trained model: a readable prefix plus `model_digest`."""
+    """Folder name of a trained model: a readable prefix plus `model_digest`. The prefix names only what the
+    config's code reads (the naive schemes read no query count: `m-naive_nar-tv4-seed0-...`), so one training is one
+    key; the digest alone is its identity (`same_model`)."""
     digest = model_digest(cfg, data_dir)
     tv = "tv1-10" if cfg.train_views == 0 else f"tv{cfg.train_views}"
-    return f"{cfg.variant}-{cfg.scheme}-q{cfg.n_queries}-{tv}{'-shared' if cfg.share_layers else ''}-seed{cfg.seed}-{digest}"
+    queries = f"-q{cfg.n_queries}" if "n_queries" in read_fields(cfg) else ""
+    return f"{cfg.variant}-{cfg.scheme}{queries}-{tv}{'-shared' if cfg.share_layers else ''}-seed{cfg.seed}-{digest}"
+
+
+def key_digest(key: object) -> str | None:
+    """The digest a model key ends with (its identity), or None for something that is no model key."""
+    tail = str(key).rsplit("-", 1)[-1] if key else ""
+    return tail if len(tail) == 12 and all(c in "0123456789abcdef" for c in tail) else None
+
+
+def same_model(a: object, b: object) -> bool:
+    """Whether two model keys name the same training: the same digest (`model_digest`). Their readable prefixes may
+    differ: one recorded before the prefix named only what a config reads (`m-naive_nar-q12-tv4-...` then)."""
+    return a == b or (key_digest(a) is not None and key_digest(a) == key_digest(b))
 
 
 WEIGHTS_CHECKSUM = "model_sha256"  # a model cache's cache.json: the SHA-256 of its model.pt as its training wrote it

@@ -67,6 +67,7 @@ class Ablation:
     figure: str = "views"  # "views": metrics against evaluation views; "grid": against the value at a few views
     extras: tuple[str, ...] = field(default_factory=tuple)  # lego.experiments.extras by name
     seeds: int | None = None  # its own seed count (seeds 0..seeds-1 of every arm), else the sweep's
+    eval_views: str | None = None  # its own evaluation view counts ("1,4"), else the sweep's
 
     def seed_count(self, sweep_seeds: int) -> int:
         """How many seeds each arm runs: the entry's own count when it has one, else the sweep's."""
@@ -102,7 +103,7 @@ class Ablation:
 def from_entry(name: str, entry: dict[str, Any]) -> Ablation:
     """The record of one validated experiment-file entry (defaults filled in by the schema)."""
     paper = {"table": "", "model": "LegoFormer-M", "setting": "", **entry.get("paper", {})}
-    arms_in = entry.get("arms") or [{"value": v} for v in entry["values"]]
+    arms_in = experiment_file.entry_arms(entry)
     arms = []
     for a in arms_in:
         v = a["value"]
@@ -120,8 +121,10 @@ def from_entry(name: str, entry: dict[str, Any]) -> Ablation:
     return Ablation(name=name, title=entry["title"], notebook=Path(entry["notebook"]), param=entry["param"],
                     arms=tuple(arms), paper_table=paper["table"], enabled=entry["enabled"],
                     reference=entry.get("reference"), compare_views=tuple(entry["compare_views"]),
-                    views_as_rows=entry["layout"] == "views_as_rows", row_header=entry.get("row_header") or entry.get("field") or "arm",
-                    figure=entry["figure"], extras=tuple(entry["extras"]), seeds=entry.get("seeds"))
+                    views_as_rows=entry["layout"] == "views_as_rows", row_header=entry.get("row_header") or entry.get("field")
+                    or (" × ".join(entry["grid"]) if "grid" in entry else "arm"),
+                    figure=entry["figure"], extras=tuple(entry["extras"]), seeds=entry.get("seeds"),
+                    eval_views=entry.get("eval_views"))
 
 
 def from_config(config: dict[str, Any]) -> dict[str, Ablation]:

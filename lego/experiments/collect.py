@@ -61,7 +61,7 @@ def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) ->
         if m is not None and m.get("ablation") == ablation and "overall" in m:
             m[RUN_FOLDER] = str(run_dir)  # where its per-object metrics are (its folder, whatever its name)
             key = plan.current_model_key(m) if check_models else None
-            if key is not None and (m.get("model") or {}).get("key") != key:
+            if key is not None and not plan.same_model((m.get("model") or {}).get("key"), key):
                 stale.append(m)
             else:
                 finished.append(m)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import itertools
 import json
 import os
 import re
@@ -34,6 +35,7 @@ from lego.base.config import ABLATION_BASE, LegoConfig
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
 from lego.compute.fingerprint import canonical_json
+from lego.data.taxonomy import N_RENDERINGS
 
 CONFIG_FILE = Path("config") / "config.yaml"
 SCHEMA_FILE = Path("workflow") / "schemas" / "config.schema.yaml"
@@ -101,6 +103,11 @@ def validate(config: dict[str, Any], source: str = str(CONFIG_FILE), options: fr
         path = [str(p) for p in e.absolute_path]
         where = ".".join(path) or "(top level)"
         message = f"{e.instance!r} is not allowed" if e.validator == "not" else e.message
+        if e.validator == "oneOf" and isinstance(e.instance, dict):  # the message would repeat the whole entry
+            keys = [k for sub in e.validator_value for k in sub.get("required", [])]
+            message = f"expected exactly one of {', '.join(f'`{k}`' for k in keys)}"
+        elif len(message) > 300:
+            message = message[:300] + "..."
         described = full["properties"].get(path[0], {}).get("description") if len(path) == 1 else None
         if described and e.validator not in ("required", "additionalProperties"):
             message += f" (expected {described})"
@@ -111,6 +118,33 @@ def validate(config: dict[str, Any], source: str = str(CONFIG_FILE), options: fr
         check_entry(name, entry, source)
     check_set(config.get(SET_KEY) or {}, f"--{SET_KEY} " if SET_KEY in options else f"{source}: {SET_KEY}.")
     return config
+
+
+def entry_arms(entry: dict[str, Any], where: str = ABLATIONS_KEY) -> list[dict[str, Any]]:
+    """An entry's arms as written: `arms:`, one per value of `values:`, or one per combination of `grid:`."""
+    if "grid" in entry:
+        return grid_arms(entry, where)
+    return entry.get("arms") or [{"value": v} for v in entry.get("values", [])]
+
+
+def grid_arms(entry: dict[str, Any], where: str = ABLATIONS_KEY) -> list[dict[str, Any]]:
+    """The arms of a `grid:` entry, one per combination of its fields' values (in the order given, the last field
+    fastest): value "lego-6", label "scheme=lego, n_queries=6", the fields as the arm's overrides, its run-folder
+    slug from `setting` formatted with the fields (default the value)."""
+    fields_ = list(entry["grid"])
+    arms = []
+    for combo in itertools.product(*(entry["grid"][f] for f in fields_)):
+        values = dict(zip(fields_, combo))
+        value = "-".join(str(v).lower() if isinstance(v, bool) else str(v) for v in combo)
+        template = entry.get("setting")
+        try:
+            setting = template.format(value=value, **values) if template and template != "{value}" else value
+        except (KeyError, IndexError, ValueError) as err:
+            raise UsageError(f"{where}.setting: {template!r}: {err} is not one of the grid's fields "
+                             f"({', '.join(fields_)}) or {{value}}") from None
+        arms.append({"value": value, "setting": setting, "label": ", ".join(f"{k}={v}" for k, v in values.items()),
+                     "overrides": values})
+    return arms
 
 
 SET_KEY = "set"  # the sweep-wide config overrides
@@ -152,12 +186,21 @@ def check_entry(name: str, entry: dict[str, Any], source: str) -> None:
 
     if entry.get("field"):
         check_field(entry["field"], "field")
-    arms = entry.get("arms") or [{"value": v} for v in entry.get("values", [])]
+    if "grid" in entry:
+        if entry.get("field"):
+            raise UsageError(f"{where}: `field` and `grid` both given; expected one (a grid names its fields)")
+        for key in entry["grid"]:
+            check_field(key, "grid")
+        # (its arms are made where the entry becomes a record, lego.experiments.ablations: the entry stays as written)
+    arms = entry_arms(entry, where)
     for key in entry.get("overrides", {}):
         check_field(key, "overrides")
     for i, arm in enumerate(arms):
         for key in arm.get("overrides", {}):
             check_field(key, f"arms[{i}].overrides")
+    if entry.get("eval_views") and max(map(int, entry["eval_views"].split(","))) > N_RENDERINGS:
+        raise UsageError(f"{where}.eval_views: {entry['eval_views']}: more views than the {N_RENDERINGS} renderings "
+                         "per object of the 3D-R2N2 layout")
     values = [a["value"] for a in arms]
     seen: list[Any] = []
     for v in values:

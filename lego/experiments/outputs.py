@@ -29,7 +29,7 @@ from typing import Any, Iterable
 
 from lego.base import atomic
 from lego.base.atomic import read_json
-from lego.compute.fingerprint import WEIGHTS_CHECKSUM, describe_key_mismatch, file_sha256
+from lego.compute.fingerprint import WEIGHTS_CHECKSUM, describe_key_mismatch, file_sha256, same_model
 
 REPLACED = ".replaced"  # where an output that is not complete goes
 CONFIRMATION_FOLDER = "confirmation"  # a run folder's subfolder: its model scored on the confirmation test set
@@ -121,7 +121,7 @@ def report_problem(run, notebook_digest: str) -> str | None:
         return "not the metrics of this run"
     if m.get("params_hash") != run.params_hash:
         return "made with other parameters"
-    if (m.get("model") or {}).get("key") != run.model_key:
+    if not same_model((m.get("model") or {}).get("key"), run.model_key):
         return describe_key_mismatch(m) or f"made by model {(m.get('model') or {}).get('key')}, this plan trains {run.model_key}"
     if why := run_folder_problem(run.run_dir):
         return why
@@ -140,7 +140,7 @@ def confirmation_problem(run, fingerprint: str) -> str | None:
     done = read_json(folder / CONFIRMATION_DONE)
     if not isinstance(done, dict):
         return f"{CONFIRMATION_DONE} is not readable JSON (truncated?)"
-    if done.get("model_key") != run.model_key:
+    if not same_model(done.get("model_key"), run.model_key):
         return f"scores model {done.get('model_key')}, this plan trains {run.model_key}"
     if fingerprint and done.get("data_fingerprint") != fingerprint:
         return f"scored on another confirmation set (fingerprint {done.get('data_fingerprint')}, now {fingerprint})"
@@ -151,7 +151,7 @@ def model_problem(folder: Path, key: str) -> str | None:
     record = read_json(folder / "cache.json")
     if record is None:
         return "cache.json is not readable JSON"
-    if record.get("key") != key:
+    if not same_model(record.get("key"), key):
         return f"cache.json names model {record.get('key')}"
     try:
         with zipfile.ZipFile(folder / "model.pt") as z:

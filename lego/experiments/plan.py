@@ -31,7 +31,7 @@ from lego.base.errors import DataError, UsageError
 from lego.base.paths import project_path
 from lego.base.presets import PRESETS, get_preset, resolve
 from lego.base.views import parse_views
-from lego.compute.fingerprint import data_fingerprint, model_key, short_hash, stem_key
+from lego.compute.fingerprint import data_fingerprint, model_key, same_model, short_hash, stem_key
 from lego.compute.versions import STEM_THREADS, TRAIN_THREADS  # noqa: F401 (the jobs' threads; re-exported)
 from lego.data.synth import CONFIRMATION_SEED, DEVELOPMENT_SEED
 from lego.data.taxonomy import N_RENDERINGS, TAXONOMY_FILE
@@ -319,7 +319,7 @@ class Run:
         so) or "pending". A finished run whose preset, data or training code changed since is pending."""
         metrics = read_json(self.metrics_path)
         if (metrics is not None and metrics.get("params_hash") == self.params_hash
-                and ((metrics.get("model") or {}).get("key")) == self.model_key):
+                and same_model((metrics.get("model") or {}).get("key"), self.model_key)):
             return "done"
         status = read_json(self.run_dir / "status.json")
         if status is not None and status.get("status") == "failed" and status.get("params_hash") == self.params_hash:
@@ -367,9 +367,10 @@ class Plan:
         stems: dict[str, LegoConfig] = {}
         for name in parse_names(s.only or None):
             abl = ABLATIONS[name]
+            views = abl.eval_views or s.eval_views  # its own view counts, else the sweep's
             for value in abl.values:
                 for seed in range(abl.seed_count(s.seeds)):
-                    params = {"PRESET": s.preset, "DATA_DIR": s.data, "SEED": seed, "EVAL_VIEWS": s.eval_views,
+                    params = {"PRESET": s.preset, "DATA_DIR": s.data, "SEED": seed, "EVAL_VIEWS": views,
                               "MAX_STEPS": int(s.max_steps), abl.param: value}
                     info = run_identity(name, **params)
                     run_dir = results / name / info["run_id"]
@@ -382,7 +383,10 @@ class Plan:
                         if skey is not None:
                             stems.setdefault(skey, cfg)
                         models[key] = Model(key, cfg, variant_preset(s.preset, cfg.variant),
-                                            project_path(s.models) / key, eval_views_for(cfg, s.eval_views), skey)
+                                            project_path(s.models) / key, eval_views_for(cfg, views), skey)
+                    else:  # shared with a run of other view counts: evaluated at both
+                        union = set(models[key].eval_views) | set(eval_views_for(cfg, views))
+                        models[key].eval_views = sorted(union)
                     models[key].runs.append(runs[-1].name)
         return cls(settings, runs, models, stems)
 

@@ -28,6 +28,7 @@ from lego.base import atomic
 from lego.base.errors import DataError, LegoError, UsageError
 from lego.base.paths import project_path, project_root
 from lego.base.processes import guarded
+from lego.compute.fingerprint import same_model
 from lego.experiments import outputs
 from lego.experiments.graph import tutorial_digest
 from lego.experiments.plan import STEM_THREADS, TRAIN_THREADS, Plan, tutorial_notebooks
@@ -130,7 +131,7 @@ def confirm(plan: Plan, name: str) -> dict[str, Any]:
     run = plan.run(name)
     done = confirmation.evaluate_run(run.run_dir, data, plan.settings.models,
                                      device="cuda" if torch.cuda.is_available() else "cpu")
-    if done.get("model_key") != run.model_key:
+    if not same_model(done.get("model_key"), run.model_key):
         raise DataError(f"{run.metrics_path}: names model {done.get('model_key')}, this plan trains {run.model_key}; "
                         "expected the run's own report (its folder is remade by the next sweep)")
     return done

@@ -37,8 +37,8 @@ def is_tiny() -> bool:
 
 def set_threads() -> str:
     """Apply LEGO_THREADS (torch's intra-op thread count) when it is set, and return a line for a tutorial's setup
-    print: the count in use, where it came from, and the advice (on a machine busy with other work one thread is
-    often faster than torch's default of one per core: the README's "Threads" measures it)."""
+    print: the count in use, where it came from, and the advice (on a machine busy with other work fewer threads than
+    torch's default of one per core can be faster: the README's "Threads" gives the measurements)."""
     import torch
 
     from lego.base.errors import UsageError
@@ -51,7 +51,8 @@ def set_threads() -> str:
     n = torch.get_num_threads()
     source = "LEGO_THREADS" if wanted else "OMP_NUM_THREADS" if os.environ.get("OMP_NUM_THREADS") else "torch's default"
     return (f"{n} torch thread{'s' if n != 1 else ''} ({source}"
-            + ("" if wanted else "; on a busy machine LEGO_THREADS=1 is often faster, README 'Threads'") + ")")
+            + ("; on a machine busy with other work try LEGO_THREADS=1, README 'Threads'" if n > 1 and not wanted else "")
+            + ")")
 
 
 def ensure_dataset(preset: str, seed: int = 0) -> Path:
@@ -141,6 +142,35 @@ def export_html(notebook: str | os.PathLike) -> Path:
     body, _ = exporter.from_notebook_node(nbformat.read(source, as_version=4))
     out = source.with_suffix(".html")
     return atomic.write_text(out, body)
+
+
+def tutorial_summary(out_dir: str | os.PathLike = "results/tutorials") -> dict:
+    """summary.json of a folder of executed tutorials, read from the copies themselves (papermill's metadata): which
+    ran through ("ok") and which stopped on an error ("failed"), and each one's duration in seconds. It is made from
+    the copies, so it cannot disagree with them: `python -c "from lego.experiments.tutorial import
+    write_tutorial_summary; write_tutorial_summary()"` after `python -m lego tutorials --out results/tutorials`."""
+    import json
+
+    from lego.base.paths import project_path
+
+    folder = project_path(out_dir)
+    ok, failed, seconds = [], [], {}
+    for copy in sorted(folder.glob("[0-9][0-9]_*.ipynb")):
+        meta = json.loads(copy.read_text()).get("metadata", {}).get("papermill", {})
+        (failed if meta.get("exception") else ok).append(copy.stem)
+        if meta.get("duration") is not None:
+            seconds[copy.stem] = round(float(meta["duration"]), 1)
+    return {"failed": failed, "ok": ok, "seconds": seconds,
+            "made_by": "python -m lego tutorials --out results/tutorials (OMP_NUM_THREADS=1); seconds: papermill's "
+                       "duration of each executed copy"}
+
+
+def write_tutorial_summary(out_dir: str | os.PathLike = "results/tutorials") -> Path:
+    """Write `tutorial_summary(out_dir)` to out_dir/summary.json (atomically)."""
+    from lego.base import atomic
+    from lego.base.paths import project_path
+
+    return atomic.write_json(project_path(out_dir) / "summary.json", tutorial_summary(out_dir))
 
 
 # ------------------------------------------------------------------------------------ the shipped model

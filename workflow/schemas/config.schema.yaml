@@ -96,6 +96,7 @@ $defs:
     oneOf:
       - required: [values]
       - required: [arms]
+      - required: [grid]
     properties:
       title: {type: string}
       notebook: {type: string, pattern: "\\.ipynb$", description: "the notebook that reports one run (papermill)"}
@@ -104,6 +105,18 @@ $defs:
       field: {type: string, description: "the config field that parameter sets (none: each arm's overrides)"}
       values: {type: array, minItems: 1, items: {$ref: "#/$defs/value"}}
       arms: {type: array, minItems: 1, items: {$ref: "#/$defs/arm"}}
+      grid:
+        type: object
+        minProperties: 2
+        additionalProperties: {type: array, minItems: 1, items: {$ref: "#/$defs/value"}}
+        description: >-
+          two or more config fields crossed, {field: [values]}: one arm per combination, its value the values
+          joined by "-" (e.g. lego-6), its label "field=value, field=value", its run folders named by `setting`
+          (a format of the fields, default the value)
+      eval_views:
+        type: string
+        pattern: "^[0-9]+(,[0-9]+)*$"
+        description: this ablation's own evaluation view counts, comma-separated (default the sweep's eval_views)
       overrides: {$ref: "#/$defs/overrides"}
       setting: {type: string, default: "{value}", description: "run-folder slug of a value, a format of {value}"}
       label: {type: string, default: "{value}", description: "series name of a value, a format of {value}"}
