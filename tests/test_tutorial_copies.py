@@ -84,3 +84,37 @@ def test_record_digest_makes_papermills_paths_relative_to_the_root(tmp_path):
     assert meta[outputs.DIGEST_KEY] == "abc"
     assert meta["papermill"] == {"input_path": "notebooks/t.ipynb", "output_path": "results/t.ipynb",
                                  "other": "/elsewhere/x"}
+
+
+@pytest.mark.parametrize("name", TUTORIALS)
+def test_executed_copy_carries_the_digest_of_what_it_loads_now(name):
+    """A fresh clone's `make tables` executes no tutorial again: each committed copy records the digest of its
+    inputs as they are (its notebook, the weights it loads, the data's format version), which the workflow checks
+    (lego.experiments.outputs.tutorial_problem)."""
+    import json
+
+    from lego.experiments import outputs
+    from lego.experiments.graph import tutorial_digest
+
+    copy = COPIES / f"{name}.ipynb"
+    if not copy.is_file():
+        pytest.skip(f"{copy.name}: not executed yet")
+    recorded = json.loads(copy.read_text()).get("metadata", {}).get(outputs.DIGEST_KEY)
+    assert recorded == tutorial_digest(name), (
+        f"{copy} was executed from other inputs ({recorded}, now {tutorial_digest(name)}): "
+        f"python -m lego tutorials --out results/tutorials --only {name[:2]}")
+    assert outputs.tutorial_problem(copy, tutorial_digest(name)) is None
+
+
+def test_summary_is_made_from_the_committed_copies():
+    import json
+
+    from lego.experiments.tutorial import tutorial_summary
+
+    summary = COPIES / "summary.json"
+    if not summary.is_file():
+        pytest.skip("no summary.json yet")
+    assert json.loads(summary.read_text()) == tutorial_summary(COPIES), (
+        "results/tutorials/summary.json is not the copies' own record: "
+        'python -c "from lego.experiments.tutorial import write_tutorial_summary; write_tutorial_summary()"')
+    assert json.loads(summary.read_text())["failed"] == []
