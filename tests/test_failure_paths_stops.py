@@ -177,3 +177,33 @@ def test_sigterm_of_a_real_train_process(data, tmp_path):
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     done = torch.load(Path(out) / "model.pt", weights_only=True)
     assert done["global_step"] == step + 1 and done["finished"] is True
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_a_job_stopped_during_its_imports_logs_one_line(signum):
+    """Issue 42, item 3: a job stopped while its modules loaded left a 100-line KeyboardInterrupt traceback in its log
+    (SIGINT; SIGTERM left nothing at all). The signal is sent once the process is inside the command modules' imports
+    (`-X importtime` reports each import as it ends; `lego.base.presets` is first imported by `info`'s register):
+    one line saying so, and 128 + the signal."""
+    from cli_helpers import sigint_as_default
+
+    argv = [sys.executable, "-X", "importtime", "-m", "lego", "job", "model", "no-such-key", "--preset", "tiny"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=sigint_as_default)
+    try:
+        lines = []
+        for line in proc.stderr:
+            if line.startswith("import time:"):
+                if line.rstrip().endswith("| lego.base.presets"):  # first imported by the first command module's
+                    proc.send_signal(signum)  # register(): inside build_parser, the whole sweep and job stack to go
+                continue
+            lines.append(line.rstrip())
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    lines = [line for line in lines if line.strip()]
+    assert proc.returncode == 128 + signum, lines
+    assert len(lines) == 1 and f"stopped by signal {signum}" in lines[0], lines
+    assert "Traceback" not in lines[0]

@@ -33,6 +33,8 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PO
 WORK = textwrap.dedent('''
     import json, os, subprocess, sys, time
     from lego.base import atomic
+    from lego.data import list_objects
+    from lego.experiments import measure
     from lego.compute import fingerprint
     from lego.experiments import plan
     counter = os.path.join(MODEL_CACHE, "executions.txt")
@@ -47,8 +49,12 @@ WORK = textwrap.dedent('''
     RUN = plan.run_identity("weight_sharing", PRESET=PRESET, DATA_DIR=DATA_DIR, SEED=SEED,
                             EVAL_VIEWS=EVAL_VIEWS, MAX_STEPS=MAX_STEPS, SHARE_LAYERS=SHARE_LAYERS)
     CFG = plan.ablation_config("weight_sharing", PRESET, SHARE_LAYERS, seed=SEED, max_steps=MAX_STEPS)
+    atomic.write_json(os.path.join(RUN_DIR, "config.json"), {})  # what a finished report leaves beside its metrics
+    TEST = list_objects(DATA_DIR, "test")  # a per-object row of each test object, as an evaluation writes them
+    atomic.write_bytes(os.path.join(RUN_DIR, "per_object.csv.gz"), measure.per_object_csv(
+        [{"taxonomy_id": o.taxonomy_id, "model_id": o.model_id, "category": o.category, "iou": {"1": 0.5}} for o in TEST]))
     atomic.write_json(os.path.join(RUN_DIR, "metrics.json"),
-                      {**RUN, "overall": {}, "model": {"key": fingerprint.model_key(CFG, DATA_DIR)}})
+                      {**RUN, "overall": {}, "views": [1], "model": {"key": fingerprint.model_key(CFG, DATA_DIR)}})
 ''')
 
 
@@ -63,11 +69,12 @@ def setup(tmp_path, dataset):
     models = tmp_path / "models"
     started: list[subprocess.Popen] = []
 
-    def start(seconds: float = 60, *, only_first: bool = True, sigint_ignored: bool = False, **env) -> subprocess.Popen:
+    def start(seconds: float = 60, *, only_first: bool = True, sigint_ignored: bool = False, max_steps: int = 2,
+              **env) -> subprocess.Popen:
         env = {**os.environ, "FAKE_SECONDS": str(seconds), "LEGO_ABLATION_NOTEBOOKS": str(notebooks), **env}
         argv = [sys.executable, "-m", "lego", "sweep", "--preset", "tiny", "--data", str(dataset),
                 "--results", str(tmp_path / "results"), "--models", str(models), "--stems", str(tmp_path / "stems"),
-                "--only", "weight_sharing", "--max-steps", "2", "--eval-views", "1", "--cores", "2"]
+                "--only", "weight_sharing", "--max-steps", str(max_steps), "--eval-views", "1", "--cores", "2"]
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
                                 start_new_session=True,
                                 preexec_fn=sigint_ignored_fn if sigint_ignored else sigint_as_default)
@@ -204,8 +211,15 @@ def test_a_sigkill_of_any_process_of_the_sweep_ends_what_it_started(setup, targe
     under = victim.children(recursive=True)
     assert any("ipykernel" in " ".join(p.cmdline()) for p in under), [p.cmdline() for p in under]
     victim.kill()
+    killed_at = time.monotonic()
     if target == "front":
         proc.wait(timeout=10)
+    if target == "snakemake":  # issue 42, item 3: the front ends the jobs Snakemake left at once, and says so
+        out, _ = proc.communicate(timeout=60)
+        said = [line for line in out.splitlines() if f"Snakemake (pid {victim.pid}) was killed by signal 9" in line]
+        assert len(said) == 1 and "the jobs it was running were ended" in said[0], out
+        assert proc.returncode == 128 + signal.SIGKILL, out
+        assert time.monotonic() - killed_at < 20, out
     watched = under if target == "job" else [p for p in family if p.pid != proc.pid]  # the front: the test's child
     try:
         wait_for(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in watched), 30,
@@ -220,6 +234,37 @@ def test_a_sigkill_of_any_process_of_the_sweep_ends_what_it_started(setup, targe
         out, _ = again.communicate(timeout=300)
         assert again.returncode == 0, out
         assert "removed" in out and "a lock that a stopped sweep of this folder left" in out, out
+
+
+def test_a_sigkill_of_snakemake_ends_the_training_it_left_at_once(setup):
+    """Issue 42, item 3: the model job ran on 5-10 s with parent pid 1 after a SIGKILL of Snakemake, and the front only
+    printed its run record. Now the front ends the jobs at once (the training stops after its batch, or, in its
+    imports, with one line), says what happened in one line, and exits 137; the job's log holds no traceback."""
+    proc = setup["start"](max_steps=10**6)  # a training that would run for hours
+    family: list[psutil.Process] = []
+
+    def training() -> psutil.Process | None:
+        with contextlib.suppress(psutil.Error):
+            family[:] = [psutil.Process(proc.pid), *psutil.Process(proc.pid).children(recursive=True)]
+            return next((p for p in family if "model" in p.cmdline() and "job" in p.cmdline()), None)
+        return None
+
+    wait_for(training, 180, "a model job to start")
+    job = training()
+    engine = _named(family, "-m", "snakemake")
+    time.sleep(1.0)  # into its imports or its training: either way it must end at once, and say why in one line
+    engine.kill()
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGKILL, out
+    assert sum(f"Snakemake (pid {engine.pid}) was killed by signal 9" in line for line in out.splitlines()) == 1, out
+    wait_for(lambda: not job.is_running() or job.status() == psutil.STATUS_ZOMBIE, 5, "the orphaned training to end")
+    logs = list((setup["results"] / ".sweep" / "logs").glob("model-*.log"))
+    assert logs, out
+    for log in logs:  # the job says why it stopped, in one line
+        lines = [line for line in log.read_text().splitlines() if line.strip()]
+        assert lines and "Traceback" not in "\n".join(lines), (log, lines[-40:])
+        assert "stopped by signal 15" in lines[-1] or "interrupted by SIGTERM" in lines[-1], (log, lines[-5:])
+    assert not list(setup["models"].glob("*/cache.json"))  # nothing counts as done
 
 
 def test_a_second_sweep_of_the_folder_is_one_line_naming_the_running_one(setup):
