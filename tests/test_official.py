@@ -471,6 +471,7 @@ def test_public_views_are_eval_py_random_samples():
 
 def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     from data_fixtures import make_r2n2_dataset
+    from rounding import rounding_problems, truth_sizes
 
     from lego.base.presets import resolve
     from lego.engine.official import evaluate_public
@@ -481,7 +482,10 @@ def test_evaluate_public_on_a_tiny_dataset(tmp_path):
     model = build_model(cfg)
     res = evaluate_public(model, cfg, root, [1, 2], with_fscore=False, per_object=True)
     one = evaluate_public(model, cfg, root, [1], with_fscore=False, per_category=1, per_object=True)
-    assert one["overall"]["1"]["n"] == 3 and one["per_object"][0]["iou"]["1"] == res["per_object"][0]["iou"]["1"]
+    assert one["overall"]["1"]["n"] == 3
+    # the same object in batches of other objects: the same IoU to float rounding (tests/rounding.py), not bit for bit
+    first = {**res["per_object"][0], "iou": {"1": res["per_object"][0]["iou"]["1"]}}  # its 1-view score only
+    assert rounding_problems(one["per_object"][:1], [first], truth_sizes(root)) == []
     assert res["overall"]["1"]["n"] == 6 and set(res["views"]) == {1, 2}
     assert all(set(r["iou"]) == {"1", "2"} for r in res["per_object"])
     from lego.engine.evaluate import evaluate
