@@ -162,3 +162,58 @@ def test_a_snakemake_option_it_refuses_is_one_line(capsys, data, tmp_path):
     from lego.commands import snakemake_args
 
     snakemake_args.check(["--cores", "1", "--forcerun", "model", "--dry-run"], ["--forcerun", "model"])  # accepted
+
+
+ENTRY = """ablations:
+  my_count:
+    title: Mine
+    notebook: notebooks/ablations/ablation.ipynb
+    param: N_QUERIES
+    {key}: {field}
+    values: [2, 3]
+    setting: "q{{value}}"
+    label: "{{value}} queries"
+"""
+
+
+@pytest.mark.parametrize("how, cause", [
+    ("bogus", "'bogus' was unexpected"),
+    ("key", "'feild' was unexpected"),
+    ("field", "'n_querys' is not a config field"),
+], ids=["unknown-setting", "misspelt-entry-key", "misspelt-field"])
+def test_snakemakes_own_validation_error_is_the_cause_in_a_few_lines(tmp_path, how, cause):
+    """Issue 42, item 4: `snakemake -n --config bogus=1` printed 437 lines (the whole schema and config, the cause on
+    line 4); a misspelt entry key 109; a misspelt `field` a traceback ending in common.smk. The workflow validates
+    with the project's own one-line messages (workflow/rules/common.smk)."""
+    if how == "bogus":
+        args = ["--config", "bogus=1"]
+    else:
+        mine = tmp_path / "mine.yaml"
+        mine.write_text(ENTRY.format(key="feild" if how == "key" else "field",
+                                     field="n_querys" if how == "field" else "n_queries"))
+        args = ["--configfile", str(mine)]
+    from lego.base.paths import project_root
+
+    done = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--cores", "1", *args], cwd=project_root(),
+                          capture_output=True, text=True, timeout=300)
+    lines = [line for line in (done.stdout + done.stderr).splitlines() if line.strip()]
+    assert done.returncode == 2, lines
+    assert len(lines) <= 4, lines  # Snakemake's own two lines (its profile, the config extended), then the cause
+    assert cause in lines[-1] and lines[-1].startswith("snakemake: error: "), lines
+    assert not any("Traceback" in line or line.lstrip().startswith("File ") for line in lines), lines
+
+
+def test_a_bad_experiment_file_breaks_only_the_commands_that_read_it(tmp_path):
+    """Issue 42, item 4: the experiment file was validated when lego.experiments.ablations was imported, so
+    `LEGO_EXPERIMENT=bad.yaml python -m lego train --help` (and every other command) died with a traceback."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("preset: small\nablations:\n  x: {title: One}\n")
+    env = {**os.environ, "LEGO_EXPERIMENT": str(bad)}
+    helped = subprocess.run([sys.executable, "-m", "lego", "train", "--help"], env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert helped.returncode == 0 and "usage:" in helped.stdout and not helped.stderr.strip(), helped.stderr
+    swept = subprocess.run([sys.executable, "-m", "lego", "sweep", "--dry-run"], env=env, capture_output=True,
+                           text=True, timeout=120)
+    err = [line for line in swept.stderr.splitlines() if line.strip()]
+    assert swept.returncode == 2 and len(err) == 1, swept.stderr
+    assert str(bad) in err[0] and "ablations.x" in err[0] and "'notebook' is a required property" in err[0], err

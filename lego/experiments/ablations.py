@@ -20,6 +20,7 @@ configs and model keys is `lego.experiments.plan`'s job.
 from __future__ import annotations
 
 import os
+from collections.abc import MutableMapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -131,20 +132,51 @@ def from_config(config: dict[str, Any]) -> dict[str, Ablation]:
     return {name: from_entry(name, entry) for name, entry in config["ablations"].items()}
 
 
-_CONFIG = experiment_file.load()
-ABLATIONS: dict[str, Ablation] = from_config(_CONFIG)
+class _FromExperimentFile(MutableMapping):
+    """A mapping read from the experiment file (config/config.yaml, or $LEGO_EXPERIMENT) on first use, not at import:
+    a bad experiment file breaks only the commands that read it (`python -m lego train --help` imports this module).
+    `use` replaces what it holds without reading the file."""
+
+    def __init__(self, part):
+        self._part, self._data = part, None
+
+    def _loaded(self) -> dict:
+        if self._data is None:
+            self._data = self._part(experiment_file.load())
+        return self._data
+
+    def __getitem__(self, key):
+        return self._loaded()[key]
+
+    def __setitem__(self, key, value):
+        self._loaded()[key] = value
+
+    def __delitem__(self, key):
+        del self._loaded()[key]
+
+    def __iter__(self):
+        return iter(self._loaded())
+
+    def __len__(self) -> int:
+        return len(self._loaded())
+
+    def __repr__(self) -> str:
+        return repr(self._loaded())
+
+    def replace(self, data: dict) -> None:
+        self._data = dict(data)
 
 
-SWEEP_SET: dict[str, Any] = dict(_CONFIG.get(experiment_file.SET_KEY) or {})  # the sweep-wide `set:`
+ABLATIONS: MutableMapping[str, Ablation] = _FromExperimentFile(from_config)
+SWEEP_SET: MutableMapping[str, Any] = _FromExperimentFile(lambda c: dict(c.get(experiment_file.SET_KEY) or {}))
+# (SWEEP_SET: the sweep-wide `set:`)
 
 
 def use(config: dict[str, Any]) -> None:
     """Make `config`'s ablations (and its sweep-wide `set:`) the ones every reader sees (a job started with
     `--experiment FILE`)."""
-    ABLATIONS.clear()
-    ABLATIONS.update(from_config(config))
-    SWEEP_SET.clear()
-    SWEEP_SET.update(config.get(experiment_file.SET_KEY) or {})
+    ABLATIONS.replace(from_config(config))
+    SWEEP_SET.replace(config.get(experiment_file.SET_KEY) or {})
 
 
 def get_ablation(name: str) -> Ablation:

@@ -1,13 +1,15 @@
 # The config, validated against the schema; the settings and the plan every rule reads (lego.experiments.graph).
 import os
+import sys
 
-from snakemake.utils import validate
-
+from lego.base.errors import LegoError
 from lego.experiments import graph
 
-validate(config, schema="../schemas/config.schema.yaml")
-
-G = graph.Graph(config, checkpoints=checkpoints, workflow=workflow)
+try:  # validated against workflow/schemas/config.schema.yaml (lego.experiments.experiment_file.validate)
+    G = graph.Graph(config, checkpoints=checkpoints, workflow=workflow)
+except LegoError as err:  # the cause in one line, not snakemake.utils.validate's print of the schema and the config
+    print(f"snakemake: error: {err}", file=sys.stderr)
+    sys.exit(err.exit_code)
 S = G.settings
 LEGO = G.lego_command  # this Python's `-m lego`, quoted (in the shell lines: a moved .venv is no change of params)
 EXPERIMENT = str(G.experiment_file)  # the validated config as the jobs read it: <results>/.sweep/experiment.json
