@@ -1,7 +1,7 @@
 # The experiment file of the main job: what `make tables`, `python -m lego sweep` and `snakemake --cores 2` run.
 # Validated against workflow/schemas/config.schema.yaml (by the workflow, workflow/rules/common.smk, and by
-# `lego sweep` alike: a mistake is one line); the schema says what every key means. `lego sweep` options write onto these values (`--seeds 3` sets `seeds: 3`);
-# `snakemake --config seeds=3` does the same for a Snakemake user.
+# `lego sweep` alike: a mistake is one line); the schema says what every key means. `lego sweep` options write
+# onto these values (`--seeds 3` sets `seeds: 3`); `snakemake --config seeds=3` does the same for a Snakemake user.
 #
 # A new ablation is one entry under `ablations:` (docs/add-an-ablation.md): the notebook that reports one run, the
 # config field it sweeps and its values, the paper table it sits beside, and which generic extras it measures.
