@@ -106,3 +106,61 @@ def test_display_path_is_repository_relative_inside_and_unchanged_outside(tmp_pa
     (tmp_path / "repo" / "data" / "x").mkdir(parents=True)
     assert tutorial.display_path(tmp_path / "repo" / "data" / "x") == "data/x"
     assert tutorial.display_path(tmp_path / "elsewhere") == str(tmp_path / "elsewhere")
+
+
+def test_prior_verdicts_are_paired_and_carry_their_noise():
+    import pandas as pd
+
+    scores = pd.DataFrame({"category": ["a"] * 4 + ["b"] * 4 + ["c"] * 4,
+                           "iou": [.5, .6, .55, .52, .3, .31, .29, .3, .2, .4, .3, .35],
+                           "prior_iou": [.3] * 4 + [.4] * 4 + [.3, .3, .32, .3]})
+    table = tutorial.prior_comparison(scores)
+    assert table["verdict"].to_dict() == {"a": "beats", "b": "below", "c": "level"}  # c: +0.008 within 2 s.e.
+    text = tutorial.prior_sentence(scores)
+    assert "1 of 3 categories falls **below** it: b (0.300 against 0.400, -0.100 ± 0.008)" in text
+    assert "1 is **level** with it within the noise: c" in text and " a (" not in text
+    one = scores.groupby("category").head(1)  # one object per category: its sign decides, no noise estimate
+    assert tutorial.prior_comparison(one)["verdict"].to_dict() == {"a": "beats", "b": "below", "c": "below"}
+    assert "no noise estimate" in tutorial.prior_sentence(one)
+    assert tutorial.prior_sentence(scores[scores.category == "a"]).startswith("Every category beats")
+
+
+def test_shift_grids_moves_without_wrapping_and_counts_what_leaves():
+    import torch
+
+    grids = torch.zeros(2, 4, 4, 4, dtype=torch.bool)
+    grids[0, 3, 0, 0] = grids[0, 1, 1, 1] = grids[1, 0, 2, 2] = True
+    shifted, lost = tutorial.shift_grids(grids)
+    assert shifted.nonzero().tolist() == [[0, 2, 1, 1], [1, 1, 2, 2]] and lost.tolist() == [1, 0]
+    back, lost = tutorial.shift_grids(grids, step=-1)
+    assert back.nonzero().tolist() == [[0, 0, 1, 1], [0, 2, 0, 0]] and lost.tolist() == [0, 1]
+
+
+def test_exercise_sets_span_the_categories():
+    from types import SimpleNamespace
+
+    objects = [SimpleNamespace(category=c) for c in "aaabbc"]
+    assert tutorial.per_category_indices(objects) == [0, 3, 5]
+    assert tutorial.per_category_indices(objects, per_category=2) == [0, 1, 3, 4, 5]
+
+
+def test_set_threads_reads_lego_threads_and_refuses_nonsense(monkeypatch):
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        monkeypatch.setenv("LEGO_THREADS", "1")
+        assert tutorial.set_threads() == "1 torch thread (LEGO_THREADS)" and torch.get_num_threads() == 1
+        monkeypatch.setenv("LEGO_THREADS", "two")
+        with pytest.raises(UsageError, match="LEGO_THREADS"):
+            tutorial.set_threads()
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_tutorial_summary_is_read_from_the_copies(tmp_path):
+    for name, meta in (("01_a", {"duration": 12.34, "exception": None}), ("02_b", {"duration": 5.0, "exception": True})):
+        (tmp_path / f"{name}.ipynb").write_text(json.dumps({"cells": [], "metadata": {"papermill": meta}}))
+    summary = tutorial.tutorial_summary(tmp_path)
+    assert (summary["ok"], summary["failed"], summary["seconds"]) == (["01_a"], ["02_b"], {"01_a": 12.3, "02_b": 5.0})
+    assert json.loads(tutorial.write_tutorial_summary(tmp_path).read_text()) == summary
