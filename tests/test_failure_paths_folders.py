@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import os
 import shutil
 import subprocess
@@ -160,3 +161,48 @@ def test_relative_folders_that_start_with_a_dash_reach_every_program_as_paths(tm
         assert (root / dash / "data" / "synthetic-tiny").is_dir() and list((root / dash / "models").glob("*/cache.json"))
     finally:
         shutil.rmtree(root / dash, ignore_errors=True)
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_collect_refuses_a_dataset_folder_and_writes_nothing_into_it(capsys, tmp_path):
+    """Issue 42, item 5: `lego collect --results DATASET` wrote 15 tables and figures into the dataset."""
+    from data_fixtures import make_r2n2_dataset
+
+    data = make_r2n2_dataset(tmp_path / "boxes")
+    before = _tree(data)
+    code, err, _ = run(capsys, "collect", "--results", data)
+    assert code == 2
+    assert_one_line(err, f"--results {data}", "is a dataset (it holds ShapeNet.json)", "expected the folder of a sweep")
+    assert _tree(data) == before
+
+
+def test_collect_refuses_a_folder_with_no_runs_and_no_tables(capsys, tmp_path):
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "todo.txt").write_text("mine\n")
+    code, err, _ = run(capsys, "collect", "--results", tmp_path / "notes")
+    assert code == 2
+    assert_one_line(err, "holds no run folders", "expected the results folder of a sweep")
+    assert [p.name for p in (tmp_path / "notes").iterdir()] == ["todo.txt"]
+
+
+def test_stem_writes_into_its_out_folder_and_checks_it_first(capsys, tmp_path):
+    """Issue 42, item 5: `lego stem` had no output option in its usage line and wrote into the checkout's runs/stems
+    (its `--cache` was undocumented as the output); now --out DIR, checked before the pretraining starts."""
+    from data_fixtures import make_r2n2_dataset
+
+    data = make_r2n2_dataset(tmp_path / "boxes")
+    common = ["stem", "--preset", "tiny", "--data", data, "--set", "stem_steps=2", "--set", "batch_size=4",
+              "--set", "accelerator=cpu", "--no-progress"]
+    with read_only(tmp_path / "ro") as ro:
+        code, err, _ = run(capsys, *common, "--out", ro / "stems")
+    assert code == 2
+    assert_one_line(err, f"--out {ro / 'stems'}", "cannot write")
+    code, err, _ = run(capsys, *common, "--out", data / "ShapeNetVox32" / "stems")
+    assert code == 2 and "an input of this command" in err[0], err
+    code, err, out = run(capsys, *common, "--out", tmp_path / "my-stems")
+    assert code == 0, err
+    made = json.loads(out.strip().splitlines()[-1])
+    assert Path(made["folder"]).parent == tmp_path / "my-stems" and (Path(made["folder"]) / "stem.json").is_file()

@@ -25,6 +25,7 @@ from lego.base.atomic import read_json
 from lego.base.errors import UsageError
 from lego.base.views import DEFAULT_VIEWS
 from lego.compute.fingerprint import file_sha256, short_hash
+from lego.data.taxonomy import STAMP_FILE, TAXONOMY_FILE
 from lego.experiments import confirmation_report, discussion, draws, extras, plan
 from lego.experiments.ablations import ABLATIONS, parse_names
 from lego.experiments.experiment_file import SWEEP_FOLDER
@@ -75,6 +76,24 @@ def scan_runs(results_dir: Path, ablation: str, *, check_models: bool = True) ->
 def has_runs(results_dir: Path, ablation: str) -> bool:
     """Whether results_dir/<ablation>/ holds a run folder with a metrics.json."""
     return any((results_dir / ablation).glob("*/metrics.json"))
+
+
+DATASET_MARKS = (TAXONOMY_FILE, STAMP_FILE, "ShapeNetRendering", "ShapeNetVox32", "pix3d.json")  # a dataset's root
+SWEEP_MARKS = ("tables.md", "RUN_RECORD.json", SWEEP_FOLDER)  # what a sweep, or an earlier collect, leaves in its folder
+
+
+def check_results_folder(results: Path) -> None:
+    """UsageError (one line) unless `results` is a results folder, the only kind the collector writes its 15 tables
+    and figures into: one that holds run folders (<ablation>/<run>/metrics.json), or one a sweep or an earlier collect
+    wrote (its tables.md, RUN_RECORD.json or .sweep/). A dataset's folder is refused by name (`collect --results DATA`
+    wrote the tables into the dataset)."""
+    if marks := [m for m in DATASET_MARKS if (results / m).exists()]:
+        raise UsageError(f"--results {results}: is a dataset (it holds {marks[0]}), not a sweep's results folder; "
+                         "expected the folder of a sweep's run folders (<ablation>/<run>/metrics.json), e.g. results")
+    if not any(results.glob("*/*/metrics.json")) and not any((results / m).exists() for m in SWEEP_MARKS):
+        raise UsageError(f"--results {results}: holds no run folders (<ablation>/<run>/metrics.json) and no tables of "
+                         "an earlier collect; expected the results folder of a sweep (e.g. results, or the --results "
+                         "of `python -m lego sweep`)")
 
 
 def presets_found(results_dir: Path) -> set[str]:
@@ -196,6 +215,7 @@ def collect(results_dir: str | os.PathLike = "results", *, preset: str | None = 
     from lego.base.paths import project_path
 
     results = project_path(results_dir)
+    check_results_folder(results)  # before anything is written
     names = parse_names(only)
     if preset is None:
         found = presets_found(results) - {None}
