@@ -173,6 +173,12 @@ def test_a_second_results_folder_over_the_same_models_trains_nothing(folder):
         assert experiment_file.read(sweep / "experiment.json")["results"] == str(folder / results)
         assert list((sweep / "logs").glob("report-*.log"))
     assert not list((folder / "r_1" / ".sweep" / "logs").glob("model-*.log"))  # trained once, in r.1's sweep
+    record = (folder / "r_1" / "RUN_RECORD.md").read_bytes()
+    assert b"CPU instruction set used by torch" in record
+    again = _sweep(folder, str(folder / "r_1"))  # nothing to do: no committed file may change (a fresh clone's case)
+    assert again.returncode == 0 and "Nothing to be done" in again.stdout + again.stderr
+    assert "left as it is (this invocation made no output)" in again.stdout
+    assert (folder / "r_1" / "RUN_RECORD.md").read_bytes() == record
 
 
 def test_a_sweep_from_another_working_directory_writes_where_its_paths_say(folder, tmp_path):
@@ -314,3 +320,18 @@ def test_the_opt_in_decoding_patches_entry_regenerates_end_to_end(folder, tmp_pa
     table = (tmp_path / "r" / "decoding_patches.md").read_text()
     assert "Naive-nAR (4³ patches)" in table and "| failed" not in table
     assert "against the paper's choice, Naive (4³ patches)" in table  # the first arm, the reference
+
+
+def test_a_grid_entry_runs_through_the_workflow_to_its_table(folder, tmp_path):
+    """The jobs read the sweep's experiment file back: a grid's fields keep the order they were written in (the file
+    once sorted them, and every job saw other arm values than the front)."""
+    (tmp_path / "grid.yaml").write_text(textwrap.dedent(GRID))
+    proc = subprocess.run(
+        [sys.executable, "-m", "lego", "sweep", "--experiment", str(tmp_path / "grid.yaml"), "--only",
+         "scheme_by_queries", "--preset", "tiny", "--data", str(folder / "boxes"), "--results", str(tmp_path / "r"),
+         "--models", str(tmp_path / "models"), "--stems", str(tmp_path / "stems"), "--max-steps", "3", "--cores", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert _jobs(proc.stdout + proc.stderr).get("model") == 3  # Naive-nAR's two query counts: one training
+    table = (tmp_path / "r" / "scheme_by_queries.md").read_text()
+    assert "| scheme × n_queries |" in table and "scheme=naive_nar, n_queries=12" in table and "| failed" not in table

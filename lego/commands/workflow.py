@@ -154,7 +154,9 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
         rc = 1
     from lego.base.paths import project_path
 
-    if project_path(s.data).exists():
+    if project_path(s.data).exists() and not made_since(s, t0):
+        print(f"run record: {s.results}/RUN_RECORD.md left as it is (this invocation made no output)")
+    elif project_path(s.data).exists():
         record = run_record(Plan.build(s), started=t0, since=since, executor=executor,
                             cores=cores or os.cpu_count() or 1)
         print(f"run record: {write_run_record(record, s.results)}")
@@ -169,6 +171,19 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
               + (f"cancelling them failed ({not_cancelled})" if not_cancelled else "they were cancelled"),
               file=sys.stderr)
     return rc
+
+
+def made_since(s: Settings, t0: float) -> bool:
+    """Whether this invocation made any output of the sweep (a run, a scoring, a model, a stem, the tables, a
+    tutorial's copy): where it made none (a fresh clone's `make tables`), the committed run record is not rewritten."""
+    from lego.experiments.graph import Graph
+
+    outputs_ = Graph(s.to_config()).rule_outputs()
+    for output in outputs_:
+        path = project_path(output)
+        if path.exists() and path.stat().st_mtime >= t0:
+            return True
+    return False
 
 
 def unmade_final_outputs(s: Settings) -> list[Path]:

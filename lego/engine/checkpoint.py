@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from lego.base.atomic import torch_save
-from lego.base.config import LegoConfig, model_fields
+from lego.base.config import LegoConfig, model_fields, read_fields
 from lego.base.errors import DataError, UsageError
 from lego.base.presets import resolve
 
@@ -126,11 +126,15 @@ def expected_config(expected: str | LegoConfig | None, overrides=()) -> tuple[st
 
 def check_config(path: str | os.PathLike, ckpt_cfg: LegoConfig, ckpt_preset: str,
                  expected: str | LegoConfig | None, overrides=()) -> None:
-    """UsageError naming the first architecture field where the checkpoint differs from the request."""
+    """UsageError naming the first architecture field where the checkpoint differs from the request (of those the
+    requested config's code reads: Naive-nAR's model is the same at any n_queries)."""
     label, want = expected_config(expected, overrides)
     if want is None:
         return
+    read = set(read_fields(want))
     for name in model_fields():
+        if name not in read:
+            continue
         have, need = getattr(ckpt_cfg, name), getattr(want, name)
         if have != need:
             raise UsageError(f"{path}: checkpoint was trained with preset {ckpt_preset!r} and {name}={have!r}, "

@@ -34,7 +34,6 @@ from lego.base import atomic
 from lego.base.config import ABLATION_BASE, LegoConfig
 from lego.base.errors import UsageError
 from lego.base.paths import project_path, project_root
-from lego.compute.fingerprint import canonical_json
 from lego.data.taxonomy import N_RENDERINGS
 
 CONFIG_FILE = Path("config") / "config.yaml"
@@ -274,7 +273,7 @@ def effective_file(config: dict[str, Any], settings) -> str:
     sweep of it holds the sweep's lock, and a change of the config (more seeds) keeps the path. No rule's params
     name it (workflow/rules/common.smk): a job's identity is its key or run, never the folder it was asked from."""
     path = Path(settings.sweep_dir) / EFFECTIVE_NAME
-    text = canonical_json(config)
+    text = json.dumps(config, separators=(",", ":"), default=str)  # in the file's order: a grid's fields keep theirs
     target = project_path(path)
     if not target.is_file() or target.read_text() != text:
         atomic.write_text(target, text)

@@ -209,7 +209,9 @@ class Graph:
         p = self.plan()
         out = [self.run_path(r) for r in p.runs] + [self.confirm_path(r) for r in p.runs] + [self.tables_path()]
         out += [self.model_path(k) for k in p.models] + [self.stem_path(k) for k in p.stems]
-        return out + [_join(self.tutorials_dir, f"{n}.ipynb") for n in self.tutorial_names()]
+        if self.settings.tutorials:  # only where this invocation makes them
+            out += [_join(self.settings.tutorials, f"{n}.{ext}") for n in self.tutorial_names() for ext in ("ipynb", "html")]
+        return out
 
     def executes(self) -> bool:
         """Whether this is Snakemake's main process about to run jobs (not a dry run, a --summary, a --rulegraph

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -50,13 +51,22 @@ def run_record(plan: Plan, *, started: float, since: float | None = None, execut
     return {"git_commit": git_commit(), "command": " ".join(["python -m lego", *sys.argv[1:]]),
             "preset": s.preset, "seeds": s.seeds, "data_dir": s.data, "executor": executor, "cores": cores,
             "threads": {"stem": STEM_THREADS, "training": TRAIN_THREADS, "report": TRAIN_THREADS},
-            "torch": torch.__version__, "python": platform.python_version(), "machine_cores": os.cpu_count(),
+            "torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "torch_build": torch_build(), "python": platform.python_version(), "machine_cores": os.cpu_count(),
             "platform": platform.platform(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "wall_seconds_total": round(now - (since if since is not None else started), 1),
             "wall_seconds_workflow": round(now - started, 1), "runs_total": len(rows),
             "runs_ok": sum(r["status"] == "done" for r in rows), "runs_failed": sum(r["status"] == "failed" for r in rows),
             "models_trained": len({r["model_key"] for r in rows if r["model_trained_now"]}), "stems": stems,
             "runs": rows}
+
+
+def torch_build() -> str:
+    """torch's BLAS and CUDA in one line (what, with the CPU's instruction set, decides float rounding)."""
+    import torch
+
+    found = re.search(r"BLAS_INFO=([A-Za-z0-9_.-]+)", torch.__config__.show())
+    return f"BLAS {found.group(1) if found else 'unknown'}, CUDA {torch.version.cuda or 'none'}"
 
 
 def invocation_summary(record: dict[str, Any]) -> dict[str, Any]:
@@ -91,6 +101,9 @@ def write_run_record(record: dict[str, Any], results_dir: str | os.PathLike = "r
              f"{th.get('stem')}, training {th.get('training')}, report {th.get('report')} (results are identical "
              "at the same thread counts)",
              f"- torch {record['torch']}, Python {record['python']}, {record['machine_cores']} cores, {record['platform']}",
+             f"- CPU instruction set used by torch: {record.get('cpu_capability', 'not recorded')}; torch build: "
+             f"{record.get('torch_build', 'not recorded')} (bit for bit holds on the same instruction set and build: "
+             "another one rounds float sums differently)",
              f"- command `{record.get('command', '')}`",
              f"- finished {record['finished']}; this invocation took {record['wall_seconds_total']:.0f} s "
              f"({record['wall_seconds_total'] / 60:.1f} min)",
