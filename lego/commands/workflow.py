@@ -93,7 +93,7 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
 def trains_on_gpu(s: Settings) -> bool:
     """Whether the sweep's preset trains on a GPU (its model jobs ask for one: `plan.training_resources`)."""
     from lego.base.presets import get_preset
-    from lego.experiments.plan import training_resources
+    from lego.experiments.job_resources import training_resources
 
     return bool(training_resources(get_preset(s.preset))["gpu"])
 
