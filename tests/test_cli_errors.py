@@ -82,3 +82,77 @@ def test_eval_needs_ckpt_or_baseline(capsys, data, tmp_path):
     assert_one_line(err, "--ckpt")
     code, err, _ = run(capsys, "eval", "--baseline", "--data", data, "--out", tmp_path / "b.json", "--no-fscore")
     assert code == 0 and (tmp_path / "b.md").is_file()
+
+
+# ------------------------------------------------------------------------------------ issue 42, item 6
+def test_an_ablation_named_twice_in_only_is_run_once(data, tmp_path):
+    """`--only main_results,main_results` ran and recorded every run of main_results twice."""
+    from lego.commands.cli import build_parser
+    from lego.commands.job import settings_from_args
+    from lego.experiments.ablations import parse_names
+    from lego.experiments.plan import Plan
+
+    assert parse_names(["weight_sharing", "main_results", "weight_sharing"]) == ["weight_sharing", "main_results"]
+    args = build_parser().parse_args(["sweep", "--preset", "tiny", "--data", str(data), "--results",
+                                      str(tmp_path / "r"), "--only", "weight_sharing,weight_sharing"])
+    settings = settings_from_args(args)
+    assert settings.only == ("weight_sharing",)
+    names = [r.name for r in Plan.build(settings).runs]
+    assert names and len(names) == len(set(names)), names
+
+
+def test_a_report_stopped_between_its_metrics_and_its_status_is_redone_for_that_reason(data, tmp_path):
+    """A report killed after writing metrics.json but before status.json was redone "because another version of its
+    notebook made it"; the reason is the missing status.json."""
+    import gzip
+
+    from lego.base import atomic
+    from lego.commands.cli import build_parser
+    from lego.commands.job import settings_from_args
+    from lego.experiments import outputs
+    from lego.experiments.graph import notebook_digests
+    from lego.experiments.plan import Plan
+
+    args = build_parser().parse_args(["sweep", "--preset", "tiny", "--data", str(data), "--results",
+                                      str(tmp_path / "r"), "--only", "weight_sharing"])
+    run = Plan.build(settings_from_args(args)).runs[0]
+    run.run_dir.mkdir(parents=True)
+    atomic.write_json(run.metrics_path, {"ablation": run.ablation, "params_hash": run.params_hash, "overall": {},
+                                         "model": {"key": run.model_key}})
+    atomic.write_json(run.run_dir / "config.json", {})
+    (run.run_dir / "notebook.ipynb").write_text('{"cells": []}')
+    (run.run_dir / outputs.PER_OBJECT_FILE).write_bytes(gzip.compress(b"a,b\n1,2\n"))
+    why = outputs.report_problem(run, notebook_digests()[run.ablation])  # what the dry run and the workflow say
+    assert why == "status.json is missing (its report was stopped before it ended)", why
+
+
+@pytest.mark.parametrize("command", ["check", "silhouette-check"])
+def test_data_check_with_data_option_says_the_root_is_positional(capsys, data, command):
+    """`data check --data D` printed the top-level usage and "unrecognized arguments: --data"."""
+    code, err, _ = run(capsys, "data", command, "--data", data)
+    assert code == 2
+    assert_one_line(err, f"--data {data}", "the dataset root is positional", f"python -m lego data {command} {data}`")
+    code, err, _ = run(capsys, "data", command)
+    assert code == 2
+    assert_one_line(err, "the dataset root is missing", f"python -m lego data {command} ROOT")
+
+
+def test_a_step_count_of_years_is_refused(capsys, data, tmp_path):
+    """`max_steps: 1000000000000` was accepted (a planned runtime of 1.5 billion minutes)."""
+    import yaml
+
+    from lego.base.config import MAX_STEPS
+    from lego.base.paths import project_root
+    from lego.experiments.experiment_file import SCHEMA_FILE
+
+    code, err, _ = run(capsys, "sweep", "--preset", "tiny", "--data", data, "--results", tmp_path / "r",
+                       "--max-steps", 10**12, "--dry-run")
+    assert code == 2
+    assert_one_line(err, "--max-steps 1000000000000", f"maximum of {MAX_STEPS}")
+    code, err, _ = run(capsys, "train", "--preset", "tiny", "--data", data, "--out", tmp_path / "t",
+                       "--set", f"max_steps={10**12}")
+    assert code == 2
+    assert_one_line(err, "max_steps=1000000000000", f"at most {MAX_STEPS:,} steps")
+    assert not (tmp_path / "t").exists()
+    schema = yaml.safe_load((project_root() / SCHEMA_FILE).read_text())
+    assert schema["properties"]["max_steps"]["maximum"] == MAX_STEPS  # one bound, stated twice: kept equal here

@@ -55,6 +55,7 @@ EVAL_PIPELINES = ("lego", "public")
 
 # Upper bounds of the size fields: each far above the paper's value (in brackets), and beyond what fits in memory
 # once combined with the others; a larger value is a typo, refused in one line instead of an allocation traceback.
+MAX_STEPS = 10_000_000  # max_steps and stem_steps: at most this many (the paper's longest training is 160K steps)
 UPPER_BOUNDS = {
     "d_model": 8192,  # [768]
     "n_heads": 256,  # [8]
@@ -335,6 +336,10 @@ class LegoConfig:
                 raise bad(name, "a positive count, or -1 for no limit")
         if self.max_steps == -1 and self.max_epochs == -1:
             raise bad("max_steps", "a step limit, or a max_epochs limit (with both -1 training never stops)")
+        for name in ("max_steps", "stem_steps"):
+            if getattr(self, name) > MAX_STEPS:
+                raise bad(name, f"at most {MAX_STEPS:,} steps (about 60 times the paper's longest training, 160K; a "
+                                "larger count would plan a training of years)")
         for name in ("val_every_steps", "log_every_steps", "num_nodes"):
             if getattr(self, name) < 1:
                 raise bad(name, "a positive integer")

@@ -22,13 +22,33 @@ def register(sub) -> None:
     s.set_defaults(func=run_synth)
 
     c = dsub.add_parser("check", help="scan a dataset and report every problem (exit 1 if any)")
-    c.add_argument("root")
+    _add_root(c)
     c.set_defaults(func=run_check)
 
     sc = dsub.add_parser("silhouette-check",
                          help="IoU of each object's projected voxels against its renderings' alpha masks")
-    sc.add_argument("root")
+    _add_root(sc)
     sc.set_defaults(func=run_silhouette_check)
+
+
+def _add_root(p) -> None:
+    """The dataset root, positional; `--data ROOT` (what train, eval and sweep take) is answered with one line saying
+    so, not the top-level usage and "unrecognized arguments: --data"."""
+    import argparse
+
+    p.add_argument("root", nargs="?", default=None, help="the dataset root (3D-R2N2 layout)")
+    p.add_argument("--data", dest="data_option", default=None, help=argparse.SUPPRESS)
+
+
+def _root(args) -> None:
+    from lego.base.errors import UsageError
+
+    command = f"python -m lego data {args.data_command}"
+    if args.data_option is not None:
+        raise UsageError(f"--data {args.data_option}: the dataset root is positional here; expected "
+                         f"`{command} {args.root or args.data_option}`")
+    if args.root is None:
+        raise UsageError(f"the dataset root is missing; expected `{command} ROOT`")
 
 
 def run_synth(args) -> int:
@@ -86,10 +106,12 @@ def run_synth(args) -> int:
 def run_check(args) -> int:
     from lego.data.check import run
 
+    _root(args)
     return run(args)
 
 
 def run_silhouette_check(args) -> int:
     from lego.data.silhouette import run
 
+    _root(args)
     return run(args)

@@ -70,7 +70,7 @@ def settings_from_args(args: argparse.Namespace):
         if value is None:
             continue
         if _kind(prop) == "array":
-            value = [s.strip() for s in str(value).split(",") if s.strip()]
+            value = list(dict.fromkeys(s.strip() for s in str(value).split(",") if s.strip()))  # each once
         if _kind(prop) == "object":  # --set key=value ...: typed by the config field, over the file's `set:`
             value = parsed_set(value)
         if name in PATH_SETTINGS and value not in (CONFIRMATION_AUTO, ""):

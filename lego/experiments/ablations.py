@@ -186,8 +186,9 @@ def get_ablation(name: str) -> Ablation:
 
 
 def parse_names(names: Sequence[str] | None) -> list[str]:
-    """Ablation names (default: every enabled one), each checked."""
-    names = list(names) if names else [n for n, a in ABLATIONS.items() if a.enabled]
+    """Ablation names (default: every enabled one), each checked, each once (`--only a,a` ran and recorded every
+    run of `a` twice)."""
+    names = list(dict.fromkeys(names)) if names else [n for n, a in ABLATIONS.items() if a.enabled]
     for n in names:
         get_ablation(n)
     return names

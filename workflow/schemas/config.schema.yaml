@@ -46,6 +46,7 @@ properties:
   max_steps:
     type: integer
     minimum: -1
+    maximum: 10000000  # lego.base.config.MAX_STEPS
     not: {const: 0}
     description: bound every training to N steps (-1 = the preset's max_steps)
     default: -1
