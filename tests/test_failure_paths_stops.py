@@ -207,3 +207,30 @@ def test_a_job_stopped_during_its_imports_logs_one_line(signum):
     assert proc.returncode == 128 + signum, lines
     assert len(lines) == 1 and f"stopped by signal {signum}" in lines[0], lines
     assert "Traceback" not in lines[0]
+
+
+def test_a_sweep_removes_the_snakemake_locks_a_killed_sweep_of_its_folder_left(tmp_path, monkeypatch, capsys):
+    """A SIGKILL of Snakemake leaves its lock files (.snakemake/locks/N.output.lock, each naming the files it locked).
+    The next sweep of the folder, holding the folder's own lock (so no sweep of it is alive), removes those that
+    name a file in it, and only those. Here in a locks folder of the test's own: the checkout's is shared with every
+    Snakemake that runs in it, and each one that ends removes the whole folder."""
+    from lego.commands import sweep_lock
+
+    locks = tmp_path / "engine-locks"
+    locks.mkdir()
+    monkeypatch.setattr(sweep_lock, "ENGINE_LOCKS", locks)  # an absolute path: project_root() / it is itself
+    monkeypatch.setattr(sweep_lock, "LOCKS", tmp_path / "lego-locks")
+    results, other = tmp_path / "results", tmp_path / "other"
+    (locks / "0.output.lock").write_text(f"{results}/weight_sharing/vanilla-seed0/metrics.json\n{results}/tables.md\n")
+    (locks / "1.output.lock").write_text(f"{other}/tables.md\n")  # another folder's sweep: not ours to remove
+    handle = sweep_lock.take(results)
+    try:
+        out = capsys.readouterr().out
+        assert not (locks / "0.output.lock").exists() and (locks / "1.output.lock").exists()
+        assert "removed" in out and "0.output.lock" in out and "a lock that a stopped sweep of this folder left" in out
+        from lego.base.errors import Busy
+
+        with pytest.raises(Busy):
+            sweep_lock.take(results)  # a second sweep of the folder meanwhile: refused, nothing removed
+    finally:
+        handle.close()

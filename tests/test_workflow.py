@@ -27,6 +27,7 @@ from cli_helpers import sigint_as_default
 from data_fixtures import make_r2n2_dataset, write_fake_ablation_notebook
 
 from lego.base.paths import project_root
+from lego.commands import sweep_lock
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX signals and /proc")
 
@@ -230,10 +231,14 @@ def test_a_sigkill_of_any_process_of_the_sweep_ends_what_it_started(setup, targe
     stopped = Path(executions(setup["models"])[0])
     assert not (stopped / "metrics.json").exists()
     if target == "snakemake":  # its locks stay behind; no sweep of the folder is alive, so the next one goes on
+        # The state, not a line: any other Snakemake of this checkout that ends (another test's, at -n 2) removes the
+        # whole .snakemake/locks folder, so whether a "removed ... lock" line comes depends on the load (issue 42,
+        # item 7); tests/test_failure_paths_stops.py tests the removal itself.
         again = setup["start"](seconds=1)
         out, _ = again.communicate(timeout=300)
-        assert again.returncode == 0, out
-        assert "removed" in out and "a lock that a stopped sweep of this folder left" in out, out
+        assert again.returncode == 0 and "LockException" not in out, out
+        assert not sweep_lock.stale_engine_locks(setup["results"]), out  # none names the folder any more
+        assert (setup["results"] / "tables.md").is_file(), out
 
 
 def test_a_sigkill_of_snakemake_ends_the_training_it_left_at_once(setup):
