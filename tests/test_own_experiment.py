@@ -335,3 +335,14 @@ def test_a_grid_entry_runs_through_the_workflow_to_its_table(folder, tmp_path):
     assert _jobs(proc.stdout + proc.stderr).get("model") == 3  # Naive-nAR's two query counts: one training
     table = (tmp_path / "r" / "scheme_by_queries.md").read_text()
     assert "| scheme × n_queries |" in table and "scheme=naive_nar, n_queries=12" in table and "| failed" not in table
+
+
+@pytest.mark.parametrize("argv", [["collect", "--results", "mine"], ["data", "check", "mine"]])
+def test_every_command_takes_a_relative_path_from_the_working_directory(tmp_path, argv):
+    """`data synth`, `data check` and `train --out` did; `collect` and `sweep` took it from the checkout (one place
+    now: lego.commands.cli.relative_to_working_directory)."""
+    proc = subprocess.run([sys.executable, "-m", "lego", *argv], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    said = proc.stdout + proc.stderr
+    assert proc.returncode != 0 and str(tmp_path / "mine") in said, said
+    assert not (ROOT / "mine").exists()

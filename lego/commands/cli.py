@@ -116,8 +116,27 @@ def main(argv: list[str] | None = None) -> int:
     with _Stops() as stops:
         parser = build_parser()
         args = parser.parse_args(argv)
+        relative_to_working_directory(args)
         stops.started(args.command)
         return _run(args)
+
+
+PATH_OPTIONS = ("results", "out", "data", "models", "stems", "experiment", "tutorials", "confirmation", "root", "ckpt",
+                "checkpoint", "images")  # the options and arguments that name files or folders
+NOT_PATHS = {"auto", ""}  # --confirmation's words
+
+
+def relative_to_working_directory(args: argparse.Namespace) -> None:
+    """Every path on the command line means the working directory, in every command: made absolute here where the
+    command runs elsewhere than the project root (the library takes a relative path from the root, `project_path`)."""
+    from lego.base.paths import cli_path
+
+    for name in PATH_OPTIONS:
+        value = getattr(args, name, None)
+        if isinstance(value, str) and value not in NOT_PATHS:
+            setattr(args, name, cli_path(value))
+        elif isinstance(value, list) and all(isinstance(v, str) for v in value):
+            setattr(args, name, [cli_path(v) for v in value])
 
 
 def _run(args: argparse.Namespace) -> int:
