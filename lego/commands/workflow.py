@@ -154,12 +154,13 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
         rc = 1
     from lego.base.paths import project_path
 
-    if project_path(s.data).exists() and not made_since(s, t0):
-        print(f"run record: {s.results}/RUN_RECORD.md left as it is (this invocation made no output)")
-    elif project_path(s.data).exists():
-        record = run_record(Plan.build(s), started=t0, since=since, executor=executor,
-                            cores=cores or os.cpu_count() or 1)
-        print(f"run record: {write_run_record(record, s.results)}")
+    if project_path(s.data).exists():
+        plan = Plan.build(s)
+        if made_since(plan, t0):
+            record = run_record(plan, started=t0, since=since, executor=executor, cores=cores or os.cpu_count() or 1)
+            print(f"run record: {write_run_record(record, s.results)}")
+        else:
+            print(f"run record: {s.results}/RUN_RECORD.md left as it is (this invocation made no output)")
     if stopped_by is not None:
         slurm = f" (SLURM jobs {', '.join(cancelled)} of this sweep cancelled)" if cancelled else ""
         slurm += f"; what is left of its SLURM jobs could not be cancelled ({not_cancelled})" if not_cancelled else ""
@@ -173,17 +174,20 @@ def _run_and_record(s: Settings, cmd: list[str], env, *, executor: str, cores: i
     return rc
 
 
-def made_since(s: Settings, t0: float) -> bool:
-    """Whether this invocation made any output of the sweep (a run, a scoring, a model, a stem, the tables, a
-    tutorial's copy): where it made none (a fresh clone's `make tables`), the committed run record is not rewritten."""
-    from lego.experiments.graph import Graph
+def made_since(plan, t0: float) -> bool:
+    """Whether this invocation made any output of the sweep's plan (a run, a scoring, a model, a stem, the baselines,
+    the tables, a tutorial's copy): where it made none (a fresh clone's `make tables`), the committed run record is
+    not rewritten."""
+    from lego.experiments.outputs import CONFIRMATION_DONE, CONFIRMATION_FOLDER
+    from lego.experiments.plan import tutorial_notebooks
 
-    outputs_ = Graph(s.to_config()).rule_outputs()
-    for output in outputs_:
-        path = project_path(output)
-        if path.exists() and path.stat().st_mtime >= t0:
-            return True
-    return False
+    s = plan.settings
+    paths = [r.metrics_path for r in plan.runs] + [r.run_dir / CONFIRMATION_FOLDER / CONFIRMATION_DONE for r in plan.runs]
+    paths += [m.done_path for m in plan.models.values()] + [plan.stem_path(k) for k in plan.stems]
+    paths += [plan.tables_path(), plan.baselines_per_object_path()]
+    if s.tutorials:
+        paths += [project_path(s.tutorials) / f"{nb.stem}.ipynb" for nb in tutorial_notebooks()]
+    return any(p.exists() and p.stat().st_mtime >= t0 for p in paths)
 
 
 def unmade_final_outputs(s: Settings) -> list[Path]:
