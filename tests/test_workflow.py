@@ -149,9 +149,10 @@ def test_a_stop_ends_the_sweep_its_jobs_kernel_and_workers_and_the_next_run_resu
 
 def test_a_stop_that_came_as_a_job_wrote_its_output_resumes_all_the_way(setup):
     """The state a stop leaves when it comes as a model job has just written its cache: Snakemake marks that existing
-    file incomplete, and the stopped report's metrics. Snakemake 9.27 then reruns the model's job alone and ends with
-    status 0 (every rule's inputs are `ancient`); the sweep notices the tables missing and runs it again. Seen under
-    load as a resumed sweep that returned 0 having run no report."""
+    file incomplete, and the stopped report's metrics. Snakemake 9.27 then reran the model's job alone and ended with
+    status 0 (every rule's inputs are `ancient`): seen under load as a resumed sweep that returned 0 having run no
+    report. The workflow's check finds the cache complete and clears the mark, so one invocation resumes it all, and
+    the model is not trained again."""
     first = setup["start"](seconds=1)
     out, _ = first.communicate(timeout=300)
     assert first.returncode == 0, out
@@ -169,6 +170,9 @@ def test_a_stop_that_came_as_a_job_wrote_its_output_resumes_all_the_way(setup):
     assert again.returncode == 0, out
     assert (results / "tables.md").is_file(), out
     assert sorted(Path(p).name for p in executions(models)) == ["shared-seed0", "vanilla-seed0"], out
+    assert "Snakemake's mark of it as incomplete" in out and "running it again" not in out
+    assert not (markers / urlsafe_b64encode(str(shared / "cache.json").encode()).decode()).exists()
+    assert "rule model:" not in out, out  # the complete model is not trained again
 
 
 def test_a_failing_report_is_recorded_and_the_others_finish(setup):
