@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import gzip
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -15,21 +14,12 @@ from pathlib import Path
 
 import pytest
 from data_fixtures import make_r2n2_dataset
+from tiny_sweeps import ENC_DEPTH, ROOT, sweep
 
 from lego.compute.fingerprint import WEIGHTS_CHECKSUM, file_sha256
 from lego.experiments import outputs
 
-ROOT = Path(__file__).resolve().parents[1]
-ENTRY = """
-ablations:
-  enc_depth:
-    title: Encoder depth
-    notebook: notebooks/ablations/ablation.ipynb
-    param: N_ENC_LAYERS
-    field: n_enc_layers
-    values: [1, 2]
-    setting: "enc{value}"
-"""
+ENTRY = ENC_DEPTH
 
 
 # ------------------------------------------------------------------------------------ each kind, alone
@@ -77,12 +67,7 @@ def test_a_run_folder_must_hold_what_a_finished_report_leaves(tmp_path):
 
 # ------------------------------------------------------------------------------------ through the workflow
 def _sweep(folder: Path, *extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "lego", "sweep", "--experiment", str(folder / "depth.yaml"), "--only", "enc_depth",
-         "--preset", "tiny", "--data", str(folder / "boxes"), "--results", str(folder / "results"),
-         "--models", str(folder / "models"), "--stems", str(folder / "stems"), "--max-steps", "3",
-         "--eval-views", "1", "--cores", "2", *extra],
-        cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return sweep(folder, folder / "results", *extra)
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from data_fixtures import make_r2n2_dataset
+from tiny_sweeps import ENC_DEPTH, ROOT, snakemake_jobs, sweep
 
 from lego.base.errors import Busy, UsageError
 from lego.base.paths import cli_path, project_root
@@ -20,18 +21,7 @@ from lego.commands import sweep_lock
 from lego.experiments import experiment_file
 from lego.experiments.plan import Settings
 
-ROOT = Path(__file__).resolve().parents[1]
-ENTRY = """
-ablations:
-  enc_depth:
-    title: Encoder depth
-    notebook: notebooks/ablations/ablation.ipynb
-    param: N_ENC_LAYERS
-    field: n_enc_layers
-    values: [1, 2]
-    setting: "enc{value}"
-    label: "{value} encoder layers"
-"""
+ENTRY = ENC_DEPTH
 
 
 def _load(tmp_path: Path, text: str, name: str = "mine.yaml", **overrides) -> dict:
@@ -119,27 +109,7 @@ def test_two_sweeps_over_one_models_folder_are_refused_in_one_line(tmp_path):
 
 
 # ------------------------------------------------------------------------------------ two results folders, one models
-def _sweep(folder: Path, results: str, *extra: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "lego", "sweep", "--experiment", str(folder / "depth.yaml"), "--only", "enc_depth",
-         "--preset", "tiny", "--data", str(folder / "boxes"), "--results", results,
-         "--models", str(folder / "models"), "--stems", str(folder / "stems"), "--max-steps", "3",
-         "--eval-views", "1", "--cores", "2", *extra],
-        cwd=cwd, capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
-
-
-def _jobs(text: str) -> dict[str, int]:
-    """Snakemake's "Job stats" table: {rule: count} of the jobs it planned (a dry run) or ran."""
-    lines = text.splitlines()
-    if "Job stats:" not in lines:
-        return {}
-    counts = {}
-    for line in lines[lines.index("Job stats:") + 3:]:
-        parts = line.split()
-        if len(parts) != 2 or parts[0] == "total":
-            break
-        counts[parts[0]] = int(parts[1])
-    return counts
+_sweep, _jobs = sweep, snakemake_jobs
 
 
 @pytest.fixture(scope="module")
