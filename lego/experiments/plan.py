@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -33,7 +32,7 @@ from lego.base.presets import PRESETS, get_preset, resolve
 from lego.base.views import parse_views
 from lego.compute.fingerprint import data_fingerprint, model_key, same_model, short_hash, stem_key
 from lego.compute.versions import STEM_THREADS, TRAIN_THREADS  # noqa: F401 (the jobs' threads; re-exported)
-from lego.data.synth import CONFIRMATION_SEED, DEVELOPMENT_SEED
+from lego.data.synth import CONFIRMATION_SEED
 from lego.data.taxonomy import N_RENDERINGS, TAXONOMY_FILE
 from lego.experiments.ablations import ABLATIONS, EVAL_VIEWS, SWEEP_SET, get_ablation, notebook_path, parse_names
 from lego.experiments.ablations import use as use_ablations
@@ -49,6 +48,7 @@ from lego.experiments.job_resources import (  # noqa: F401 (re-exported)
     training_priority,
     training_resources,
 )
+from lego.experiments.synthetic_data import confirmation_size, synthetic_seed, synthetic_size  # noqa: F401
 
 TINY_VIEWS = 4  # LEGO_TINY=1: evaluate at most this many views
 TINY_MAX_STEPS = 5  # LEGO_TINY=1: train at most this many steps
@@ -402,32 +402,6 @@ class Plan:
 
     def tutorial_names(self) -> list[str]:
         return [p.stem for p in tutorial_notebooks()]
-
-
-SYNTHETIC_NAME = re.compile(r"synthetic-(tiny|small)(?:-draw([0-9]+))?")  # a dataset folder the workflow makes
-
-
-def synthetic_size(data: str | os.PathLike) -> str | None:
-    """"tiny" or "small" when the data folder is one of the synthetic datasets the workflow makes itself
-    (data/synthetic-tiny, data/synthetic-small, another draw of one such as data/synthetic-small-draw2, or a folder
-    of such a name elsewhere)."""
-    match = SYNTHETIC_NAME.fullmatch(project_path(data).name)
-    return match.group(1) if match else None
-
-
-def synthetic_seed(data: str | os.PathLike) -> int:
-    """The dataset seed of a synthetic data folder: N for synthetic-SIZE-drawN (another draw of the same generator,
-    categories and size), else the development data's (lego.data.synth.DEVELOPMENT_SEED)."""
-    match = SYNTHETIC_NAME.fullmatch(project_path(data).name)
-    return int(match.group(2)) if match and match.group(2) is not None else DEVELOPMENT_SEED
-
-
-def confirmation_size(confirmation: str | os.PathLike | None) -> str | None:
-    """"tiny" or "small" when the confirmation set is one the workflow makes itself (a folder named
-    synthetic-tiny-confirm or synthetic-small-confirm: `data synth --confirmation`); None for a user's dataset."""
-    name = project_path(confirmation).name if confirmation else ""
-    size = name[len("synthetic-"):-len("-confirm")] if name.startswith("synthetic-") and name.endswith("-confirm") else None
-    return size if size in ("tiny", "small") else None
 
 
 def check_confirmation(settings: "Settings") -> None:
