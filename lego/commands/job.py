@@ -19,11 +19,11 @@ import os
 from typing import Any
 
 from lego.base import processes
-from lego.base.paths import cli_path, project_path
+from lego.base.paths import project_path
 from lego.base.presets import parse_overrides
 from lego.experiments import experiment_file
 from lego.experiments import tasks as jobs
-from lego.experiments.plan import CONFIRMATION_AUTO, PATH_SETTINGS, Plan, Settings
+from lego.experiments.plan import Plan, Settings
 from lego.jobs.model_cache import default_data_dir
 
 _TYPES = {"integer": int, "string": str}
@@ -40,10 +40,6 @@ def _kind(prop: dict[str, Any]) -> str:
     kinds = kinds if isinstance(kinds, list) else [kinds]
     return next((k for k in ("array", "integer", "object") if k in kinds), "string")
 
-
-def parsed_set(items: list[str]) -> dict[str, Any]:
-    """`--set key=value` items as {field: value}, each typed by its config field (one line for a bad one)."""
-    return parse_overrides(items)
 
 
 def add_plan_args(p: argparse.ArgumentParser) -> None:
@@ -72,14 +68,10 @@ def settings_from_args(args: argparse.Namespace):
         if _kind(prop) == "array":
             value = list(dict.fromkeys(s.strip() for s in str(value).split(",") if s.strip()))  # each once
         if _kind(prop) == "object":  # --set key=value ...: typed by the config field, over the file's `set:`
-            value = parsed_set(value)
-        if name in PATH_SETTINGS and value not in (CONFIRMATION_AUTO, ""):
-            value = cli_path(value)  # relative to the working directory
+            value = parse_overrides(value)
         overrides[name] = value
     if overrides.get("preset") and "data" not in overrides and getattr(args, "experiment", None) is None:
         overrides["data"] = default_data_dir(overrides["preset"])  # --preset tiny: data/synthetic-tiny
-    if getattr(args, "experiment", None):
-        args.experiment = cli_path(args.experiment)
     if "set" in overrides:
         config = experiment_file.load(args.experiment)
         overrides["set"] = {**(config.get("set") or {}), **overrides["set"]}

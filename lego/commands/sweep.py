@@ -17,7 +17,7 @@ Snakemake as it is (e.g. `-- --forcerun model` or `-- --dag`).
 from __future__ import annotations
 
 from lego.base.errors import UsageError
-from lego.base.paths import cli_path, project_path
+from lego.base.paths import project_path
 from lego.commands import workflow
 from lego.commands.job import add_plan_args, settings_from_args
 from lego.compute.fingerprint import data_fingerprint
@@ -91,7 +91,6 @@ def run_tutorials(args) -> int:
 def run_collect(args) -> int:
     from lego.experiments.collect import collect  # matplotlib, pandas: only when collecting
 
-    args.results = cli_path(args.results)  # relative to the working directory
     if not project_path(args.results).is_dir():
         raise UsageError(f"--results {args.results}: no such folder (expected the folder of a sweep's run folders)")
     experiment_file.check_results_owner(args.results, getattr(args, "experiment", None))

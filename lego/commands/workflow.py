@@ -56,9 +56,11 @@ def config_args(s: Settings) -> list[str]:
 def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = "local", jobs: int = 100,
                       dry_run: bool = False, extra: Sequence[str] = (), slurm_partition: str | None = None,
                       slurm_account: str | None = None, slurm_job_prefix: Sequence[str] = (),
-                      config: Sequence[str] | None = None, slurm_gpu_partition: str | None = None) -> list[str]:
+                      config: Sequence[str] | None = None, slurm_gpu_partition: str | None = None,
+                      forced: Sequence[str] | None = None) -> list[str]:
     """The Snakemake command line of a sweep with these settings (slurm_job_prefix: the options that name its SLURM
-    jobs, `slurm_front.job_name_prefix`; config: instead of `config_args`, which writes the experiment file)."""
+    jobs, `slurm_front.job_name_prefix`; config: instead of `config_args`, which writes the experiment file; forced: a
+    dry run's --forcerun targets, `_forced_targets` by default)."""
     if executor not in EXECUTORS:
         raise UsageError(f"--executor {executor}: expected one of {', '.join(EXECUTORS)}")
     root = project_root()
@@ -82,7 +84,7 @@ def snakemake_command(s: Settings, *, cores: int | None = None, executor: str = 
     # flags last: an option of several values (--config, --resources, ...) ends at the next option, so the
     # targets in `extra` are never taken for its values
     if dry_run:  # what a real run moves aside and remakes (lego.experiments.outputs), so the plan shown is the real one
-        forced = _forced_targets(s)
+        forced = _forced_targets(s) if forced is None else forced
         cmd += ["--forcerun", *forced] if forced else []
     cmd += ["--rerun-incomplete", "--keep-going", "--show-failed-logs"]
     if dry_run:
@@ -115,7 +117,8 @@ def run(s: Settings, *, cores: int | None = None, executor: str = "local", dry_r
         check_folders(s)  # before any work: one line naming a folder the sweep could not write
     prefix, prefix_args = job_name_prefix(extra) if executor == "slurm" else ("", [])
     options = dict(cores=cores, executor=executor, dry_run=dry_run, extra=extra, slurm_partition=slurm_partition,
-                   slurm_account=slurm_account, slurm_job_prefix=prefix_args, slurm_gpu_partition=slurm_gpu_partition)
+                   slurm_account=slurm_account, slurm_job_prefix=prefix_args, slurm_gpu_partition=slurm_gpu_partition,
+                   forced=_forced_targets(s) if dry_run else None)  # worked out once: it reads every output
     # after `python -m snakemake`: one line for an option it refuses, before anything is written
     snakemake_args.check(snakemake_command(s, **options, config=["--configfile", "FILE"])[3:], extra)
     cmd = snakemake_command(s, **options)

@@ -150,14 +150,22 @@ SET_KEY = "set"  # the sweep-wide config overrides
 VARIED = tuple(ABLATION_BASE)  # every arm sets these: a sweep-wide `set` of one would be overridden, silently
 
 
+CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(LegoConfig))
+
+
+def unknown_field(key: str) -> str | None:
+    """None for a config field (lego.base.config.LegoConfig); else what to say of `key`: it is none, and the closest."""
+    if key in CONFIG_FIELDS:
+        return None
+    close = difflib.get_close_matches(key, CONFIG_FIELDS, n=1)
+    return "not a config field (lego.base.config.LegoConfig)" + (f"; did you mean {close[0]!r}?" if close else "")
+
+
 def check_set(overrides: dict[str, Any], where: str) -> None:
     """The sweep-wide overrides name config fields the ablations leave alone (one line otherwise)."""
-    known = [f.name for f in dataclasses.fields(LegoConfig)]
     for key in overrides:
-        if key not in known:
-            close = difflib.get_close_matches(key, known, n=1)
-            raise UsageError(f"{where}{key}: not a config field (lego.base.config.LegoConfig)"
-                             + (f"; did you mean {close[0]!r}?" if close else ""))
+        if why := unknown_field(key):
+            raise UsageError(f"{where}{key}: {why}")
         if key in VARIED:
             raise UsageError(f"{where}{key}: every ablation arm sets it (the shared setup, "
                              "lego.base.config.ABLATION_BASE); expected a field the ablations leave alone, or an "
@@ -175,13 +183,10 @@ def check_entry(name: str, entry: dict[str, Any], source: str) -> None:
     if not NAME.fullmatch(name):
         raise UsageError(f"{source}: {ABLATIONS_KEY}: {name!r} is not an ablation name (expected a letter, then "
                          "letters, digits or _: it names the entry's results folder and table files)")
-    known = [f.name for f in dataclasses.fields(LegoConfig)]
 
     def check_field(key: str, what: str) -> None:
-        if key not in known:
-            close = difflib.get_close_matches(key, known, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise UsageError(f"{where}.{what}: {key!r} is not a config field (lego.base.config.LegoConfig){hint}")
+        if why := unknown_field(key):
+            raise UsageError(f"{where}.{what}: {key!r} is {why}")
 
     if entry.get("field"):
         check_field(entry["field"], "field")

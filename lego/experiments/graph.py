@@ -147,7 +147,7 @@ class Graph:
         found = self.incomplete()
         if self.executes():
             self.clear_stale_engine_marks({str(outputs.output_of(path)) for path, _ in found})
-        later = self._not_needed_now()
+        later = self._not_needed_now() if found else set()
         for path, why in found:
             remade = ("it is made again when a run needs it (none does now)" if str(outputs.output_of(path)) in later
                       else "it is made again")
@@ -165,7 +165,9 @@ class Graph:
         made nothing downstream. Whether an output is done is decided here, by its content (a model's weights against
         their checksum, a report's files), once: an output that is not complete is moved aside instead.
         -> the outputs whose marks were removed."""
-        cleared = []
+        cleared: list[str] = []
+        if not (project_root() / ENGINE_INCOMPLETE).is_dir():
+            return cleared
         for output in self.rule_outputs():
             mark = engine_incomplete_mark(output)
             if mark.is_file() and project_path(output).is_file() and str(project_path(output)) not in remade:

@@ -55,8 +55,8 @@ PNG_END = b"IEND\xaeB`\x82"  # a PNG's last chunk: a file cut short lacks it
 
 def file_problem(path: Path) -> str | None:
     """Why the file at `path` is not a complete one of its kind (by its name's ending), or None: JSON and notebooks
-    parse, a .csv.gz decompresses to the end and has a header, a .csv has one, a PNG ends with its IEND chunk, an HTML
-    page with </html>, a Markdown or LaTeX file is not empty."""
+    parse, a .csv.gz decompresses to the end and has a header, a .csv is a table of one width, a PNG ends with its IEND
+    chunk, an HTML page with </html>, any other file is not empty; a CSV, Markdown or LaTeX file ends its last line."""
     name = path.name
     try:
         if not path.is_file():
@@ -164,7 +164,6 @@ def model_problem(folder: Path, key: str) -> str | None:
     return None
 
 
-
 def stem_problem(folder: Path, key: str) -> str | None:
     record = read_json(folder / "stem.json")
     if record is None:
@@ -187,7 +186,7 @@ def tutorial_problem(notebook: Path, digest: str) -> str | None:
     return None
 
 
-def tables_problem(results: Path, ablations: list[str], written: dict[str, str] | None = None) -> str | None:
+def tables_problem(results: Path, ablations: list[str]) -> str | None:
     """Why the tables of a results folder are not whole: tables.md empty or cut short, a table file (.md, .csv, .tex)
     or figure of an ablation in the plan missing or damaged. (A file a user edited by hand is `collect`'s to keep.)"""
     if why := file_problem(results / "tables.md"):
